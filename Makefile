@@ -1,0 +1,30 @@
+# Two entry points: `make figures` (install, then regenerate every figure at profile quick)
+# and `make test` (install with the test extras, then run the whole test suite).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+PROFILE ?= quick
+
+.PHONY: install figures test lint clean
+
+$(BIN)/thesis-rl: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $@
+
+install: $(BIN)/thesis-rl
+
+figures: install
+	MPLBACKEND=Agg $(BIN)/thesis-rl figures --profile $(PROFILE)
+
+test: install
+	MPLBACKEND=Agg THESIS_RL_PROFILE=smoke $(BIN)/python -m pytest
+	$(BIN)/ruff check thesis_rl tests notebooks/*.py
+
+lint: install
+	$(BIN)/ruff check thesis_rl tests notebooks/*.py
+	$(BIN)/ruff format --check thesis_rl tests
+
+clean:
+	rm -rf build .pytest_cache

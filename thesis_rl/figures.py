@@ -1,0 +1,183 @@
+"""The figure registry and the papermill batch behind ``thesis-rl figures``.
+
+Every figure the project makes is listed once in :data:`FIGURES`: its stable slug, the thesis figure it
+reproduces (draft numbering, finished-thesis number in brackets, or ``None`` for figures the thesis lacks),
+the notebook whose cell produces it, and a caption. ``save_figure`` refuses unregistered slugs, the batch
+checks that every registered slug was produced, and ``figures/INDEX.md`` is written from this list.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ._io import atomic_write_text
+from .paths import build_dir, check_profile, figures_dir, project_root
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """One figure: slug (file name), thesis number, producing notebook (stem) and caption."""
+
+    slug: str
+    thesis: str | None
+    notebook: str
+    caption: str
+
+
+FIGURES: tuple[FigureSpec, ...] = (
+    # --- 01_cvar ---------------------------------------------------------------------------------
+    # --- 02_distributional_rl ----------------------------------------------------------------------
+)
+
+
+def figure_spec(slug: str) -> FigureSpec:
+    """The registered :class:`FigureSpec` for ``slug``; ``KeyError`` naming the known slugs otherwise."""
+    for spec in FIGURES:
+        if spec.slug == slug:
+            return spec
+    known = ", ".join(s.slug for s in FIGURES) or "(none)"
+    raise KeyError(
+        f"figure slug {slug!r} is not registered; add it to thesis_rl.figures.FIGURES (known: {known})"
+    )
+
+
+def notebooks_dir() -> Path:
+    """The folder holding the chapter notebooks."""
+    return project_root() / "notebooks"
+
+
+def chapter_notebooks() -> list[Path]:
+    """The paired ``.ipynb`` chapters in reading order (by file name)."""
+    return sorted(notebooks_dir().glob("[0-9][0-9]_*.ipynb"))
+
+
+def slugs_for(notebook_stem: str) -> list[str]:
+    """The slugs a chapter notebook produces."""
+    return [s.slug for s in FIGURES if s.notebook == notebook_stem]
+
+
+def write_index(profile: str) -> Path:
+    """Write ``INDEX.md`` (slug → thesis figure → notebook → caption) beside the figures of ``profile``."""
+    out = figures_dir(profile)
+    lines = [
+        "# Figure index",
+        "",
+        "Regenerate with `thesis-rl figures` (profile `quick`). Thesis numbers use the draft's numbering,",
+        "with the finished thesis's number in brackets; a dash marks a figure the thesis does not have.",
+        "",
+        "| figure | thesis | notebook | caption |",
+        "|---|---|---|---|",
+    ]
+    for s in FIGURES:
+        lines.append(
+            f"| [`{s.slug}`]({s.slug}.png) | {s.thesis or '–'} | "
+            f"`notebooks/{s.notebook}.ipynb` | {s.caption} |"
+        )
+    return atomic_write_text(out / "INDEX.md", "\n".join(lines) + "\n")
+
+
+class NotebookFailed(RuntimeError):
+    """A chapter notebook raised while the batch executed it."""
+
+
+def _describe_failure(nb_path: Path, exc: Exception) -> str:
+    cell = getattr(exc, "exec_count", None)
+    index = getattr(exc, "cell_index", None)
+    ename = getattr(exc, "ename", type(exc).__name__)
+    evalue = getattr(exc, "evalue", str(exc))
+    where = f"cell {index}" if index is not None else "an unknown cell"
+    if cell is not None:
+        where += f" (execution count {cell})"
+    return f"notebook {nb_path.name} failed in {where}: {ename}: {evalue}"
+
+
+def run_notebook(nb_path: Path, profile: str, out_dir: Path, seed: int | None = None) -> Path:
+    """Execute one chapter with papermill at ``profile``; return the executed copy's path."""
+    import papermill as pm
+    from papermill.exceptions import PapermillExecutionError
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / nb_path.name
+    params = {"PROFILE": profile}
+    if seed is not None:
+        params["SEED"] = seed
+    env_backup = {k: os.environ.get(k) for k in ("MPLBACKEND", "THESIS_RL_PROFILE")}
+    os.environ["MPLBACKEND"] = "Agg"
+    os.environ["THESIS_RL_PROFILE"] = profile
+    try:
+        pm.execute_notebook(
+            str(nb_path),
+            str(target),
+            parameters=params,
+            kernel_name="python3",
+            cwd=str(nb_path.parent),
+            progress_bar=False,
+        )
+    except PapermillExecutionError as exc:
+        raise NotebookFailed(_describe_failure(nb_path, exc)) from exc
+    finally:
+        for k, v in env_backup.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return target
+
+
+def run_batch(
+    profile: str = "quick",
+    only: list[str] | None = None,
+    keep_going: bool = False,
+    seed: int | None = None,
+    out_dir: Path | None = None,
+) -> int:
+    """Execute every chapter (or those producing ``only``) and regenerate the figures; 0 on success."""
+    check_profile(profile)
+    notebooks = chapter_notebooks()
+    if not notebooks:
+        print(f"no chapter notebooks found in {notebooks_dir()}", file=sys.stderr)
+        return 2
+    wanted = set(only or [])
+    for slug in wanted:
+        figure_spec(slug)
+    if wanted:
+        stems = {figure_spec(s).notebook for s in wanted}
+        notebooks = [nb for nb in notebooks if nb.stem in stems]
+    out_dir = out_dir or build_dir() / "notebooks"
+    failures: list[str] = []
+    t_all = time.perf_counter()
+    for i, nb in enumerate(notebooks, 1):
+        print(f"[{i}/{len(notebooks)}] {nb.name} (profile {profile}) ...", flush=True)
+        t0 = time.perf_counter()
+        try:
+            run_notebook(nb, profile, out_dir, seed=seed)
+        except NotebookFailed as exc:
+            print(f"  FAILED: {exc}", file=sys.stderr, flush=True)
+            failures.append(str(exc))
+            if not keep_going:
+                break
+            continue
+        made = slugs_for(nb.stem)
+        missing = [s for s in made if not (figures_dir(profile) / f"{s}.png").exists()]
+        dt = time.perf_counter() - t0
+        if missing:
+            msg = f"notebook {nb.name} ran but did not produce: {', '.join(missing)}"
+            print(f"  FAILED: {msg}", file=sys.stderr, flush=True)
+            failures.append(msg)
+            if not keep_going:
+                break
+        else:
+            print(f"  done in {dt:.1f} s: {len(made)} figure(s)", flush=True)
+    index = write_index(profile)
+    total = time.perf_counter() - t_all
+    print(f"figure index: {index}  (total {total:.1f} s)")
+    if failures:
+        print(f"{len(failures)} notebook(s) failed:", file=sys.stderr)
+        for f in failures:
+            print(f"  {f}", file=sys.stderr)
+        return 1
+    return 0

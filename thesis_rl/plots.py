@@ -1,0 +1,76 @@
+"""One plotting style for every figure, and ``save_figure``, the only function that writes figure files."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import matplotlib as mpl
+import matplotlib.pyplot as plt
+
+from ._io import atomic_write
+from .paths import figures_dir
+
+#: The house style: small, print-friendly figures with a colour-blind-safe cycle.
+STYLE = {
+    "figure.figsize": (5.5, 3.4),
+    "figure.dpi": 110,
+    "savefig.dpi": 150,
+    "savefig.bbox": "tight",
+    "font.size": 10,
+    "axes.titlesize": 10,
+    "axes.labelsize": 10,
+    "legend.fontsize": 8,
+    "legend.frameon": False,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "lines.linewidth": 1.6,
+    "axes.prop_cycle": mpl.cycler(
+        color=["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000"]
+    ),
+}
+
+#: Colours with a fixed meaning across chapters.
+COLORS = {
+    "mean": "#0072B2",
+    "var": "#E69F00",
+    "cvar": "#D55E00",
+    "exact": "#000000",
+    "learned": "#009E73",
+    "risk_neutral": "#0072B2",
+    "risk_averse": "#D55E00",
+}
+
+
+def use_style() -> None:
+    """Apply the house style to matplotlib globally (notebooks call this once at the top)."""
+    mpl.rcParams.update(STYLE)
+
+
+@contextlib.contextmanager
+def style():
+    """Context manager applying the house style only inside the block."""
+    with mpl.rc_context(STYLE):
+        yield
+
+
+def save_figure(fig: plt.Figure, slug: str, *, profile: str) -> list[Path]:
+    """Write ``fig`` as ``<slug>.pdf`` and ``<slug>.png`` atomically and return the two paths.
+
+    The slug must be registered in :data:`thesis_rl.figures.FIGURES` (that list feeds the figure index
+    and ``thesis-rl figures --list``). At profiles quick and full the files go to ``figures/``; at smoke
+    to ``build/figures/``, so a test run never overwrites the committed figures.
+    """
+    from .figures import figure_spec  # local import: figures imports this module
+
+    figure_spec(slug)  # raises a clear error for an unregistered slug
+    out = figures_dir(profile)
+    paths = []
+    for ext in ("pdf", "png"):
+        target = out / f"{slug}.{ext}"
+        # Matplotlib picks the format from the extension; the temporary name hides it, so pass it.
+        atomic_write(target, lambda tmp, ext=ext: fig.savefig(tmp, format=ext))
+        paths.append(target)
+    return paths
