@@ -28,11 +28,21 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests)."""
     parser = argparse.ArgumentParser(prog="thesis-rl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    fig = sub.add_parser("figures", help="execute every chapter notebook and regenerate the figures")
-    fig.add_argument("--profile", choices=PROFILES, default="quick", help="run budget (default quick)")
-    fig.add_argument("--only", nargs="+", metavar="SLUG", help="only the notebooks making these figures")
-    fig.add_argument("--keep-going", action="store_true", help="run the other notebooks after a failure")
-    fig.add_argument("--seed", type=int, default=None, help="override each notebook's SEED parameter")
+    fig = sub.add_parser(
+        "figures", help="execute every chapter notebook and regenerate the figures"
+    )
+    fig.add_argument(
+        "--profile", choices=PROFILES, default="quick", help="run budget (default quick)"
+    )
+    fig.add_argument(
+        "--only", nargs="+", metavar="SLUG", help="only the notebooks making these figures"
+    )
+    fig.add_argument(
+        "--keep-going", action="store_true", help="run the other notebooks after a failure"
+    )
+    fig.add_argument(
+        "--seed", type=int, default=None, help="override each notebook's SEED parameter"
+    )
     fig.add_argument("--list", action="store_true", help="print every figure slug, one per line")
     fig.set_defaults(func=_figures)
     return parser

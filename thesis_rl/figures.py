@@ -84,14 +84,15 @@ class NotebookFailed(RuntimeError):
     """A chapter notebook raised while the batch executed it."""
 
 
-def _describe_failure(nb_path: Path, exc: Exception) -> str:
-    cell = getattr(exc, "exec_count", None)
+def _describe_failure(nb_path: Path, executed: Path, exc: Exception) -> str:
     index = getattr(exc, "cell_index", None)
     ename = getattr(exc, "ename", type(exc).__name__)
     evalue = getattr(exc, "evalue", str(exc))
-    where = f"cell {index}" if index is not None else "an unknown cell"
-    if cell is not None:
-        where += f" (execution count {cell})"
+    source = (getattr(exc, "source", "") or "").strip().splitlines()
+    first = next((line for line in source if line.strip() and not line.startswith("#")), "")
+    where = f"cell {index} of {executed}" if index is not None else f"{executed}"
+    if first:
+        where += f" (the cell starting `{first[:80]}`)"
     return f"notebook {nb_path.name} failed in {where}: {ename}: {evalue}"
 
 
@@ -118,7 +119,7 @@ def run_notebook(nb_path: Path, profile: str, out_dir: Path, seed: int | None = 
             progress_bar=False,
         )
     except PapermillExecutionError as exc:
-        raise NotebookFailed(_describe_failure(nb_path, exc)) from exc
+        raise NotebookFailed(_describe_failure(nb_path, target, exc)) from exc
     finally:
         for k, v in env_backup.items():
             if v is None:
@@ -137,13 +138,13 @@ def run_batch(
 ) -> int:
     """Execute every chapter (or those producing ``only``) and regenerate the figures; 0 on success."""
     check_profile(profile)
+    wanted = set(only or [])
+    for slug in wanted:
+        figure_spec(slug)  # an unknown slug fails before anything runs
     notebooks = chapter_notebooks()
     if not notebooks:
         print(f"no chapter notebooks found in {notebooks_dir()}", file=sys.stderr)
         return 2
-    wanted = set(only or [])
-    for slug in wanted:
-        figure_spec(slug)
     if wanted:
         stems = {figure_spec(s).notebook for s in wanted}
         notebooks = [nb for nb in notebooks if nb.stem in stems]

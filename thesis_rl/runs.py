@@ -38,7 +38,9 @@ def canonical_config(config: Any) -> dict:
     """The config (a dataclass or mapping) as plain JSON data."""
     data = _to_jsonable(config)
     if not isinstance(data, dict):
-        raise TypeError(f"a run config must be a dataclass or a mapping, got {type(config).__name__}")
+        raise TypeError(
+            f"a run config must be a dataclass or a mapping, got {type(config).__name__}"
+        )
     return data
 
 
