@@ -30,7 +30,75 @@ class FigureSpec:
 
 FIGURES: tuple[FigureSpec, ...] = (
     # --- 01_cvar ---------------------------------------------------------------------------------
+    FigureSpec(
+        "cvar-why",
+        "[2.1]",
+        "01_cvar",
+        "A skewed reward with a heavy left tail: its mean, VaR_0.1 and CVaR_0.1, and the worst 10%.",
+    ),
+    FigureSpec(
+        "cvar-rockafellar-uryasev",
+        None,
+        "01_cvar",
+        "The Rockafellar-Uryasev objective (eq. 2.3) against nu: its maximum is CVaR, reached at VaR.",
+    ),
+    FigureSpec(
+        "cvar-dual-envelope",
+        None,
+        "01_cvar",
+        "The dual form (eq. 2.4): the worst-case density xi <= 1/alpha found by the linear program.",
+    ),
+    FigureSpec(
+        "distortion-weights",
+        None,
+        "01_cvar",
+        "Distortion risk measures: g(u) and the weight g'(u) each puts on the quantile at level u.",
+    ),
     # --- 02_distributional_rl ----------------------------------------------------------------------
+    FigureSpec(
+        "wasserstein-area",
+        None,
+        "02_distributional_rl",
+        "W1 between two discrete distributions: the area between their CDFs equals the area "
+        "between their quantile functions (eq. 4.8).",
+    ),
+    FigureSpec(
+        "quantile-projection",
+        None,
+        "02_distributional_rl",
+        "Quantile projection of a bimodal mixture onto N = 5 atoms at the midpoint levels, and W1 "
+        "of the projection as the levels are shifted: smallest at the midpoints (eqs. 4.14-4.16).",
+    ),
+    FigureSpec(
+        "quantile-loss",
+        "4.1 [A.2]",
+        "02_distributional_rl",
+        "Quantile loss rho_tau(u) for tau in {0.25, 0.5, 0.75, 0.9} (eq. 4.17), and its Huber "
+        "variant with kappa = 0.5.",
+    ),
+    FigureSpec(
+        "qrtd-chain",
+        None,
+        "02_distributional_rl",
+        "Quantile-regression TD on a 5-state chain with random rewards: learned atoms against the "
+        "exact return quantiles, their projection and the fixed point of the projected operator.",
+    ),
+    FigureSpec(
+        "qrtd-w1",
+        None,
+        "02_distributional_rl",
+        "W1 between the QR-TD estimate and the exact return distribution over training, per "
+        "state; dashed: the projected operator's fixed point.",
+    ),
+    FigureSpec(
+        "iqn-bimodal",
+        None,
+        "02_distributional_rl",
+        "An IQN quantile function fitted by quantile regression to samples of a bimodal Gaussian "
+        "mixture, against the exact quantile function and density.",
+    ),
+    # --- 03_ddpg_and_iqn ------------------------------------------------------------------------
+    # --- 04_results_car ---------------------------------------------------------------------------
 )
 
 
