@@ -105,7 +105,11 @@ class Actor(nn.Module):
     """Deterministic policy μ(x) = max_action · tanh(f(x))."""
 
     def __init__(
-        self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (400, 300), max_action: float = 1.0
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int] = (400, 300),
+        max_action: float = 1.0,
     ):
         super().__init__()
         self.net = mlp([obs_dim, *hidden, act_dim])
@@ -114,3 +118,21 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim) → actions (B, act_dim) in [-max_action, max_action]."""
         return self.max_action * torch.tanh(self.net(obs))
+
+
+class LearnedFeatureIQN(nn.Module):
+    """A state-free IQN quantile function τ ↦ Z(τ): an :class:`IQNHead` on a learned constant ψ.
+
+    Used to fit one distribution from samples (chapter 02); ``taus`` (B, N) → Z values (B, N).
+    """
+
+    def __init__(self, feature_dim: int = 16, n_cos: int = 16, hidden: int = 32):
+        super().__init__()
+        # start ψ positive, so that ψ ⊙ φ(τ) is non-zero wherever φ(τ) is
+        self.psi = nn.Parameter(torch.rand(1, feature_dim))  # (1, F)
+        self.head = IQNHead(feature_dim, n_cos, hidden)
+
+    def forward(self, taus: torch.Tensor) -> torch.Tensor:
+        """``taus`` (B, N) → quantile values (B, N)."""
+        psi = self.psi.expand(taus.shape[0], -1)  # (B, F)
+        return self.head(psi, taus)
