@@ -98,7 +98,118 @@ FIGURES: tuple[FigureSpec, ...] = (
         "mixture, against the exact quantile function and density.",
     ),
     # --- 03_ddpg_and_iqn ------------------------------------------------------------------------
+    FigureSpec(
+        "dpg-quadratic-critic",
+        None,
+        "03_ddpg_and_iqn",
+        "The deterministic policy gradient (eq. 3.1) on a hand-made critic Q(x, a) = -(a - a*(x))^2/2: "
+        "the action gradients at mu(x), and a tanh actor pulled onto the argmax by Adam.",
+    ),
+    FigureSpec(
+        "ou-noise",
+        None,
+        "03_ddpg_and_iqn",
+        "Ornstein-Uhlenbeck exploration noise (theta 0.15, sigma 0.3) decayed by 0.99 per episode: "
+        "sample paths and their spread against the closed form.",
+    ),
+    FigureSpec(
+        "iqn-car-quantiles",
+        None,
+        "03_ddpg_and_iqn",
+        "An IQN critic trained by TD (eqs. 3.2-3.3) on noisy Car transitions to evaluate fixed "
+        "policies: its quantile function at the start state against the exact return law.",
+    ),
+    FigureSpec(
+        "actor-tau-samples",
+        None,
+        "03_ddpg_and_iqn",
+        "The levels tau the actor samples for each distortion (neutral, CVaR_0.1, Wang, CPW, power) "
+        "against their exact densities g'(u).",
+    ),
+    FigureSpec(
+        "risk-estimate-samples",
+        None,
+        "03_ddpg_and_iqn",
+        "The actor's sampled objective (eq. 3.12) on the full-throttle return: its spread for K = 8 "
+        "levels against the exact CVaR_0.1, and its std against K for each distortion.",
+    ),
     # --- 04_results_car ---------------------------------------------------------------------------
+    FigureSpec(
+        "car-trajectory-p0",
+        "6.1 [5.1]",
+        "04_results_car",
+        "Car, P = 0: position, velocity and acceleration of the final policies of the Mean and CVaR "
+        "agents (mean ± std over seeds), with the exact optimum (full throttle) dashed.",
+    ),
+    FigureSpec(
+        "car-trajectory-p1",
+        "6.2, 6.3 [5.2]",
+        "04_results_car",
+        "Car, P = 1: trajectories of both agents' final policies (mean ± std over seeds), with the "
+        "exact optimum (accelerate to v = 1, cruise) dashed.",
+    ),
+    FigureSpec(
+        "car-trajectory-p02",
+        "6.4, 6.5 [5.6]",
+        "04_results_car",
+        "Car, P = 0.2: trajectories of the Mean and CVaR agents (mean ± std over seeds), with the "
+        "risk-neutral and the CVaR-optimal plans dashed.",
+    ),
+    FigureSpec(
+        "car-training-return",
+        "[5.3]",
+        "04_results_car",
+        "Car, P = 0.2: mean evaluation return during training, mean ± 1 std over seeds, with the "
+        "exact optima of both objectives.",
+    ),
+    FigureSpec(
+        "car-training-cvar",
+        "[5.4]",
+        "04_results_car",
+        "Car, P = 0.2: CVaR_0.1 of the evaluation returns during training, mean ± 1 std over seeds.",
+    ),
+    FigureSpec(
+        "car-training-speeding",
+        "[5.5]",
+        "04_results_car",
+        "Car, P = 0.2: speeding steps per evaluation episode during training, mean ± 1 std over "
+        "seeds.",
+    ),
+    FigureSpec(
+        "car-return-histogram",
+        "6.6 [5.7]",
+        "04_results_car",
+        "Car, P = 0.2: returns of the final policies (alpha = 1 vs alpha = 0.1), pooled over "
+        "seeds, with each agent's mean and CVaR_0.1.",
+    ),
+    FigureSpec(
+        "car-critic-tail",
+        "6.7",
+        "04_results_car",
+        "Car, P = 0.2: the critic's own CVaR_0.1 at the start state during training, against the "
+        "discounted CVaR_0.1 an exact critic gives the two optimal plans.",
+    ),
+    FigureSpec(
+        "car-frontier",
+        None,
+        "04_results_car",
+        "The exact risk-return frontier of the Car (draft preset, P = 0.2): mean vs CVaR_0.1 of "
+        "every optimal arrival (T, n), with each trained agent's final point and the thesis's.",
+    ),
+    FigureSpec(
+        "car-critic-quantiles",
+        None,
+        "04_results_car",
+        "Car, P = 0.2: the critic's quantile function at the start state against the exact "
+        "(discounted) return distribution of its own policy, with the W1 distance.",
+    ),
+    FigureSpec(
+        "car-frontier-final",
+        None,
+        "04_results_car",
+        "The exact frontier of the finished thesis's Car preset (P = 0.2) with the trained agents' "
+        "final points and the finished thesis's reported ones.",
+    ),
 )
 
 

@@ -1,0 +1,509 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Results on the Car
+#
+# This chapter runs the online experiments of the thesis (draft §6.1, finished thesis §5.1) and sets
+# every result beside the exact answer. The Car is small enough to be solved exactly, so each
+# trained policy can be compared with the best policy there is, not only with the thesis's numbers.
+# We
+#
+# 1. recall the task and compute its exact answers: the return law of any deterministic policy and
+#    the risk–return frontier of the optimal arrivals;
+# 2. train the grid: three penalty cases P = 0, 1, 0.2 on the draft's Car and the risk case on the
+#    finished thesis's Car, each for the risk-neutral **Mean** agent (α = 1) and the **CVaR** agent
+#    (α = 0.1), over several seeds; the final policies' evaluations go to `results/car.json`;
+# 3. look at the final policies' trajectories: `car-trajectory-p0` (thesis 6.1 [5.1]),
+#    `car-trajectory-p1` (6.2, 6.3 [5.2]) and `car-trajectory-p02` (6.4, 6.5 [5.6]);
+# 4. follow training in the risk case: `car-training-return` ([5.3]), `car-training-cvar` ([5.4])
+#    and `car-training-speeding` ([5.5]), and the return histogram of the final policies,
+#    `car-return-histogram` (6.6 [5.7]);
+# 5. look inside the critic: its own CVaR estimate at the start state during training,
+#    `car-critic-tail` (6.7), and its whole quantile function against the exact return law of its
+#    policy, `car-critic-quantiles` (new);
+# 6. place every trained agent on the exact frontier, `car-frontier` (new), check the reproduction
+#    targets, and repeat the risk case on the finished thesis's Car, `car-frontier-final` (new);
+# 7. explain why the CVaR agent needs more than the plain recipe.
+#
+# Training, evaluation and the agents live in `thesis_rl.train`, `thesis_rl.evaluate` and
+# `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car_results`.
+# Finished runs are cached under `runs/` by a hash of their config, so running this chapter a second
+# time only re-plots.
+
+# %% tags=["parameters"]
+import os
+
+PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
+SEED = 0
+
+# %%
+import inspect
+
+import numpy as np
+import torch
+from IPython.display import Code, Markdown, display
+
+from thesis_rl import car_results as cr
+from thesis_rl.envs.car import (
+    exact_stats,
+    frontier,
+    plan_policy,
+    return_distribution,
+    trajectory,
+)
+from thesis_rl.evaluate import critic_cvar_at_start
+from thesis_rl.paths import project_root
+from thesis_rl.plots import COLORS, save_figure, use_style
+from thesis_rl.train import load_agent, run_car_grid
+
+use_style()
+torch.set_num_threads(1)  # the runs are single-threaded; leave the other core to the second worker
+
+# Every budget (seeds, steps, evaluation episodes) comes from one table in the package.
+BUDGET = cr.budget(PROFILE)
+GRID = cr.car_grid(PROFILE, seed=SEED)
+GAMMA = GRID[0].agent_config.gamma
+print(BUDGET)
+print(f"{len(GRID)} runs: {len(cr.CASES)} cases × {len(cr.ALPHAS)} agents × {BUDGET.n_seeds} seeds")
+
+
+def show(fn):
+    """Display the source of a package function."""
+    return Code(inspect.getsource(fn), language="python")
+
+
+# %% [markdown]
+# ## 1. The task and its exact answers
+#
+# The car starts at rest at $x_0 = 0$ and must reach $x_F$ (2 m on the draft's Car, 2.5 m on the
+# finished thesis's). Its action is an acceleration $a \in [-1, 1]$, with $v' = v + a\,t_d$ and
+# $x' = x + v\,t_d + \tfrac12 a\,t_d^2$, $t_d = 0.1$. Each transition pays $R_{ts} = -10$, arriving
+# pays $R_F$ (+270 or +370) and ends the episode, and a transition whose new speed exceeds 1 is
+# fined $R_v$ (−20 or −25) with probability $P$.
+#
+# The fine never moves the car. A deterministic policy therefore drives one trajectory, arriving
+# after $T$ transitions of which $n$ are too fast, and its return is
+#
+# $$G = R_F\,\mathbb{1}[\text{arrived}] + R_{ts}\,T + R_v\,K,
+#   \qquad K \sim \mathrm{Binomial}(n, P).$$
+#
+# Its mean and its $\mathrm{CVaR}_\alpha = \frac1\alpha\int_0^\alpha F_G^{-1}(u)\,du$ (draft eq.
+# 6.1) follow exactly from these $n + 1$ atoms:
+
+# %%
+show(return_distribution)
+
+# %% [markdown]
+# Which $(T, n)$ can a policy achieve? Arriving sooner needs more speed, so there is a trade-off:
+# for every arrival time $T$ there is a smallest number $n_{\min}(T)$ of speeding transitions, and a
+# dynamic programme over "accelerate, cruise, accelerate" plans finds it. The pairs
+# $(T, n_{\min}(T))$ form the **frontier**: each is optimal for some trade-off between arriving
+# early and avoiding fines, and the best mean and the best CVaR both sit on it. At $P = 0.2$ on the
+# draft's Car, full throttle ($T = 20$, $n = 10$) has the best mean, 30, and a $\mathrm{CVaR}_{0.1}$
+# of −18; accelerating to $v = 1$ and cruising ($T = 25$, $n = 0$) gives up 10 of mean for a sure
+# 20.
+
+# %%
+show(frontier)
+
+# %%
+FRONTIERS = {
+    preset: frontier(cr.case_params(preset, 0.2), cr.ALPHA) for preset in ("draft", "final")
+}
+for preset, points in FRONTIERS.items():
+    display(Markdown(f"**{preset} preset, P = 0.2**\n\n" + cr.frontier_table(points)))
+
+# %% [markdown]
+# The exact optimum of each case and agent (the open-loop plan that maximises the agent's own
+# objective; the Mean agent maximises the mean, the CVaR agent $\mathrm{CVaR}_{0.1}$). The draft's
+# text gives 60 for P = 0 and counts 21 transitions; with the floating-point tolerance of
+# `thesis_rl.envs.car`, full throttle lands on the goal after exactly 20 and returns 70.
+
+# %%
+OPTIMA = {
+    (preset, prob, agent): cr.exact_optimum(preset, prob, agent)
+    for preset, prob in cr.CASES
+    for agent in ("Mean", "CVaR")
+}
+lines = ["| case | agent | T | n | mean | CVaR_0.1 |", "|---|---|---|---|---|---|"]
+for (preset, prob, agent), opt in OPTIMA.items():
+    lines.append(
+        f"| {preset}, P = {prob:g} | {agent} | {opt['T']} | {opt['n']} | {opt['mean']:.2f} "
+        f"| {opt['cvar']:.2f} |"
+    )
+display(Markdown("\n".join(lines)))
+
+# %% [markdown]
+# ## 2. Training the grid
+#
+# Every run is DDACVaR (an IQN critic with a deterministic actor that ascends the sampled CVaR of
+# the critic; chapter 3) with the same settings, `thesis_rl.train.CAR_AGENT_CONFIG`, printed below;
+# only the actor's level differs: $\tau_k \sim U[0, 1]$ for the Mean agent and
+# $\tau_k \sim U[0, 0.1]$ for the CVaR agent. `run_car_grid` trains the runs that are not cached
+# yet in two single-threaded processes; at profile `quick` the 40 runs take about half an hour on
+# two cores. Each run ends with an evaluation of its final policy on `final_eval_episodes`
+# noise-free episodes (5000, as in the draft's histogram); one record per run from that evaluation
+# goes to the results file.
+
+# %%
+print(GRID[0].agent_config)
+print({k: v for k, v in vars(GRID[0]).items() if k != "agent_config"})
+
+# %%
+RUNS = run_car_grid(GRID, workers=BUDGET.workers, root=cr.runs_root(PROFILE))
+GROUPS = cr.group_runs(RUNS)
+AGENTS = {run.path.name: load_agent(run, device="cpu") for run in RUNS}
+RESULTS = cr.results_from_runs(RUNS, PROFILE)
+RESULTS_FILE = cr.write_results(RESULTS)
+print(f"{len(RESULTS['records'])} records written to {RESULTS_FILE.relative_to(project_root())}")
+seconds = [r["train_seconds"] for r in RESULTS["records"] if r["train_seconds"] is not None]
+print(f"training time per run: {np.mean(seconds):.1f} s on average, {np.sum(seconds):.0f} s in all")
+
+
+# %%
+def trajectories(key):
+    """The final policy's trajectory of every seed of one (preset, P, agent) group."""
+    return [trajectory(AGENTS[run.path.name].act, cr.run_params(run)) for run in GROUPS[key]]
+
+
+def plan_trajectory(preset, prob, agent):
+    """The trajectory of the exact optimum of one case and agent."""
+    params = cr.case_params(preset, prob)
+    return trajectory(plan_policy(OPTIMA[(preset, prob, agent)]["actions"]), params)
+
+
+# %% [markdown]
+# ## 3. Trajectories of the final policies
+#
+# Each figure shows, against the step, the position (top), the velocity (middle) and the action
+# (bottom) of the final policy, rolled out noise-free from the start. The solid line is the mean
+# over seeds and the band ±1 std; a seed drops out of the average once its car has arrived, so the
+# band narrows or ends where the seeds arrive at different times. Dashed black lines are the exact
+# optima, dotted grey ones the goal and the speed limit.
+#
+# **P = 0: no fine.** Nothing stops the car from speeding, so both objectives agree: full throttle
+# all the way ($a = 1$), arriving after 20 transitions with a return of 70. Both agents should learn
+# it; the thesis reports the same behaviour for both (draft Fig. 6.1).
+
+# %%
+fig = cr.plot_trajectories(
+    {"Mean": trajectories(("draft", 0.0, "Mean")), "CVaR": trajectories(("draft", 0.0, "CVaR"))},
+    cr.case_params("draft", 0.0),
+    {"exact optimum (full throttle)": plan_trajectory("draft", 0.0, "Mean")},
+    title="P = 0",
+)
+_ = save_figure(fig, "car-trajectory-p0", profile=PROFILE)
+
+# %% [markdown]
+# **P = 1: a certain fine.** Every fast transition now costs 20 for sure, more than the 10 a
+# transition of waiting costs, so both objectives prefer to accelerate for 10 steps to $v = 1$ and
+# cruise: 25 transitions, return 20. The velocity panel shows whether the agents level off at the
+# limit, and the action panel whether they switch from $a = 1$ to $a = 0$ at step 10 (draft Figs.
+# 6.2 and 6.3).
+
+# %%
+fig = cr.plot_trajectories(
+    {"Mean": trajectories(("draft", 1.0, "Mean")), "CVaR": trajectories(("draft", 1.0, "CVaR"))},
+    cr.case_params("draft", 1.0),
+    {"exact optimum (accelerate, cruise)": plan_trajectory("draft", 1.0, "Mean")},
+    title="P = 1",
+)
+_ = save_figure(fig, "car-trajectory-p1", profile=PROFILE)
+
+# %% [markdown]
+# **P = 0.2: the risk case.** A fine of 20 with probability 0.2 costs 4 on average, less than the 10
+# a transition costs, so the mean-optimal plan is full throttle (mean 30). But its ten fast
+# transitions make the worst 10% of its episodes bad ($\mathrm{CVaR}_{0.1} = -18$), while cruising
+# at the limit returns a sure 20. The two dashed lines are these two plans: the Mean agent should
+# follow the first and the CVaR agent the second, with a velocity that stops at 1 (draft Figs. 6.4,
+# 6.5; finished thesis Fig. 5.6 with seed bands).
+
+# %%
+fig = cr.plot_trajectories(
+    {"Mean": trajectories(("draft", 0.2, "Mean")), "CVaR": trajectories(("draft", 0.2, "CVaR"))},
+    cr.case_params("draft", 0.2),
+    {
+        "mean-optimal (full throttle)": plan_trajectory("draft", 0.2, "Mean"),
+        "CVaR-optimal (accelerate, cruise)": plan_trajectory("draft", 0.2, "CVaR"),
+    },
+    title="P = 0.2",
+)
+_ = save_figure(fig, "car-trajectory-p02", profile=PROFILE)
+
+# %% [markdown]
+# ## 4. Training in the risk case
+#
+# During training, every `eval_every` episodes the current actor is rolled out noise-free for
+# `eval_episodes` episodes (thesis: every 10 episodes, 500 episodes). The three figures show the
+# mean return, the $\mathrm{CVaR}_{0.1}$ of the returns, and the number of speeding transitions per
+# episode of these evaluations, against environment steps. Seeds are put on a common step grid by
+# holding each seed's last evaluation; the line is the mean over seeds and the band ±1 std. Dashed
+# lines are the values of the two exact optima: where the Mean agent's curve should end (the
+# mean-optimal plan) and where the CVaR agent's should (the CVaR-optimal plan). The first
+# `warmup_steps` steps act at random and learn nothing.
+
+# %%
+P02 = {
+    agent: [run.metrics() for run in GROUPS[("draft", 0.2, agent)]] for agent in ("Mean", "CVaR")
+}
+OPT_MEAN, OPT_CVAR = OPTIMA[("draft", 0.2, "Mean")], OPTIMA[("draft", 0.2, "CVaR")]
+CURVE = dict(total_steps=BUDGET.total_steps, warmup_steps=BUDGET.warmup_steps)
+
+
+def optimum_lines(stat):
+    """Reference lines: one statistic of the mean-optimal and the CVaR-optimal plans."""
+    return [
+        (OPT_MEAN[stat], f"mean-optimal plan: {OPT_MEAN[stat]:.1f}", COLORS["risk_neutral"]),
+        (OPT_CVAR[stat], f"CVaR-optimal plan: {OPT_CVAR[stat]:.1f}", COLORS["risk_averse"]),
+    ]
+
+
+fig = cr.plot_training_curve(
+    P02,
+    "eval_mean",
+    "mean evaluation return",
+    title="P = 0.2: mean return",
+    hlines=optimum_lines("mean"),
+    **CURVE,
+)
+_ = save_figure(fig, "car-training-return", profile=PROFILE)
+
+# %%
+fig = cr.plot_training_curve(
+    P02,
+    "eval_cvar",
+    r"CVaR$_{0.1}$ of the evaluation returns",
+    title=r"P = 0.2: CVaR$_{0.1}$",
+    hlines=optimum_lines("cvar"),
+    **CURVE,
+)
+_ = save_figure(fig, "car-training-cvar", profile=PROFILE)
+
+# %%
+fig = cr.plot_training_curve(
+    P02,
+    "eval_speeding",
+    "speeding transitions per episode",
+    title="P = 0.2: speeding",
+    hlines=optimum_lines("n"),
+    **CURVE,
+)
+_ = save_figure(fig, "car-training-speeding", profile=PROFILE)
+
+# %% [markdown]
+# **The return histogram** (draft Fig. 6.6, finished thesis Fig. 5.7). The final policy of each run
+# is rolled out on `final_eval_episodes` episodes, and the returns of all seeds of an agent are
+# pooled. Returns lie on a lattice (multiples of 10 on the draft's Car): a policy that speeds $n$
+# times spreads its returns over the binomial atoms $R_F - 10T - 20k$, $k = 0..n$, while one that
+# never speeds puts all of them on one value. The solid vertical line of each agent is its mean, the
+# dashed one its $\mathrm{CVaR}_{0.1}$. The draft reports $\mu = 20.11$,
+# $\mathrm{CVaR}_{0.1} = -27.12$ for α = 1 and $\mu = 0$, $\mathrm{CVaR}_{0.1} = 0$ for α = 0.1.
+
+# %%
+RETURNS = {
+    agent: np.concatenate(
+        [cr.final_returns(run, AGENTS[run.path.name]) for run in GROUPS[("draft", 0.2, agent)]]
+    )
+    for agent in ("Mean", "CVaR")
+}
+n_seeds = len(GROUPS[("draft", 0.2, "Mean")])
+fig = cr.plot_return_histogram(
+    {f"{agent} (α = {1.0 if agent == 'Mean' else cr.ALPHA:g})": r for agent, r in RETURNS.items()},
+    title=f"P = 0.2: final policies, {n_seeds} seeds × {BUDGET.final_eval_episodes} episodes",
+)
+_ = save_figure(fig, "car-return-histogram", profile=PROFILE)
+
+# %% [markdown]
+# ## 5. Inside the critic
+#
+# The actor only sees the world through the critic, so the critic's picture of the start state is
+# worth a look. The draft's Fig. 6.7 follows the critic's tail mean at the start state $x_0$ during
+# training,
+#
+# $$\mathrm{CVaR}_\alpha\big(Z(x_0, \mu(x_0))\big)
+#   = \frac1\alpha\int_0^\alpha Z(x_0, \mu(x_0); \tau)\,d\tau,
+#   \tag{6.1}$$
+#
+# which the draft estimated with random $\tau \sim U[0, \alpha]$ and which `evaluate` computes with
+# the midpoint rule on a fixed grid of levels, so the logged curve has no sampling noise:
+
+# %%
+show(critic_cvar_at_start)
+
+# %% [markdown]
+# One thing to keep in mind when reading the critic: it learns the **discounted** return
+# $\sum_t \gamma^t r_t$ with $\gamma = 0.99$, not the plain sum the evaluations report. Over 20 to
+# 25 transitions the discount matters (the goal reward of 270 is worth about 223 after 20 steps), so
+# the critic's numbers must be compared with the discounted law of the same policy. For a
+# deterministic policy that law is exact too: the trajectory fixes when each fine can fall, and each
+# fast transition $t$ adds $\gamma^t R_v$ with probability $P$:
+
+# %%
+show(cr.discounted_return_distribution)
+
+# %% [markdown]
+# The figure shows the critic's own $\mathrm{CVaR}_{0.1}$ at $x_0$ during training (mean ± 1 std
+# over seeds) for both agents. The Mean agent's critic is read at the same level $\alpha = 0.1$,
+# although its actor does not optimise it. The dashed lines are what an exact critic would report
+# for the two optimal plans: the discounted $\mathrm{CVaR}_{0.1}$ of full throttle and of cruising.
+# A critic whose estimate settles near the upper line while its actor keeps speeding reproduces the
+# draft's observation that the estimate "converges" while the actor does not follow.
+
+# %%
+DISC = {
+    name: cr.discounted_plan_cvar(opt["actions"], cr.case_params("draft", 0.2), GAMMA)
+    for name, opt in (("mean-optimal", OPT_MEAN), ("CVaR-optimal", OPT_CVAR))
+}
+critic_lines = [
+    (
+        DISC["mean-optimal"],
+        f"exact, full throttle: {DISC['mean-optimal']:.1f}",
+        COLORS["risk_neutral"],
+    ),
+    (DISC["CVaR-optimal"], f"exact, cruise: {DISC['CVaR-optimal']:.1f}", COLORS["risk_averse"]),
+]
+fig = cr.plot_training_curve(
+    P02,
+    "critic_cvar",
+    r"critic's CVaR$_{0.1}$ at $x_0$ (discounted)",
+    title="P = 0.2: the critic's tail mean",
+    hlines=critic_lines,
+    **CURVE,
+)
+_ = save_figure(fig, "car-critic-tail", profile=PROFILE)
+
+# %% [markdown]
+# **The critic's whole quantile function.** At the end of training we read the critic's
+# $Z(x_0, \mu(x_0); \tau)$ at 200 midpoint levels and set it against the exact quantile function of
+# the discounted return of the final policy. Their distance is the Wasserstein-1 distance of chapter
+# 2, $W_1 = \int_0^1 |Z(x_0, \mu(x_0); \tau) - F^{-1}(\tau)|\,d\tau$ (eq. 4.8). A critic that has
+# learned its own policy's return law lies on the dashed staircase; a gap in the lower tail is a gap
+# in exactly the part the CVaR actor optimises. The figure shows the first seed; the W1 of every
+# seed is summarised in the corner.
+
+# %%
+show(cr.critic_quantile_data)
+
+# %%
+QUANTILES = {
+    agent: [
+        cr.critic_quantile_data(AGENTS[run.path.name], cr.run_params(run))
+        for run in GROUPS[("draft", 0.2, agent)]
+    ]
+    for agent in ("Mean", "CVaR")
+}
+fig = cr.plot_critic_quantiles(QUANTILES)
+_ = save_figure(fig, "car-critic-quantiles", profile=PROFILE)
+for agent, datas in QUANTILES.items():
+    print(f"{agent}: W1 per seed", [round(d["w1"], 2) for d in datas])
+
+# %% [markdown]
+# ## 6. The agents on the frontier, and the reproduction checks
+#
+# The frontier of §1 drawn in the (mean, CVaR) plane, with each trained agent's final policy placed
+# by its exact mean and $\mathrm{CVaR}_{0.1}$ (from its trajectory's $(T, n)$; the 5000-episode
+# estimates in the tables below scatter around these by sampling error) and the thesis's reported
+# points as stars. Seeds that found the same policy share a marker, labelled with their count. The
+# labels are $(T, n)$. Every deterministic policy is matched or beaten in both mean and CVaR by
+# some frontier point (one that arrives no later and speeds no more), and the dotted line only
+# guides the eye: the frontier is these points, not the segments between them. A Mean agent that
+# found the mean-optimal plan sits on the rightmost point, a CVaR agent that found the CVaR-optimal
+# one on the topmost. Points far outside (a policy that never arrives returns −4000) are drawn
+# hollow in the lower-left corner.
+
+# %%
+AGENT_POINTS = cr.agent_points(RESULTS, "draft", 0.2)
+THESIS_DRAFT = {a: cr.THESIS_REPORTED[("draft", 0.2, a)]["point"] for a in ("Mean", "CVaR")}
+fig = cr.plot_frontier(
+    FRONTIERS["draft"], AGENT_POINTS, THESIS_DRAFT, title="Draft Car, P = 0.2: the frontier"
+)
+_ = save_figure(fig, "car-frontier", profile=PROFILE)
+
+# %% [markdown]
+# **Reproduction targets.** What the thesis claims, turned into checks on the final policies, each
+# to hold in at least 4 of 5 seeds: at P = 0 both agents reach the goal within 21 transitions
+# (return ≥ 60; the count of seeds that reach the optimum 70 is reported beside it); at P = 1 both
+# never speed and return at least 10 (how many reach the optimum 20); at P = 0.2 the Mean agent
+# speeds at least 8 transitions per episode with a mean of at least 15, and the CVaR agent speeds
+# less than 0.5 transitions per episode with a $\mathrm{CVaR}_{0.1}$ of at least 10. At profile
+# `smoke` the runs are far too short for any of this and the table only shows that the code runs.
+
+# %%
+display(Markdown(cr.checks_table(cr.reproduction_checks(RESULTS))))
+
+# %% [markdown]
+# The table the README shows, built from the results file: for each case and agent, the exact
+# optimum of the agent's objective, what the thesis reports, and this project's final policies (mean
+# ± std over seeds of the mean return, the $\mathrm{CVaR}_{0.1}$ and the speeding transitions).
+
+# %%
+display(Markdown(cr.results_table(RESULTS_FILE)))
+
+# %% [markdown]
+# ## 7. The finished thesis's Car
+#
+# The finished thesis moved the goal to 2.5 m, raised the goal reward to +370 and the fine to −25,
+# and reported the risk case over 500 evaluation episodes: the Mean agent at $\mu = 78.1$,
+# $\mathrm{CVaR}_{0.1} = 12$, the CVaR agent at $\mu = 60$, $\mathrm{CVaR}_{0.1} = 60$. The exact
+# answers on this Car are 80.0 and 15.9 for the mean-optimal plan ($T = 23$, $n = 12$) and a sure 70
+# for the CVaR-optimal one ($T = 30$, $n = 0$). The same grid, on this preset:
+
+# %%
+FINAL_POINTS = cr.agent_points(RESULTS, "final", 0.2)
+THESIS_FINAL = {a: cr.THESIS_REPORTED[("final", 0.2, a)]["point"] for a in ("Mean", "CVaR")}
+fig = cr.plot_frontier(
+    FRONTIERS["final"], FINAL_POINTS, THESIS_FINAL, title="Finished thesis's Car, P = 0.2"
+)
+_ = save_figure(fig, "car-frontier-final", profile=PROFILE)
+display(Markdown(cr.results_table(RESULTS, cases=[("final", 0.2)])))
+
+# %% [markdown]
+# ## 8. Why the CVaR agent needs more than the plain recipe
+#
+# *(Placeholder, to be completed with the algorithmic change that the grid above uses.)*
+#
+# Trained with the recipe exactly as described (IQN critic, CVaR actor, TD3 target smoothing,
+# decaying Ornstein–Uhlenbeck exploration), the CVaR agent tends to end up speeding like the Mean
+# agent. The exact analysis of the Car explains why this is not just a matter of more training. The
+# DDACVaR actor improves its action at each replayed state separately: it picks the action whose
+# return-to-go law, "this action now, then the current policy", has the best CVaR. CVaR of the whole
+# return is not time-consistent, so the fixed points of this state-wise improvement are equilibria
+# between each state and the policy that follows it, not necessarily the CVaR-optimal policy.
+#
+# On the Car there are two such fixed points, and both can be checked exactly. Along the
+# full-throttle trajectory, no single deviation looks better: once the future policy speeds anyway,
+# slowing down for one step only adds a transition's cost and removes little of the risk, so even an
+# exact critic ranks $a = 1$ first at every state that full throttle visits. Along the safe plan
+# (accelerate to $v = 1$, cruise), cruising is the best response too. Exact policy iteration with
+# every state improved at once does escape the full-throttle point: the improvement starts at states
+# near the goal with $v \approx 1$, where cruising is clearly better, and moves backwards step by
+# step. But a speeding policy and its shrinking exploration noise never visit those states, so a
+# critic trained on its own data keeps confirming full throttle. Which change lets the learner leave
+# this trap is the subject of this section's final version.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+print("grid:", len(GRID), "runs; records:", len(RESULTS["records"]))
+for preset, points in FRONTIERS.items():
+    print(preset, "frontier (T, n, mean, CVaR_0.1):")
+    print("  ", [(p["T"], p["n"], round(p["mean"], 3), round(p["cvar"], 3)) for p in points])
+print(
+    "exact optima (preset, P, agent): T, n, mean, CVaR:",
+    [(k, v["T"], v["n"], round(v["mean"], 3), round(v["cvar"], 3)) for k, v in OPTIMA.items()],
+)
+print("discounted CVaR_0.1 of the two optimal plans:", {k: round(v, 3) for k, v in DISC.items()})
+print(
+    "exact law of full throttle at P = 0.2:",
+    [
+        round(x, 4)
+        for x in exact_stats(*return_distribution(20, 10, cr.case_params("draft", 0.2)), 0.1)
+    ],
+)

@@ -1,0 +1,345 @@
+"""Agents: losses and updates of DDACVaR and DDPG on hand-made batches, targets, noise, configs."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from thesis_rl.agents import DDPG, DDACVaR, DDACVaRConfig, DDPGConfig, OUNoise
+from thesis_rl.agents.common import actor_action, make_target, smoothed_target_action, soft_update
+from thesis_rl.agents.ddacvar import (
+    actor_taus,
+    iqn_critic_loss,
+    iqn_td_target,
+    risk_actor_loss,
+    uniform_taus,
+)
+from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
+from thesis_rl.data import Batch
+from thesis_rl.nets import Actor, IQNCritic, ScalarCritic
+from thesis_rl.risk import Distortion
+
+SMALL = {"actor_hidden": (32, 32)}
+
+torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
+
+
+def _batch(b: int = 16, seed: int = 0) -> Batch:
+    rng = np.random.default_rng(seed)
+    return Batch.from_arrays(
+        rng.normal(size=(b, 2)),
+        rng.uniform(-1, 1, size=(b, 1)),
+        rng.normal(size=b),
+        rng.normal(size=(b, 2)),
+        (rng.random(b) < 0.3).astype(float),
+    )
+
+
+def _params(net):
+    return [p.detach().clone() for p in net.parameters()]
+
+
+# --- shared pieces ---------------------------------------------------------------------------------
+
+
+def test_soft_update_moves_targets_by_exactly_polyak():
+    torch.manual_seed(0)
+    net, target = Actor(2, 1, (8,)), Actor(2, 1, (8,))
+    before, online = _params(target), _params(net)
+    soft_update(net, target, polyak=0.25)
+    for p_new, p_old, p in zip(target.parameters(), before, online, strict=True):
+        torch.testing.assert_close(p_new, 0.25 * p + 0.75 * p_old, rtol=0, atol=1e-7)
+    soft_update(net, target, polyak=1.0)
+    for p_new, p in zip(target.parameters(), net.parameters(), strict=True):
+        assert torch.equal(p_new, p)
+    with pytest.raises(ValueError, match="polyak"):
+        soft_update(net, target, polyak=1.5)
+
+
+def test_make_target_is_frozen_copy():
+    net = Actor(2, 1, (8,))
+    target = make_target(net)
+    assert all(not p.requires_grad for p in target.parameters())
+    assert all(
+        torch.equal(a, b) for a, b in zip(net.parameters(), target.parameters(), strict=True)
+    )
+
+
+def test_target_smoothing_noise_is_clipped_and_actions_bounded():
+    torch.manual_seed(0)
+    actor = Actor(2, 1, (8,))
+    obs = torch.randn(4096, 2)
+    g = torch.Generator().manual_seed(0)
+    smooth = smoothed_target_action(actor, obs, noise_std=0.2, noise_clip=0.5, generator=g)
+    plain = actor(obs).detach()
+    assert smooth.abs().max() <= 1.0
+    assert (smooth - plain).abs().max() <= 0.5 + 1e-6
+    inside = plain.abs() < 0.4  # far from the action bounds the noise is visible and clipped
+    diff = (smooth - plain)[inside]
+    assert 0.15 < diff.std() < 0.21 and diff.abs().max() > 0.4
+    assert torch.equal(smoothed_target_action(actor, obs, 0.0, 0.5), plain)
+
+
+def test_ou_noise_decay_reset_variance_and_state():
+    noise = OUNoise(1, theta=0.15, sigma=0.3, decay=0.9, seed=0)
+    assert noise.scale == pytest.approx(0.3)
+    for _ in range(3):
+        noise.reset()
+    assert noise.scale == pytest.approx(0.3 * 0.9**3)
+    assert noise.state[0] == 0.0
+    # stationary variance of x ← (1 − θ)x + σε is σ² / (1 − (1 − θ)²)
+    stationary = OUNoise(1, theta=0.15, sigma=0.3, seed=1)
+    xs = np.array([stationary.sample()[0] for _ in range(40_000)])[1000:]
+    assert xs.var() == pytest.approx(0.09 / (1 - 0.85**2), rel=0.1)
+    state = stationary.state_dict()
+    a = [stationary.sample()[0] for _ in range(5)]
+    clone = OUNoise(1, seed=123)
+    clone.load_state_dict(state)
+    assert a == [clone.sample()[0] for _ in range(5)]
+    with pytest.raises(ValueError, match="decay"):
+        OUNoise(1, decay=0.0)
+
+
+# --- DDACVaR ---------------------------------------------------------------------------------------
+
+
+def _iqn_pair(seed: int = 0):
+    torch.manual_seed(seed)
+    critic, actor = IQNCritic(2, 1, hidden=32), Actor(2, 1, (32,))
+    return critic, actor, make_target(critic), make_target(actor)
+
+
+def test_actor_taus_lie_below_alpha():
+    g = torch.Generator().manual_seed(0)
+    taus = actor_taus(64, 8, Distortion("cvar", alpha=0.1), generator=g)
+    assert taus.shape == (64, 8)
+    assert taus.min() >= 0 and taus.max() <= 0.1 and taus.max() > 0.09
+    full = actor_taus(64, 8, Distortion("cvar", alpha=1.0), generator=g)
+    assert full.max() > 0.9
+
+
+def test_iqn_td_target_shape_terminal_and_no_grad():
+    critic, actor, critic_targ, actor_targ = _iqn_pair()
+    batch = _batch(8)
+    tau_primes = uniform_taus(8, 32, torch.Generator().manual_seed(1))
+    y = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, gamma=0.9, reward_scale=0.5)
+    assert y.shape == (8, 32) and torch.isfinite(y).all() and not y.requires_grad
+    done = batch.done.bool()
+    # a terminal transition's target is the (scaled) reward at every level
+    torch.testing.assert_close(y[done], (0.5 * batch.rew[done]).unsqueeze(-1).expand(-1, 32))
+
+
+def test_iqn_td_target_uses_the_smoothed_target_actor():
+    critic, actor, critic_targ, actor_targ = _iqn_pair()
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(1.0)  # online actor differs from the target actor
+    batch = _batch(8)
+    tau_primes = uniform_taus(8, 16, torch.Generator().manual_seed(1))
+    y = iqn_td_target(
+        critic_targ, actor_targ, batch, tau_primes, 0.99, 0.2, 0.5, 1.0,
+        torch.Generator().manual_seed(5),
+    )  # fmt: skip
+    a_next = smoothed_target_action(
+        actor_targ, batch.next_obs, 0.2, 0.5, torch.Generator().manual_seed(5)
+    )
+    manual = batch.rew[:, None] + 0.99 * (1 - batch.done[:, None]) * critic_targ(
+        batch.next_obs, a_next, tau_primes
+    )
+    torch.testing.assert_close(y, manual.detach(), rtol=0, atol=0)
+    with_online = batch.rew[:, None] + 0.99 * (1 - batch.done[:, None]) * critic_targ(
+        batch.next_obs, actor(batch.next_obs), tau_primes
+    )
+    assert not torch.allclose(y, with_online)
+    no_smoothing = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.99, 0.0)
+    assert not torch.allclose(y, no_smoothing)
+
+
+def test_nested_target_is_reward_plus_the_tail_mean():
+    critic, actor, critic_targ, actor_targ = _iqn_pair()
+    batch = _batch(8)
+    tau_primes = actor_taus(8, 32, Distortion("cvar", alpha=0.1), torch.Generator().manual_seed(2))
+    full = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.9, 0.0)  # (B, N')
+    nested = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.9, 0.0, nested=True)
+    assert nested.shape == (8, 1)
+    torch.testing.assert_close(nested[:, 0], full.mean(dim=1))
+    agent = DDACVaR(2, 1, DDACVaRConfig(alpha=0.1, target="nested", critic_hidden=32, **SMALL))
+    for i in range(2):
+        out = agent.update(_batch(16, seed=i))
+    assert np.isfinite(out["critic_loss"]) and np.isfinite(out["actor_loss"])
+    with pytest.raises(ValueError, match="target"):
+        DDACVaRConfig(target="dynamic")
+
+
+def test_iqn_critic_loss_finite_grad_only_into_critic_and_decreases():
+    critic, actor, critic_targ, actor_targ = _iqn_pair()
+    batch = _batch(32)
+    g = torch.Generator().manual_seed(0)
+    tau_primes = uniform_taus(32, 32, g)
+    target = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.99)
+    opt = torch.optim.Adam(critic.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(150):
+        taus = uniform_taus(32, 32, g)
+        loss = iqn_critic_loss(critic, batch, taus, target, kappa=1.0)
+        assert loss.shape == () and torch.isfinite(loss)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert all(p.grad is None for p in critic_targ.parameters())
+    assert all(p.grad is None for p in actor_targ.parameters())
+    assert all(p.grad is None for p in actor.parameters())
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+
+
+def test_risk_actor_loss_is_minus_the_sampled_tail_mean():
+    critic, actor, _, _ = _iqn_pair()
+    obs = _batch(8).obs
+    taus = actor_taus(8, 8, Distortion("cvar", alpha=0.1), torch.Generator().manual_seed(0))
+    loss = risk_actor_loss(actor, critic, obs, taus)
+    manual = -critic(obs, actor(obs), taus).mean()
+    torch.testing.assert_close(loss, manual)
+    loss.backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in actor.parameters())
+
+
+def test_ddacvar_update_schedule_and_soft_updates():
+    agent = DDACVaR(2, 1, DDACVaRConfig(alpha=0.1, critic_hidden=32, **SMALL), seed=0, device="cpu")
+    batch = _batch(16)
+    actor0, actor_targ0 = _params(agent.actor), _params(agent.actor_targ)
+    critic_targ0 = _params(agent.critic_targ)
+    out = agent.update(batch)
+    assert set(out) == {"critic_loss"} and np.isfinite(out["critic_loss"])
+    # first critic step: actor and targets untouched (policy_delay = 2)
+    assert all(torch.equal(a, b) for a, b in zip(_params(agent.actor), actor0, strict=True))
+    assert all(
+        torch.equal(a, b) for a, b in zip(_params(agent.critic_targ), critic_targ0, strict=True)
+    )
+    out = agent.update(batch)
+    assert set(out) == {"critic_loss", "actor_loss"} and agent.n_updates == 2
+    assert all(p.requires_grad for p in agent.critic.parameters())  # unfrozen after the actor step
+    assert not all(torch.equal(a, b) for a, b in zip(_params(agent.actor), actor0, strict=True))
+    for p_t, p_t0, p in zip(
+        agent.actor_targ.parameters(), actor_targ0, agent.actor.parameters(), strict=True
+    ):
+        torch.testing.assert_close(p_t, 0.005 * p + 0.995 * p_t0, rtol=0, atol=1e-7)
+    for p_t, p_t0, p in zip(
+        agent.critic_targ.parameters(), critic_targ0, agent.critic.parameters(), strict=True
+    ):
+        torch.testing.assert_close(p_t, 0.005 * p + 0.995 * p_t0, rtol=0, atol=1e-7)
+
+
+def test_ddacvar_state_dict_round_trip_continues_identically():
+    cfg = DDACVaRConfig(critic_hidden=32, **SMALL)
+    a = DDACVaR(2, 1, cfg, seed=0, device="cpu")
+    for i in range(3):
+        a.update(_batch(16, seed=i))
+    b = DDACVaR(2, 1, cfg, seed=42, device="cpu")
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    for i in range(3):
+        assert a.update(_batch(16, seed=10 + i)) == b.update(_batch(16, seed=10 + i))
+    obs = np.zeros((3, 2), np.float32)
+    np.testing.assert_array_equal(a.act(obs), b.act(obs))
+    q = a.quantiles(obs, np.array([0.1, 0.5, 0.9]))
+    assert q.shape == (3, 3) and np.isfinite(q).all()
+
+
+def test_ddacvar_config_validation():
+    with pytest.raises(ValueError, match="alpha"):
+        DDACVaRConfig(alpha=0.0)
+    with pytest.raises(ValueError, match="distortion"):
+        DDACVaRConfig(distortion="entropic")
+    with pytest.raises(ValueError, match="n_taus"):
+        DDACVaRConfig(n_taus=0)
+    with pytest.raises(ValueError, match="eta"):
+        DDACVaRConfig(distortion="cpw", eta=0.1)
+    assert DDACVaRConfig(distortion="wang").risk == Distortion("wang", eta=-0.75)
+
+
+@pytest.mark.parametrize("distortion", ["wang", "cpw", "power"])
+def test_other_distortions_train(distortion):
+    agent = DDACVaR(
+        2, 1, DDACVaRConfig(distortion=distortion, critic_hidden=32, **SMALL), device="cpu"
+    )
+    for i in range(2):
+        out = agent.update(_batch(16, seed=i))
+    assert np.isfinite(out["actor_loss"])
+
+
+# --- DDPG ------------------------------------------------------------------------------------------
+
+
+def test_q_td_target_terminal_and_twin_minimum():
+    torch.manual_seed(0)
+    q1, q2, actor = ScalarCritic(2, 1, (16,)), ScalarCritic(2, 1, (16,)), Actor(2, 1, (16,))
+    batch = _batch(8)
+    y = q_td_target([q1, q2], actor, batch, gamma=0.9)
+    next_a = actor(batch.next_obs)
+    expected = batch.rew + 0.9 * (1 - batch.done) * torch.minimum(
+        q1(batch.next_obs, next_a), q2(batch.next_obs, next_a)
+    )
+    torch.testing.assert_close(y, expected.detach())
+    assert y.shape == (8,) and not y.requires_grad
+
+
+def test_q_losses_decrease_and_actor_climbs_critic():
+    torch.manual_seed(0)
+    critic, actor = ScalarCritic(2, 1, (32,)), Actor(2, 1, (32,))
+    batch = _batch(32)
+    target = q_td_target([make_target(critic)], make_target(actor), batch, 0.99)
+    opt = torch.optim.Adam(critic.parameters(), lr=1e-2)
+    first = q_critic_loss(critic, batch, target).item()
+    for _ in range(200):
+        loss = q_critic_loss(critic, batch, target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.2 * first
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=1e-2)
+    start = q_actor_loss(actor, critic, batch.obs).item()
+    for _ in range(50):
+        loss = q_actor_loss(actor, critic, batch.obs)
+        actor_opt.zero_grad()
+        loss.backward()
+        actor_opt.step()
+    assert loss.item() < start
+
+
+@pytest.mark.parametrize("td3", [False, True])
+def test_ddpg_update_runs_and_respects_delay(td3):
+    cfg = DDPGConfig(td3=td3, critic_hidden=(32,), **SMALL)
+    agent = DDPG(2, 1, cfg, seed=0, device="cpu")
+    assert len(agent.critics) == (2 if td3 else 1)
+    out = agent.update(_batch(16))
+    assert np.isfinite(out["critic_loss"]) and (("actor_loss" in out) is (not td3))
+    out = agent.update(_batch(16))
+    assert "actor_loss" in out
+    assert agent.value(np.zeros((2, 2), np.float32)).shape == (2,)
+    b = DDPG(2, 1, cfg, seed=9, device="cpu")
+    b.load_state_dict(copy.deepcopy(agent.state_dict()))
+    assert agent.update(_batch(16, 3)) == b.update(_batch(16, 3))
+
+
+def test_straight_through_actor_gradient():
+    torch.manual_seed(0)
+    actor = Actor(2, 1, (8,))
+    with torch.no_grad():
+        actor.net[-1].bias.fill_(5.0)  # saturate: tanh'(5) ≈ 2e-4
+    obs = torch.randn(4, 2)
+    plain = actor_action(actor, obs, "tanh")
+    st = actor_action(actor, obs, "straight_through")
+    torch.testing.assert_close(st, plain)  # same forward value
+    # loss −a pushes the pre-activation up, beyond the bound: blocked; loss +a pulls it back: full
+    (-st.sum()).backward()
+    assert actor.net[-1].bias.grad.abs().item() == 0.0
+    actor.zero_grad()
+    st = actor_action(actor, obs, "straight_through")
+    st.sum().backward()
+    torch.testing.assert_close(actor.net[-1].bias.grad, torch.tensor([4.0]))
+    actor.zero_grad()
+    actor(obs).sum().backward()  # the plain tanh gradient has all but vanished
+    assert actor.net[-1].bias.grad.abs().item() < 4.0 * 1e-2
+    with pytest.raises(ValueError, match="straight_through"):
+        actor_action(actor, obs, "sigmoid")

@@ -1,0 +1,440 @@
+"""The Car results chapter's machinery: grid, records, results file, checks, table, exact discounted
+laws and the plot helpers, on hand-made records and fake (untrained) runs."""
+
+import dataclasses
+import json
+import math
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from thesis_rl import car_results as cr  # noqa: E402
+from thesis_rl.envs.car import (  # noqa: E402
+    car_params,
+    frontier,
+    full_throttle,
+    optimal_plan,
+    plan_policy,
+    return_distribution,
+    safe_policy,
+)
+from thesis_rl.runs import config_hash, get_run  # noqa: E402
+from thesis_rl.train import CarRunConfig  # noqa: E402
+
+GAMMA = 0.99
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    yield
+    plt.close("all")
+
+
+# --- the grid ------------------------------------------------------------------------------------
+
+
+def test_smoke_grid_covers_every_case_agent_and_seed():
+    grid = cr.car_grid("smoke")
+    b = cr.budget("smoke")
+    assert len(grid) == len(cr.CASES) * len(cr.ALPHAS) * b.n_seeds
+    keys = {(c.preset, c.penalty_prob, c.alpha, c.seed) for c in grid}
+    assert len(keys) == len(grid)
+    assert {(c.preset, c.penalty_prob) for c in grid} == set(cr.CASES)
+    assert {c.alpha for c in grid} == {1.0, 0.1}
+    assert all(c.total_steps == b.total_steps and c.eval_alpha == 0.1 for c in grid)
+    assert len({config_hash(c) for c in grid}) == len(grid)
+
+
+def test_quick_grid_is_five_seeds_at_the_train_budget_and_agent_config():
+    from thesis_rl.train import CAR_AGENT_CONFIG, CAR_BUDGETS
+
+    grid = cr.car_grid("quick", seed=3)
+    assert sorted({c.seed for c in grid}) == [3, 4, 5, 6, 7]
+    assert {c.total_steps for c in grid} == {CAR_BUDGETS["quick"]["total_steps"]}
+    assert {c.max_steps for c in grid} == {400}
+    assert {c.final_eval_episodes for c in grid} == {5000}
+    for c in grid:
+        assert c.agent_config == dataclasses.replace(CAR_AGENT_CONFIG, alpha=c.alpha)
+
+
+def test_recipe_reaches_every_run_and_cannot_override_the_grid():
+    from thesis_rl.agents import DDACVaRConfig
+
+    grid = cr.car_grid(
+        "smoke", agent_config=DDACVaRConfig(batch_size=64), run_recipe={"ou_decay": 0.95}
+    )
+    assert {c.agent_config.batch_size for c in grid} == {64}
+    assert {c.ou_decay for c in grid} == {0.95}
+    assert {c.agent_config.alpha for c in grid} == {1.0, 0.1}
+    with pytest.raises(ValueError, match="recipe may not set"):
+        cr.car_grid("smoke", run_recipe={"seed": 1})
+    with pytest.raises(ValueError, match="BUDGETS"):
+        cr.car_grid("smoke", run_recipe={"total_steps": 10})
+    with pytest.raises(ValueError, match="unknown CarRunConfig field"):
+        cr.car_grid("smoke", run_recipe={"learning_rate": 1.0})
+    with pytest.raises(ValueError, match="DDACVaRConfig"):
+        cr.car_grid("smoke", agent_config={"batch_size": 64})
+    with pytest.raises(ValueError, match="unknown profile"):
+        cr.car_grid("huge")
+
+
+def test_smoke_outputs_stay_under_build(tmp_path, monkeypatch):
+    monkeypatch.setenv("THESIS_RL_ROOT", str(tmp_path))
+    assert cr.results_path("smoke") == tmp_path / "build" / "results" / "car.json"
+    assert cr.results_path("quick") == tmp_path / "results" / "car.json"
+    assert cr.runs_root("smoke") == tmp_path / "build" / "runs"
+    assert cr.runs_root("full") is None
+
+
+# --- records and the results file ----------------------------------------------------------------
+
+
+def _final(mean, cvar, speeding, transitions, reached=1.0):
+    return {
+        "eval_mean": mean,
+        "eval_cvar": cvar,
+        "eval_speeding": speeding,
+        "eval_transitions": transitions,
+        "eval_reached": reached,
+        "exact_mean": mean,
+        "exact_cvar": cvar,
+    }
+
+
+def _fake_run(root, preset="draft", prob=0.2, alpha=0.1, seed=0, final=None, rows=(), **kw):
+    cfg = CarRunConfig(preset=preset, penalty_prob=prob, alpha=alpha, seed=seed, **kw)
+    run = get_run(cfg.kind, cfg, root)
+    run.write_metrics(list(rows))
+    run.finish({"final": final or _final(20.0, 20.0, 0.0, 25.0), "train_seconds": 1.5})
+    return run
+
+
+def test_records_and_the_results_file_round_trip(tmp_path):
+    runs = [
+        _fake_run(tmp_path, alpha=1.0, seed=0, final=_final(30.0, -18.0, 10.0, 20.0)),
+        _fake_run(tmp_path, alpha=0.1, seed=1, final=_final(20.0, 20.0, 0.0, 25.0)),
+    ]
+    results = cr.results_from_runs(runs, "quick")
+    rec = results["records"][0]
+    for key in ("preset", "P", "agent", "alpha", "seed", "episodes", "mean", "cvar_0.1"):
+        assert key in rec
+    assert (rec["agent"], rec["P"], rec["episodes"], rec["mean"], rec["cvar_0.1"]) == (
+        "Mean",
+        0.2,
+        5000,
+        30.0,
+        -18.0,
+    )
+    assert (rec["speeding_steps"], rec["transitions"]) == (10.0, 20.0)
+    assert results["records"][1]["agent"] == "CVaR"
+    path = cr.write_results(results, tmp_path / "out" / "car.json")
+    assert json.loads(path.read_text()) == results
+    assert cr.load_results(path) == results
+    assert not list((tmp_path / "out").glob(".*tmp"))  # atomic: no temporary left behind
+    with pytest.raises(FileNotFoundError, match="04_results_car"):
+        cr.load_results(tmp_path / "missing.json")
+
+
+def test_a_run_reporting_another_cvar_level_is_refused(tmp_path):
+    run = _fake_run(tmp_path, eval_alpha=0.2)
+    with pytest.raises(ValueError, match="eval_alpha=0.1"):
+        cr.run_record(run)
+
+
+def test_agent_points_pick_exact_or_sampled_statistics(tmp_path):
+    final = _final(30.0, -18.0, 10.0, 20.0)
+    final["exact_cvar"] = -18.0219
+    results = cr.results_from_runs([_fake_run(tmp_path, alpha=1.0, final=final)], "quick")
+    assert cr.agent_points(results, "draft", 0.2) == {"Mean": [(30.0, -18.0219)], "CVaR": []}
+    assert cr.agent_points(results, "draft", 0.2, exact=False)["Mean"] == [(30.0, -18.0)]
+    assert cr.agent_points(results, "final", 0.2) == {"Mean": [], "CVaR": []}
+
+
+def test_group_runs_by_case_and_agent(tmp_path):
+    runs = [_fake_run(tmp_path, alpha=a, seed=s) for s in (1, 0) for a in (1.0, 0.1)]
+    groups = cr.group_runs(runs)
+    assert sorted(groups) == [("draft", 0.2, "CVaR"), ("draft", 0.2, "Mean")]
+    assert [r.config["seed"] for r in groups[("draft", 0.2, "Mean")]] == [0, 1]
+
+
+# --- checks and the table ------------------------------------------------------------------------
+
+
+def _rec(prob, agent, seed, mean, cvar, speeding, transitions):
+    return {
+        "preset": "draft",
+        "P": prob,
+        "agent": agent,
+        "alpha": 1.0 if agent == "Mean" else 0.1,
+        "seed": seed,
+        "episodes": 5000,
+        "mean": mean,
+        "cvar_0.1": cvar,
+        "speeding_steps": speeding,
+        "transitions": transitions,
+    }
+
+
+def _records():
+    recs = []
+    for s in range(5):
+        # P = 0: seeds 0-3 full throttle-ish (T 20 or 21), seed 4 too slow (T 23).
+        t0 = [20, 21, 20, 20, 23][s]
+        recs += [_rec(0.0, a, s, 270 - 10 * t0, 270 - 10 * t0, 10, t0) for a in ("Mean", "CVaR")]
+        # P = 1: Mean agent 3/5 never speeds, CVaR agent 5/5 (one of them slow: T 26).
+        recs.append(
+            _rec(1.0, "Mean", s, 20 if s < 3 else -80, 20 if s < 3 else -80, 0 if s < 3 else 5, 25)
+        )
+        t1 = 26 if s == 0 else 25
+        recs.append(_rec(1.0, "CVaR", s, 270 - 10 * t1, 270 - 10 * t1, 0, t1))
+        # P = 0.2: Mean agent full throttle in every seed; CVaR agent safe in 4/5 seeds.
+        recs.append(_rec(0.2, "Mean", s, 30.0, -18.0, 10.0, 20))
+        safe = s != 2
+        recs.append(
+            _rec(0.2, "CVaR", s, 20 if safe else 30, 20 if safe else -18, 0 if safe else 10, 25)
+        )
+    return {"profile": "quick", "records": recs}
+
+
+def test_reproduction_checks_count_seeds_and_need_four_of_five():
+    checks = {c["case"]: c for c in cr.reproduction_checks(_records())}
+    assert list(checks) == [
+        "draft, P = 0, Mean",
+        "draft, P = 0, CVaR",
+        "draft, P = 1, Mean",
+        "draft, P = 1, CVaR",
+        "draft, P = 0.2, Mean",
+        "draft, P = 0.2, CVaR",
+    ]
+    p0 = checks["draft, P = 0, Mean"]
+    assert (p0["seeds"], p0["passed"], p0["extra"]) == (
+        "4/5 seeds",
+        True,
+        "3/5: return 70 (T = 20)",
+    )
+    assert checks["draft, P = 1, Mean"]["seeds"] == "3/5 seeds"
+    assert not checks["draft, P = 1, Mean"]["passed"]
+    p1 = checks["draft, P = 1, CVaR"]
+    assert (p1["seeds"], p1["passed"], p1["extra"][:3]) == ("5/5 seeds", True, "4/5")
+    assert checks["draft, P = 0.2, Mean"]["seeds"] == "5/5 seeds"
+    cv = checks["draft, P = 0.2, CVaR"]
+    assert (cv["seeds"], cv["passed"], cv["extra"][:3]) == ("4/5 seeds", True, "4/5")
+    strict = {c["case"]: c for c in cr.reproduction_checks(_records(), min_fraction=1.0)}
+    assert not strict["draft, P = 0.2, CVaR"]["passed"]
+    table = cr.checks_table(cr.reproduction_checks(_records()))
+    assert table.count("\n") == 7 and "| FAIL |" in table and "| pass |" in table
+
+
+def test_checks_without_records_fail_with_zero_of_zero():
+    checks = cr.reproduction_checks({"profile": "quick", "records": []})
+    assert all(not c["passed"] and c["seeds"] == "0/0 seeds" for c in checks)
+
+
+def test_results_table_puts_exact_optimum_thesis_and_ours_side_by_side(tmp_path):
+    path = cr.write_results(_records(), tmp_path / "car.json")
+    table = cr.results_table(path)
+    lines = table.splitlines()
+    assert lines[0] == "| case | exact optimum | thesis | this project |"
+    assert len(lines) == 2 + 2 * len(cr.CASES)
+    row = next(line for line in lines if line.startswith("| draft, P = 0.2, Mean"))
+    assert "μ 30.0, CVaR -18.0 (T 20, n 10)" in row and "μ 20.11, CVaR −27.12" in row
+    assert "μ 30.0 ± 0.0, CVaR -18.0 ± 0.0, speeding 10.0 ± 0.0 (5 seeds)" in row
+    row = next(line for line in lines if line.startswith("| draft, P = 0.2, CVaR"))
+    # ours: four seeds at 20 and one at 30 → mean 22, std 4; CVaR 4×20 and −18 → 12.4 ± 15.2
+    assert "μ 20.0, CVaR 20.0 (T 25, n 0)" in row and "μ 22.0 ± 4.0, CVaR 12.4 ± 15.2" in row
+    row = next(line for line in lines if line.startswith("| final, P = 0.2, CVaR"))
+    assert "μ 70.0, CVaR 70.0 (T 30, n 0)" in row and row.endswith("| not run |")
+
+
+def test_exact_optimum_names_the_objective():
+    assert cr.exact_optimum("final", 0.2, "Mean")["T"] == 23
+    with pytest.raises(ValueError, match="'Mean' or 'CVaR'"):
+        cr.exact_optimum("draft", 0.2, "DDPG")
+
+
+# --- the discounted return law the critic learns -------------------------------------------------
+
+
+def test_undiscounted_law_is_the_binomial_return():
+    params = car_params("draft", penalty_prob=0.2)
+    values, probs, exact = cr.discounted_return_distribution(full_throttle, params, 1.0)
+    ref_v, ref_p = return_distribution(20, 10, params)
+    assert exact and np.allclose(values, ref_v) and np.allclose(probs, ref_p)
+
+
+def test_discounted_law_matches_the_closed_form_mean_and_atoms():
+    params = car_params("draft", penalty_prob=0.2)
+    values, probs, exact = cr.discounted_return_distribution(full_throttle, params, GAMMA)
+    g = GAMMA ** np.arange(20)
+    # full throttle speeds on transitions 11..20 (t = 10..19): every subset gives its own value
+    mean = -10 * g.sum() + 270 * g[19] + 0.2 * (-20) * g[10:].sum()
+    assert exact and values.size == 2**10 and math.isclose(probs.sum(), 1.0)
+    assert float(values @ probs) == pytest.approx(mean, abs=1e-8)  # atoms rounded to 1e-9
+    assert values.max() == pytest.approx(-10 * g.sum() + 270 * g[19], abs=1e-8)
+    assert values.min() == pytest.approx(-10 * g.sum() + 270 * g[19] - 20 * g[10:].sum(), abs=1e-8)
+    # the Monte Carlo stand-in agrees with the enumeration
+    mc, mc_p, mc_exact = cr.discounted_return_distribution(
+        full_throttle, params, GAMMA, max_exact=4
+    )
+    assert not mc_exact and abs(float(mc @ mc_p) - mean) < 0.05
+
+
+def test_a_plan_that_never_speeds_has_one_discounted_value():
+    params = car_params("draft", penalty_prob=0.2)
+    values, probs, _ = cr.discounted_return_distribution(safe_policy(params), params, GAMMA)
+    g = GAMMA ** np.arange(25)
+    assert values.size == 1 and math.isclose(values[0], -10 * g.sum() + 270 * g[24])
+    safe = optimal_plan(params, "cvar")["actions"]
+    assert math.isclose(cr.discounted_plan_cvar(safe, params, GAMMA), values[0])
+    fast = optimal_plan(params, "mean")["actions"]
+    assert cr.discounted_plan_cvar(fast, params, 1.0) == pytest.approx(-18.0219, abs=1e-4)
+    with pytest.raises(ValueError, match="gamma"):
+        cr.discounted_return_distribution(full_throttle, params, 0.0)
+
+
+class _PerfectCritic:
+    """A stand-in agent: full throttle, and a critic that knows its exact discounted quantiles."""
+
+    class config:  # noqa: N801 - mimics an agent's config attribute
+        gamma = GAMMA
+
+    def __init__(self, params, shift=0.0):
+        self.values, self.probs, _ = cr.discounted_return_distribution(full_throttle, params, GAMMA)
+        self.shift = shift
+
+    def act(self, obs):
+        return np.ones((np.atleast_2d(obs).shape[0], 1))
+
+    def quantiles(self, obs, taus):
+        from thesis_rl.quantile import quantile_function
+
+        return quantile_function(self.values, self.probs, taus)[None] + self.shift
+
+
+def test_critic_quantile_data_gives_zero_w1_to_an_exact_critic():
+    params = car_params("draft", penalty_prob=0.2)
+    perfect = cr.critic_quantile_data(_PerfectCritic(params), params, n_levels=100)
+    assert perfect["w1"] == pytest.approx(0.0, abs=1e-9) and perfect["exact_law"]
+    shifted = cr.critic_quantile_data(_PerfectCritic(params, shift=3.0), params, n_levels=100)
+    assert shifted["w1"] == pytest.approx(3.0)
+
+
+def test_final_returns_lie_on_the_binomial_lattice(tmp_path):
+    run = _fake_run(tmp_path, prob=0.2, final_eval_episodes=400)
+    returns = cr.final_returns(run, _PerfectCritic(car_params("draft", penalty_prob=0.2)))
+    assert returns.shape == (400,)
+    k = (70.0 - returns) / 20.0
+    assert np.allclose(k, np.round(k)) and 0 <= k.min() and k.max() <= 10
+    assert abs(returns.mean() - 30.0) < 3.0
+
+
+# --- aggregation over seeds ----------------------------------------------------------------------
+
+
+def test_trajectory_bands_average_the_seeds_still_running():
+    short = {
+        "x": np.array([0.0, 1.0, 2.0]),
+        "v": np.array([0.0, 1.0, 1.0]),
+        "a": np.array([1.0, 0.0]),
+    }
+    long = {
+        "x": np.array([0.0, 3.0, 4.0, 5.0]),
+        "v": np.array([0.0, 3.0, 3.0, 3.0]),
+        "a": np.array([1.0, 1.0, -1.0]),
+    }
+    bands = cr.trajectory_bands([short, long])
+    assert np.allclose(bands["x"]["mean"], [0.0, 2.0, 3.0, 5.0])
+    assert np.allclose(bands["x"]["std"], [0.0, 1.0, 1.0, 0.0])
+    assert bands["x"]["count"].tolist() == [2, 2, 2, 1]
+    assert np.allclose(bands["a"]["mean"], [1.0, 0.5, -1.0])
+    with pytest.raises(ValueError):
+        cr.trajectory_bands([])
+
+
+def test_align_metric_holds_the_last_evaluation():
+    rows_a = [{"step": 10, "m": 1.0}, {"step": 30, "m": 3.0}]
+    rows_b = [{"step": 20, "m": None}, {"step": 25, "m": 5.0}]
+    grid = np.array([0.0, 10.0, 20.0, 29.0, 30.0, 40.0])
+    out = cr.align_metric([rows_a, rows_b, []], "m", grid)
+    assert np.allclose(out[0], [np.nan, 1, 1, 1, 3, 3], equal_nan=True)
+    assert np.allclose(out[1], [np.nan, np.nan, np.nan, 5, 5, 5], equal_nan=True)
+    assert np.isnan(out[2]).all()
+    mean, std, count = cr.mean_std_over_seeds(out)
+    assert np.allclose(mean, [np.nan, 1, 1, 3, 4, 4], equal_nan=True)
+    assert np.allclose(std[3:], [2, 1, 1]) and count.tolist() == [0, 1, 1, 2, 2, 2]
+
+
+def test_histogram_bins_centre_the_return_lattice():
+    assert cr.lattice_step(np.array([70.0, 50.0, -130.0, 20.0])) == 10.0
+    assert cr.lattice_step(np.array([140.0, 115.0, 70.0])) == 5.0
+    assert cr.lattice_step(np.array([20.0, 20.0])) == 10.0
+    bins = cr.histogram_bins([np.array([-18.0, 30.0]), np.array([20.0])], width=5.0)
+    assert np.allclose(np.diff(bins), 5.0)
+    centres = (bins[:-1] + bins[1:]) / 2
+    assert np.allclose(centres % 5.0, 0.0) and bins[0] < -18 and bins[-1] > 30
+    lattice = cr.histogram_bins([70 - 20 * np.arange(11.0), np.array([20.0])])
+    assert np.allclose(np.diff(lattice), 10.0) and np.allclose(((lattice + 5) % 10), 0.0)
+    wide = cr.histogram_bins([np.array([-4000.0, 70.0])], max_bins=80)
+    assert len(wide) - 1 <= 81
+
+
+# --- figures -------------------------------------------------------------------------------------
+
+
+def test_trajectory_figure_has_three_panels_and_references():
+    params = car_params("draft", penalty_prob=0.2)
+    from thesis_rl.envs.car import trajectory
+
+    fast = trajectory(full_throttle, params)
+    safe = trajectory(plan_policy(optimal_plan(params, "cvar")["actions"]), params)
+    fig = cr.plot_trajectories(
+        {"Mean": [fast, fast], "CVaR": [safe]}, params, {"mean-optimal": fast}, title="P = 0.2"
+    )
+    assert len(fig.axes) == 3
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "Mean (2 seeds)" in labels and "CVaR (1 seed)" in labels and "mean-optimal" in labels
+
+
+def test_training_curve_figure_draws_each_agent_and_reference():
+    rows = [[{"step": 100 * i, "eval_mean": float(i)} for i in range(1, 6)] for _ in range(2)]
+    fig = cr.plot_training_curve(
+        {"Mean": rows, "CVaR": rows[:1]}, "eval_mean", "mean return", 500,
+        hlines=[(30.0, "optimum", "k")], warmup_steps=100,
+    )  # fmt: skip
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["optimum", "Mean (2 seeds)", "CVaR (1 seed)"]
+
+
+def test_histogram_and_critic_figures():
+    rng = np.random.default_rng(0)
+    fig = cr.plot_return_histogram(
+        {"Mean": 70 - 20 * rng.binomial(10, 0.2, 500), "CVaR": np.full(500, 20.0)}
+    )
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels[1] == "CVaR: μ = 20.0, CVaR$_{0.1}$ = 20.0"
+    params = car_params("draft", penalty_prob=0.2)
+    data = cr.critic_quantile_data(_PerfectCritic(params, shift=1.0), params, n_levels=50)
+    fig = cr.plot_critic_quantiles({"Mean": [data], "CVaR": [data, data]})
+    assert len(fig.axes) == 2
+    assert "W1 = 1.00" in fig.axes[1].get_legend().get_title().get_text()
+
+
+def test_frontier_figure_keeps_the_frontier_and_pins_far_points_to_the_edge():
+    points = frontier(car_params("draft", penalty_prob=0.2), 0.1)
+    fig = cr.plot_frontier(
+        points,
+        {"Mean": [(30.0, -18.0), (-4000.0, -4000.0)], "CVaR": [(20.0, 20.0)]},
+        thesis={"Mean": (20.11, -27.12)},
+    )
+    ax = fig.axes[0]
+    x0, x1 = ax.get_xlim()
+    assert x0 > -100 and x1 > 30 and ax.get_ylim()[0] > -100
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "Mean agents (2 seeds): 1 off the axes, drawn at the corner" in labels
+    assert "CVaR agents (1 seed)" in labels
+    table = cr.frontier_table(points)
+    assert "| 20 | 10 | 30.00 | -18.02 |" in table and "| 25 | 0 | 20.00 | 20.00 |" in table

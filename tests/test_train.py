@@ -1,0 +1,146 @@
+"""Training loop: determinism, caching, resume after a kill, non-finite losses, the run grid."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from thesis_rl import train
+from thesis_rl.agents import DDACVaR, DDACVaRConfig, DDPGConfig
+from thesis_rl.train import (
+    CHECKPOINT,
+    CarRunConfig,
+    NonFiniteLossError,
+    TrainingInterrupted,
+    load_agent,
+    run_car_grid,
+    run_config,
+    train_car,
+)
+
+torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
+
+
+def _config(**kw) -> CarRunConfig:
+    """A tiny run: 30-step episodes, small networks, a few hundred updates (seconds)."""
+    base = dict(
+        penalty_prob=0.2,
+        alpha=0.1,
+        max_steps=30,
+        total_steps=420,
+        warmup_steps=100,
+        eval_every=2,
+        eval_episodes=20,
+        final_eval_episodes=50,
+        agent_config=DDACVaRConfig(batch_size=32, critic_hidden=32, actor_hidden=(32, 32)),
+    )
+    base.update(kw)
+    return CarRunConfig(**base)
+
+
+def test_same_config_same_metrics(tmp_path):
+    a = train_car(_config(), progress=False, root=tmp_path / "a")
+    b = train_car(_config(), progress=False, root=tmp_path / "b")
+    rows = a.metrics()
+    assert len(rows) >= 6 and rows == b.metrics()  # ≥ 14 episodes of ≤ 30 steps, evaluated every 2
+    assert a.summary()["final"] == b.summary()["final"]
+    assert rows[0]["critic_loss"] is None  # still in the warm-up
+    assert all(math.isfinite(r["critic_loss"]) for r in rows if r["step"] > 100 + 32)
+    assert {"eval_mean", "eval_cvar", "eval_speeding", "critic_cvar", "exact_cvar"} <= set(rows[0])
+    assert a.summary()["updates"] == 420 - 100 and a.summary()["steps"] == 420
+    assert sum(a.summary()["final"]["histogram"]["counts"]) == 50
+    c = train_car(_config(seed=1), progress=False, root=tmp_path / "a")
+    assert c.metrics() != rows
+
+
+def test_finished_runs_are_cached(tmp_path, monkeypatch):
+    run = train_car(_config(), progress=False, root=tmp_path)
+    assert run.done and not run.file(CHECKPOINT).exists()
+
+    def boom(*args, **kwargs):
+        raise AssertionError("a finished run must not be retrained")
+
+    monkeypatch.setattr(train, "_Loop", boom)
+    again = train_car(_config(), progress=False, root=tmp_path)
+    assert again.path == run.path and again.summary() == run.summary()
+    agent = load_agent(run)
+    assert isinstance(agent, DDACVaR) and run_config(run) == _config()
+
+
+def test_killed_run_resumes_to_the_same_metrics(tmp_path):
+    cfg = _config(random_start_prob=0.5)  # exploring starts: their generator is checkpointed too
+    reference = train_car(cfg, progress=False, root=tmp_path / "ref")
+    with pytest.raises(TrainingInterrupted):
+        # checkpoint at episode 6; killed after episode 7 (its later rows must be discarded)
+        train_car(
+            cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3, interrupt_after=7
+        )
+    partial = train.get_run(cfg.kind, cfg, tmp_path / "kill")
+    assert partial.file(CHECKPOINT).exists() and not partial.done
+    resumed = train_car(cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3)
+    assert resumed.metrics() == reference.metrics()
+    assert resumed.summary()["final"] == reference.summary()["final"]
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    real_update = DDACVaR.update
+    calls = {"n": 0}
+
+    def poisoned(self, batch):
+        out = real_update(self, batch)
+        calls["n"] += 1
+        if calls["n"] >= 250:
+            out["critic_loss"] = float("nan")
+        return out
+
+    monkeypatch.setattr(DDACVaR, "update", poisoned)
+    cfg = _config()
+    with pytest.raises(NonFiniteLossError, match="critic_loss became nan"):
+        train_car(cfg, progress=False, root=tmp_path, checkpoint_every=2)
+    run = train.get_run(cfg.kind, cfg, tmp_path)
+    assert not run.done
+    state = run.load_torch(CHECKPOINT)
+    # update 250 happens at step 350; the last checkpoint is from the last even episode before it
+    step, episode = state["counters"]["step"], state["counters"]["episode"]
+    assert episode % 2 == 0 and 350 - 2 * 30 <= step < 350
+    assert all(torch.isfinite(p).all() for p in state["agent"]["critic"].values())
+    assert all(math.isfinite(v) for v in state["last_losses"].values() if v is not None)
+
+
+def test_grid_is_independent_of_worker_count(tmp_path):
+    configs = [_config(total_steps=240), _config(agent="ddpg", total_steps=240, agent_config=None)]
+    configs[1] = _config(
+        agent="ddpg", total_steps=240,
+        agent_config=DDPGConfig(batch_size=32, critic_hidden=(32,), actor_hidden=(32,)),
+    )  # fmt: skip
+    serial = run_car_grid(configs, workers=1, root=tmp_path / "one")
+    parallel = run_car_grid(configs, workers=2, root=tmp_path / "two")
+    assert [r.metrics() for r in serial] == [r.metrics() for r in parallel]
+    assert [r.path.name for r in serial] == [r.path.name for r in parallel]
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="agent must be one of"):
+        CarRunConfig(agent="sac")
+    with pytest.raises(ValueError, match="set twice"):
+        CarRunConfig(alpha=0.1, agent_config=DDACVaRConfig(alpha=0.5))
+    with pytest.raises(ValueError, match="DDPGConfig"):
+        CarRunConfig(agent="ddpg", agent_config=DDACVaRConfig())
+    assert CarRunConfig(alpha=0.1).agent_config.alpha == 0.1
+    assert CarRunConfig(agent="ddpg", alpha=0.1) == CarRunConfig(agent="ddpg")
+    with pytest.raises(ValueError, match="penalty_prob"):
+        CarRunConfig(penalty_prob=1.5)
+
+
+def test_exploring_starts_only_after_the_warm_up():
+    loop = train._Loop(_config(random_start_prob=1.0, random_start_vmax=1.2), device="cpu")
+    assert loop.start_state() is None  # still in the warm-up
+    loop.step = 100
+    starts = [loop.start_state() for _ in range(200)]
+    xs, vs = np.array([s["x"] for s in starts]), np.array([s["v"] for s in starts])
+    assert 0.0 <= xs.min() and xs.max() < 2.0 and 0.0 <= vs.min() and vs.max() <= 1.2
+    assert xs.std() > 0.4 and vs.std() > 0.25  # spread over the box
+    assert train._Loop(_config(), device="cpu").start_state() is None
+    with pytest.raises(ValueError, match="random_start_prob"):
+        _config(random_start_prob=2.0)

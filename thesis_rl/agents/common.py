@@ -1,0 +1,170 @@
+"""Pieces shared by the online agents: exploration noise, target networks, optimisers, devices.
+
+* Ornstein–Uhlenbeck exploration noise with an exponential decay of its scale per episode
+  (Lillicrap et al. 2016, §7; the decay is the thesis's, its rate is this project's choice).
+* Soft (Polyak) target updates θ' ← polyak·θ + (1 − polyak)·θ' (Lillicrap et al. 2016, Algorithm 1).
+* Target policy smoothing a' = clip(μ'(x') + clip(ε, −c, c), −1, 1), ε ~ N(0, σ²) (Fujimoto et al. 2018,
+  TD3, eq. 14).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+
+def default_device() -> torch.device:
+    """CUDA when available, else the CPU (the Car runs are meant for the CPU)."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def speed_setup() -> None:
+    """Flush float32 denormals to zero: Adam's moments of dead units otherwise slow CPU maths ~2×."""
+    torch.set_flush_denormal(True)
+
+
+def make_adam(params, lr: float) -> torch.optim.Optimizer:
+    """Adam, the fused implementation where this torch build supports it (≈3× faster steps on CPU)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+def make_target(net: nn.Module) -> nn.Module:
+    """A frozen copy of ``net`` to serve as its target network."""
+    target = copy.deepcopy(net)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    return target
+
+
+@torch.no_grad()
+def soft_update(net: nn.Module, target: nn.Module, polyak: float) -> None:
+    """θ' ← polyak·θ + (1 − polyak)·θ' for every parameter (Lillicrap et al. 2016, Algorithm 1)."""
+    if not 0.0 <= polyak <= 1.0:
+        raise ValueError(f"the soft-update rate polyak must lie in [0, 1], got {polyak}")
+    for p, p_targ in zip(net.parameters(), target.parameters(), strict=True):
+        p_targ.mul_(1.0 - polyak).add_(p, alpha=polyak)
+    for b, b_targ in zip(net.buffers(), target.buffers(), strict=True):
+        b_targ.copy_(b)
+
+
+@torch.no_grad()
+def smoothed_target_action(
+    actor_targ: nn.Module,
+    next_obs: torch.Tensor,
+    noise_std: float,
+    noise_clip: float,
+    generator: torch.Generator | None = None,
+    max_action: float = 1.0,
+) -> torch.Tensor:
+    """a' = clip(μ'(x') + clip(ε, −c, c), −1, 1), ε ~ N(0, σ²): TD3 target smoothing (Fujimoto et al.
+    2018, eq. 14). ``noise_std = 0`` gives the plain target action μ'(x')."""
+    next_act = actor_targ(next_obs)  # (B, act_dim)
+    if noise_std <= 0.0:
+        return next_act
+    eps = torch.randn(next_act.shape, generator=generator, device=next_act.device) * noise_std
+    eps = eps.clamp(-noise_clip, noise_clip)  # (B, act_dim)
+    return (next_act + eps).clamp(-max_action, max_action)
+
+
+class OUNoise:
+    """Ornstein–Uhlenbeck process x ← x + θ(μ − x)·dt + σ_e·√dt·ε with σ_e = σ·decay^episode.
+
+    Lillicrap et al. (2016) use θ = 0.15 and σ = 0.2 with DDPG; the thesis uses θ = 0.15, σ = 0.3 and
+    decays the noise exponentially per episode (the rate is unstated). :meth:`reset` starts a new
+    episode: the state returns to μ and the scale decays by one more factor.
+    """
+
+    def __init__(
+        self,
+        act_dim: int,
+        theta: float = 0.15,
+        sigma: float = 0.3,
+        decay: float = 1.0,
+        sigma_min: float = 0.0,
+        mu: float = 0.0,
+        dt: float = 1.0,
+        seed: int = 0,
+    ):
+        if theta < 0 or sigma < 0 or dt <= 0:
+            raise ValueError(
+                f"OU noise needs theta ≥ 0, sigma ≥ 0, dt > 0; got {theta}, {sigma}, {dt}"
+            )
+        if not 0.0 < decay <= 1.0:
+            raise ValueError(f"the OU decay per episode must lie in (0, 1], got {decay}")
+        self.act_dim, self.theta, self.sigma, self.decay = act_dim, theta, sigma, decay
+        self.sigma_min, self.mu, self.dt = sigma_min, mu, dt
+        self.rng = np.random.default_rng(seed)
+        self.episode = 0
+        self.state = np.full(act_dim, mu, dtype=np.float64)
+
+    @property
+    def scale(self) -> float:
+        """The current σ_e = max(σ·decay^episode, sigma_min)."""
+        return max(self.sigma * self.decay**self.episode, self.sigma_min)
+
+    def reset(self) -> None:
+        """Start a new episode: state back to μ, scale decayed once more."""
+        self.episode += 1
+        self.state[:] = self.mu
+
+    def sample(self) -> np.ndarray:
+        """Advance the process one step and return its state (act_dim,)."""
+        eps = self.rng.standard_normal(self.act_dim)
+        self.state += (
+            self.theta * (self.mu - self.state) * self.dt + self.scale * np.sqrt(self.dt) * eps
+        )
+        return self.state.copy()
+
+    def state_dict(self) -> dict:
+        """Process state, episode counter and generator state."""
+        return {
+            "state": self.state.copy(),
+            "episode": self.episode,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a state saved by :meth:`state_dict`."""
+        self.state = np.array(state["state"], dtype=np.float64)
+        self.episode = int(state["episode"])
+        self.rng.bit_generator.state = state["rng"]
+
+
+class _StraightThroughTanh(torch.autograd.Function):
+    """tanh forward; backward passes the gradient unchanged (no 1 − tanh² factor), except where it
+    would push a pre-activation already beyond ±bound further out."""
+
+    @staticmethod
+    def forward(ctx, pre: torch.Tensor, bound: float) -> torch.Tensor:
+        ctx.save_for_backward(pre)
+        ctx.bound = bound
+        return torch.tanh(pre)
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        (pre,) = ctx.saved_tensors
+        # gradient descent moves pre by −grad: outward means pre > bound with grad < 0, or mirrored
+        outward = ((pre > ctx.bound) & (grad_out < 0)) | ((pre < -ctx.bound) & (grad_out > 0))
+        return grad_out.masked_fill(outward, 0.0), None
+
+
+def actor_action(actor: nn.Module, obs: torch.Tensor, gradient: str = "tanh", bound: float = 3.0):
+    """μ(x) for the actor's loss. ``gradient="tanh"`` is the plain actor (thesis). With
+    ``"straight_through"`` the forward value is the same but the backward pass skips tanh's
+    derivative 1 − tanh²(u), which vanishes once the actor saturates (|u| ≳ 3): a saturated actor can
+    then still follow the critic back inside (a straight-through estimator, Bengio et al. 2013; this
+    project; under study). Pre-activations are not pushed beyond ±``bound``.
+    """
+    if gradient == "tanh":
+        return actor(obs)
+    if gradient != "straight_through":
+        raise ValueError(f"actor gradient must be 'tanh' or 'straight_through', got {gradient!r}")
+    pre = actor.net(obs)  # (B, act_dim) pre-activations
+    return actor.max_action * _StraightThroughTanh.apply(pre, bound)

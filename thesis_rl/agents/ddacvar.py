@@ -1,0 +1,307 @@
+"""DDACVaR: a deterministic actor maximising a distorted expectation (CVaR_α) of an IQN critic.
+
+The algorithm, one update on a replay minibatch (x, a, r, x', d) (thesis §3.1–3.2, with the TD3
+ingredients of THESIS_FACTS §2):
+
+1. critic: draw τ_i, τ'_j ~ U[0, 1]; a' = μ'(x') plus clipped Gaussian noise (target smoothing);
+   target y_j = r + γ(1 − d)·Z'(x', a'; τ'_j) (thesis eq. 3.2); minimise the quantile-Huber loss
+   Σ_i mean_j ρ^κ_{τ_i}(y_j − Z(x, a; τ_i)) (thesis eq. 3.3, Dabney et al. 2018a eq. 3);
+2. every ``policy_delay`` critic steps: actor: draw K levels τ_k from the risk distortion
+   (for CVaR_α, τ_k ~ U[0, α]) and ascend mean_k Z(x, μ(x); τ_k) (thesis eq. 3.13);
+   then soft-update both targets with rate ``polyak``.
+
+The functions below are top level so tests and notebooks can call them on a hand-made batch; the
+:class:`DDACVaR` class only holds the networks, optimisers and generator and calls them in order.
+
+Options beyond the thesis, each a :class:`DDACVaRConfig` field whose default is the thesis's
+choice: ``reward_scale`` (rewards scaled inside the critic; 0.01 is what lets the Car runs reach
+the goal at all), and two options under study that have not been shown to fix the Car's risk case:
+``target="nested"`` (an iterated-CVaR critic target) and ``actor_gradient="straight_through"``
+(a saturated tanh actor keeps a gradient).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..data.replay import Batch
+from ..nets import Actor, IQNCritic
+from ..quantile import quantile_td_loss
+from ..risk import Distortion, sample_taus
+from .common import (
+    actor_action,
+    default_device,
+    make_adam,
+    make_target,
+    smoothed_target_action,
+    soft_update,
+)
+
+DISTORTIONS = ("cvar", "wang", "cpw", "power")
+TARGETS = ("distribution", "nested")
+
+
+@dataclass(frozen=True)
+class DDACVaRConfig:
+    """Hyperparameters of DDACVaR; each field names the source of its default."""
+
+    alpha: float = 1.0
+    """CVaR level of the actor's objective; 1 is the risk-neutral "Mean" agent (thesis)."""
+    distortion: str = "cvar"
+    """Risk distortion of the actor: cvar, wang, cpw or power (finished thesis §3.5)."""
+    eta: float | None = None
+    """Parameter of wang/cpw/power; None uses −0.75 / 0.71 / −2 (O-RAAC defaults)."""
+    gamma: float = 0.99
+    """Discount factor (O-RAAC; the thesis leaves it unstated)."""
+    batch_size: int = 128
+    """Minibatch size (O-RAAC; the thesis leaves it unstated)."""
+    n_taus: int = 32
+    """N: levels τ_i for the online critic in the TD loss (thesis)."""
+    n_tau_primes: int = 32
+    """N': levels τ'_j for the target critic in the TD loss (thesis)."""
+    n_actor_taus: int = 8
+    """K: levels τ_k for the actor's distorted expectation (thesis)."""
+    kappa: float = 1.0
+    """Huber threshold κ of the quantile-Huber loss (thesis, Dabney et al. 2018a)."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor (thesis, O-RAAC)."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critic (thesis, O-RAAC)."""
+    polyak: float = 0.005
+    """Soft target update rate: θ' ← polyak·θ + (1 − polyak)·θ' (O-RAAC)."""
+    policy_delay: int = 2
+    """Critic updates per actor and target update (TD3, used by the thesis)."""
+    target_noise: float = 0.2
+    """Std of the target policy smoothing noise; 0 switches it off (TD3, used by the thesis)."""
+    target_noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise (TD3, used by the thesis)."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this inside the critic's target (1 = thesis; the Car runs use 0.01)."""
+    target: str = "distribution"
+    """Critic target: "distribution" = r + γZ'(x', a'; τ'), τ' ~ U[0, 1] (thesis eq. 3.2); "nested" =
+    r + γ·(the actor's risk measure of Z'(x', a')), an iterated CVaR (this project; an option under study, not shown to fix the Car)."""
+    actor_gradient: str = "tanh"
+    """How the actor's loss differentiates its tanh: "tanh" (thesis) or "straight_through", which
+    keeps a saturated actor responsive (this project; under study, not shown to fix the Car)."""
+    critic_hidden: int = 256
+    """Width of the critic's state and action layers (O-RAAC code)."""
+    critic_features: int = 16
+    """Size of ψ(x, a) and of the cosine embedding φ(τ) (O-RAAC code)."""
+    actor_hidden: tuple[int, ...] = (400, 300)
+    """Hidden sizes of the tanh actor (O-RAAC code)."""
+
+    def __post_init__(self):
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
+        if self.distortion not in DISTORTIONS:
+            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
+        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
+            raise ValueError(
+                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
+            )
+        if self.kappa < 0:
+            raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
+        if self.actor_gradient not in ("tanh", "straight_through"):
+            raise ValueError(
+                f"actor_gradient must be 'tanh' or 'straight_through', got {self.actor_gradient!r}"
+            )
+        if self.target not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
+        if self.distortion == "cvar" and self.eta is not None:
+            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
+        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
+        _ = self.risk  # builds the Distortion, which checks eta
+
+    @property
+    def risk(self) -> Distortion:
+        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
+        if self.distortion == "cvar":
+            return Distortion("cvar", alpha=self.alpha)
+        return Distortion(self.distortion, eta=self.eta)
+
+
+# --- the critic ----------------------------------------------------------------------------------
+
+
+def uniform_taus(
+    batch_size: int, n: int, generator: torch.Generator | None = None, device="cpu"
+) -> torch.Tensor:
+    """τ ~ U[0, 1] of shape (B, n): the levels of the critic's TD loss (thesis eq. 3.3)."""
+    return torch.rand(batch_size, n, generator=generator, device=device)  # (B, n)
+
+
+@torch.no_grad()
+def iqn_td_target(
+    critic_targ: IQNCritic,
+    actor_targ: Actor,
+    batch: Batch,
+    tau_primes: torch.Tensor,
+    gamma: float,
+    target_noise: float = 0.2,
+    target_noise_clip: float = 0.5,
+    reward_scale: float = 1.0,
+    generator: torch.Generator | None = None,
+    nested: bool = False,
+) -> torch.Tensor:
+    """y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j) with a' the smoothed target action (thesis eq. 3.2,
+    TD3 eq. 14); shape (B, N'). No gradient flows into the targets.
+
+    ``nested=True`` averages over the levels instead: y = s·r + γ(1 − d)·mean_j Z'(x', a'; τ'_j),
+    shape (B, 1). With τ'_j drawn from the actor's distortion (U[0, α] for CVaR_α) that mean is the
+    risk measure of the next return, so the critic learns the law of r + γ·ρ(Z(x')) and its CVaR is
+    the iterated (nested) CVaR V(x) = CVaR_α[r + γV(x')] (Ruszczyński 2010) instead of the static
+    CVaR of the whole return.
+    """
+    next_act = smoothed_target_action(
+        actor_targ, batch.next_obs, target_noise, target_noise_clip, generator
+    )  # (B, act_dim)
+    next_z = critic_targ(batch.next_obs, next_act, tau_primes)  # (B, N')
+    if nested:
+        next_z = next_z.mean(dim=1, keepdim=True)  # (B, 1)
+    rew = (reward_scale * batch.rew).unsqueeze(-1)  # (B, 1)
+    not_done = (1.0 - batch.done).unsqueeze(-1)  # (B, 1)
+    return rew + gamma * not_done * next_z  # (B, N')
+
+
+def iqn_critic_loss(
+    critic: IQNCritic, batch: Batch, taus: torch.Tensor, target: torch.Tensor, kappa: float = 1.0
+) -> torch.Tensor:
+    """Quantile-Huber TD loss of Z(x, a; τ_i) against the targets y_j (thesis eq. 3.3)."""
+    pred = critic(batch.obs, batch.act, taus)  # (B, N)
+    return quantile_td_loss(pred, target, taus, kappa)
+
+
+# --- the actor -----------------------------------------------------------------------------------
+
+
+def actor_taus(
+    batch_size: int,
+    k: int,
+    distortion: Distortion | str,
+    generator: torch.Generator | None = None,
+    device=None,
+) -> torch.Tensor:
+    """K levels per sample for the actor (B, K): β(u), u ~ U[0, 1], with β the distortion's level
+    map; for CVaR_α, β(u) = α·u so τ_k ~ U[0, α] (thesis eq. 3.12)."""
+    return sample_taus(distortion, (batch_size, k), generator, device=device)  # (B, K)
+
+
+def risk_actor_loss(
+    actor: Actor,
+    critic: IQNCritic,
+    obs: torch.Tensor,
+    taus: torch.Tensor,
+    gradient: str = "tanh",
+) -> torch.Tensor:
+    """−mean_k Z(x, μ(x); τ_k): minus the sampled distorted expectation (thesis eq. 3.12–3.13; the
+    draft's factor 1/α only rescales the gradient and is left out). ``gradient``: see
+    :func:`~thesis_rl.agents.common.actor_action`."""
+    z = critic(obs, actor_action(actor, obs, gradient), taus)  # (B, K)
+    return -z.mean()
+
+
+# --- the agent -----------------------------------------------------------------------------------
+
+
+class DDACVaR:
+    """Networks, targets, optimisers and generator of one DDACVaR learner."""
+
+    kind = "ddacvar"
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, config: DDACVaRConfig, seed: int = 0, device=None
+    ):
+        self.config = config
+        self.risk = config.risk
+        self.device = torch.device(device) if device is not None else default_device()
+        torch.manual_seed(seed)  # network initialisation
+        self.actor = Actor(obs_dim, act_dim, config.actor_hidden).to(self.device)
+        self.critic = IQNCritic(
+            obs_dim, act_dim, hidden=config.critic_hidden, feature_dim=config.critic_features
+        ).to(self.device)
+        self.actor_targ = make_target(self.actor)
+        self.critic_targ = make_target(self.critic)
+        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
+        self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed + 1)
+        self.n_updates = 0
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One critic step; every ``policy_delay`` steps also one actor step and the soft updates."""
+        c, g, b = self.config, self.generator, len(batch)
+        taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
+        nested = c.target == "nested"
+        if nested:  # the next state's risk measure, from the actor's levels
+            tau_primes = actor_taus(b, c.n_tau_primes, self.risk, g, self.device)  # (B, N')
+        else:
+            tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
+        target = iqn_td_target(
+            self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
+            c.target_noise, c.target_noise_clip, c.reward_scale, g, nested,
+        )  # fmt: skip  # (B, N') or (B, 1)
+        critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        self.n_updates += 1
+        out = {"critic_loss": critic_loss.item()}
+        if self.n_updates % c.policy_delay == 0:
+            taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
+            self.critic.requires_grad_(False)  # the actor's loss only trains the actor
+            actor_loss = risk_actor_loss(
+                self.actor, self.critic, batch.obs, taus_k, c.actor_gradient
+            )
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_opt.step()
+            self.critic.requires_grad_(True)
+            soft_update(self.critic, self.critic_targ, c.polyak)
+            soft_update(self.actor, self.actor_targ, c.polyak)
+            out["actor_loss"] = actor_loss.item()
+        return out
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """μ(x) for a batch of observations (n, obs_dim) → actions (n, act_dim), noise-free."""
+        obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
+        return self.actor(obs_t.reshape(-1, obs_t.shape[-1])).cpu().numpy()
+
+    @torch.no_grad()
+    def quantiles(self, obs: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        """The critic's Z(x, μ(x); τ) in return units (rewards unscaled): (n, obs_dim), (m,) → (n, m)."""
+        obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
+        obs_t = obs_t.reshape(-1, obs_t.shape[-1])  # (n, obs_dim)
+        taus_t = torch.as_tensor(np.asarray(taus, np.float32), device=self.device)
+        taus_t = taus_t.reshape(1, -1).expand(obs_t.shape[0], -1)  # (n, m)
+        z = self.critic(obs_t, self.actor(obs_t), taus_t)  # (n, m)
+        return z.cpu().numpy() / self.config.reward_scale
+
+    def state_dict(self) -> dict:
+        """Everything needed to resume: networks, targets, optimisers, generator, counter."""
+        return {
+            "config": asdict(self.config),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_targ": self.actor_targ.state_dict(),
+            "critic_targ": self.critic_targ.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "n_updates": self.n_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved."""
+        for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):
+            module: nn.Module = getattr(self, name)
+            module.load_state_dict(state[name])
+        self.generator.set_state(state["generator"])
+        self.n_updates = int(state["n_updates"])

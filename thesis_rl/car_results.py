@@ -1,0 +1,953 @@
+"""The Car results chapter (notebook 04): the run grid, the results file, checks and figures.
+
+What lives here, in the order the chapter uses it:
+
+- the experiment grid: the cases (preset, P) × the two agents (α = 1 "Mean", α = 0.1 "CVaR") ×
+  seeds, with the per-profile budgets (:data:`BUDGETS`, :func:`car_grid`);
+- one record per finished run from its final policy's evaluation, the results file
+  ``results/car.json`` (``build/results/car.json`` at profile smoke) and its loaders;
+- the reproduction checks and the README table (case | exact optimum | thesis | this project);
+- the exact discounted return distribution of a deterministic policy, which is what the critic
+  learns (γ < 1), and the critic's quantile function at the start state against it;
+- one plotting function per figure; each returns a matplotlib Figure and writes nothing.
+
+The algorithm's settings are not chosen here: every run uses the DDACVaR settings of
+:data:`thesis_rl.train.CAR_AGENT_CONFIG` (alpha set per run) and the CarRunConfig fields in
+:data:`RUN_RECIPE`; the budgets of profiles quick and full are those of
+:data:`thesis_rl.train.CAR_BUDGETS`. Profiles change only :class:`CarBudget`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ._io import atomic_write_json
+from .envs.car import (
+    CarParams,
+    car_params,
+    exact_stats,
+    optimal_plan,
+    plan_policy,
+    rollout_policy,
+    trajectory,
+)
+from .paths import check_profile, project_root
+from .plots import COLORS
+from .quantile import quantile_function, quantile_midpoints
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+#: The CVaR level of every reported statistic and of the CVaR agent (thesis).
+ALPHA = 0.1
+#: The experiment cases (preset, P): the draft's three, then the finished thesis's risk case.
+CASES: tuple[tuple[str, float], ...] = (
+    ("draft", 0.0),
+    ("draft", 1.0),
+    ("draft", 0.2),
+    ("final", 0.2),
+)
+#: The two agents by their actor's CVaR level: 1 is the risk-neutral "Mean" agent (thesis).
+ALPHAS: tuple[float, ...] = (1.0, ALPHA)
+#: Fields of CarRunConfig shared by every run of the grid beyond its defaults (the recipe; budgets and
+#: the grid's own fields excluded).
+RUN_RECIPE: dict[str, Any] = {}
+
+#: Numbers the thesis reports for each (preset, P, agent): text for the table, (mean, CVaR_0.1)
+#: where both are given (draft §6.1; finished thesis §5.1, its 500-episode evaluation).
+THESIS_REPORTED: dict[tuple[str, float, str], dict[str, Any]] = {
+    ("draft", 0.0, "Mean"): {"text": "return 60 (full throttle)", "point": (60.0, 60.0)},
+    ("draft", 0.0, "CVaR"): {"text": "return 60 (full throttle)", "point": (60.0, 60.0)},
+    ("draft", 1.0, "Mean"): {"text": "return 20 (accelerate, cruise)", "point": (20.0, 20.0)},
+    ("draft", 1.0, "CVaR"): {"text": "return 20 (accelerate, cruise)", "point": (20.0, 20.0)},
+    ("draft", 0.2, "Mean"): {"text": "μ 20.11, CVaR −27.12", "point": (20.11, -27.12)},
+    ("draft", 0.2, "CVaR"): {"text": "μ 0, CVaR 0", "point": (0.0, 0.0)},
+    ("final", 0.2, "Mean"): {"text": "μ 78.1, CVaR 12", "point": (78.1, 12.0)},
+    ("final", 0.2, "CVaR"): {"text": "μ 60, CVaR 60", "point": (60.0, 60.0)},
+}
+
+AGENT_COLORS = {"Mean": COLORS["risk_neutral"], "CVaR": COLORS["risk_averse"]}
+
+
+# --------------------------------------------------------------------------------------------------
+# The grid and its budgets
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CarBudget:
+    """How much of everything one profile spends; the algorithm is the same at every profile."""
+
+    n_seeds: int
+    """Seeds per (case, agent); the thesis reports 5."""
+    total_steps: int
+    """Environment steps per run, warm-up included."""
+    warmup_steps: int
+    """Uniform random steps before learning."""
+    max_steps: int
+    """Episode time limit in transitions (the task's 400; shorter at smoke, so episodes end)."""
+    eval_every: int
+    """Evaluate every this many training episodes (thesis: 10)."""
+    eval_episodes: int
+    """Noise-free episodes per evaluation during training (thesis: 500)."""
+    final_eval_episodes: int
+    """Noise-free episodes of the final policy's evaluation (thesis draft: 5000)."""
+    workers: int
+    """Processes that train the grid side by side (each single-threaded)."""
+
+
+def _from_train(profile: str, workers: int = 2) -> CarBudget:
+    """The budget ``train.CAR_BUDGETS`` documents for ``profile``, on the task's 400-step episodes."""
+    from .train import CAR_BUDGETS
+
+    b = dict(CAR_BUDGETS[profile])
+    return CarBudget(
+        n_seeds=b["seeds"],
+        total_steps=b["total_steps"],
+        warmup_steps=b["warmup_steps"],
+        max_steps=400,
+        eval_every=b["eval_every"],
+        eval_episodes=b["eval_episodes"],
+        final_eval_episodes=b["final_eval_episodes"],
+        workers=workers,
+    )
+
+
+#: smoke: every code path in seconds, results meaningless (two seeds so that the bands are drawn,
+#: 50-step episodes so that a few hundred steps hold several episodes and evaluations); quick and
+#: full: the budgets of train.CAR_BUDGETS, trained two runs at a time.
+BUDGETS: dict[str, CarBudget] = {
+    "smoke": CarBudget(
+        n_seeds=2,
+        total_steps=150,
+        warmup_steps=60,
+        max_steps=50,
+        eval_every=1,
+        eval_episodes=10,
+        final_eval_episodes=100,
+        workers=1,
+    ),
+    "quick": _from_train("quick"),
+    "full": _from_train("full"),
+}
+
+
+def budget(profile: str) -> CarBudget:
+    """The :class:`CarBudget` of ``profile`` (smoke, quick or full)."""
+    return BUDGETS[check_profile(profile)]
+
+
+def car_grid(
+    profile: str,
+    seed: int = 0,
+    cases: Sequence[tuple[str, float]] = CASES,
+    alphas: Sequence[float] = ALPHAS,
+    agent_config=None,
+    run_recipe: Mapping[str, Any] | None = None,
+) -> list:
+    """Every run of the chapter: cases × agents × seeds ``seed, seed + 1, ...`` at ``profile``.
+
+    ``agent_config`` (a DDACVaRConfig; its alpha is replaced per run) defaults to
+    ``train.CAR_AGENT_CONFIG``; ``run_recipe`` (default :data:`RUN_RECIPE`) sets further
+    CarRunConfig fields shared by every run.
+    """
+    from .agents.ddacvar import DDACVaRConfig
+    from .train import CAR_AGENT_CONFIG, CarRunConfig
+
+    b = budget(profile)
+    base = CAR_AGENT_CONFIG if agent_config is None else agent_config
+    if not isinstance(base, DDACVaRConfig):
+        raise ValueError(f"agent_config must be a DDACVaRConfig, got {type(base).__name__}")
+    run_recipe = dict(RUN_RECIPE if run_recipe is None else run_recipe)
+    grid_fields = {"preset", "penalty_prob", "alpha", "seed", "agent", "agent_config"}
+    clash = sorted(set(run_recipe) & grid_fields)
+    if clash:
+        raise ValueError(f"the recipe may not set {clash}: the grid sets cases, agents and seeds")
+    budget_fields = sorted(set(run_recipe) & {*vars(b), "eval_alpha"})
+    if budget_fields:
+        raise ValueError(
+            f"the recipe may not set {budget_fields}: budgets live in car_results.BUDGETS"
+        )
+    unknown = sorted(set(run_recipe) - {f.name for f in dataclasses.fields(CarRunConfig)})
+    if unknown:
+        raise ValueError(f"run_recipe sets unknown CarRunConfig field(s) {unknown}")
+    configs = []
+    for preset, prob in cases:
+        for alpha in alphas:
+            for s in range(seed, seed + b.n_seeds):
+                configs.append(
+                    CarRunConfig(
+                        preset=preset,
+                        penalty_prob=prob,
+                        agent="ddacvar",
+                        alpha=alpha,
+                        seed=s,
+                        total_steps=b.total_steps,
+                        warmup_steps=b.warmup_steps,
+                        max_steps=b.max_steps,
+                        eval_every=b.eval_every,
+                        eval_episodes=b.eval_episodes,
+                        final_eval_episodes=b.final_eval_episodes,
+                        eval_alpha=ALPHA,
+                        agent_config=dataclasses.replace(base, alpha=alpha),
+                        **run_recipe,
+                    )
+                )
+    return configs
+
+
+def runs_root(profile: str) -> Path | None:
+    """Where the chapter's runs are cached: ``build/runs`` at smoke (tests), else ``runs/``."""
+    return project_root() / "build" / "runs" if check_profile(profile) == "smoke" else None
+
+
+# --------------------------------------------------------------------------------------------------
+# Records and the results file
+# --------------------------------------------------------------------------------------------------
+
+
+def agent_name(alpha: float) -> str:
+    """The thesis's name of a DDACVaR agent: "Mean" for α = 1, "CVaR" for α < 1."""
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"alpha must lie in (0, 1], got {alpha}")
+    return "Mean" if alpha == 1.0 else "CVaR"
+
+
+def run_params(run) -> CarParams:
+    """The Car parameters a run trained and was evaluated on."""
+    cfg = run.config
+    return car_params(cfg["preset"], penalty_prob=cfg["penalty_prob"], max_steps=cfg["max_steps"])
+
+
+def run_record(run) -> dict:
+    """One record of the results file: a finished run's final evaluation and its exact stats."""
+    cfg = run.config
+    if cfg.get("eval_alpha") != ALPHA:
+        raise ValueError(
+            f"run {run.path.name} reports CVaR at level {cfg.get('eval_alpha')}, the results file "
+            f"needs {ALPHA}: train it with eval_alpha={ALPHA}"
+        )
+    summary = run.summary()
+    final = summary["final"]
+    return {
+        "preset": cfg["preset"],
+        "P": cfg["penalty_prob"],
+        "agent": agent_name(cfg["alpha"]),
+        "alpha": cfg["alpha"],
+        "seed": cfg["seed"],
+        "episodes": cfg["final_eval_episodes"],
+        "mean": final["eval_mean"],
+        "cvar_0.1": final["eval_cvar"],
+        "speeding_steps": final["eval_speeding"],
+        "transitions": final["eval_transitions"],
+        "reached": final["eval_reached"],
+        "exact_mean": final["exact_mean"],
+        "exact_cvar_0.1": final["exact_cvar"],
+        "total_steps": cfg["total_steps"],
+        "train_seconds": summary.get("train_seconds"),
+        "run": run.path.name,
+    }
+
+
+def results_from_runs(runs: Iterable, profile: str) -> dict:
+    """The results file's content: ``{"profile", "records": [one record per run]}``."""
+    return {"profile": check_profile(profile), "records": [run_record(r) for r in runs]}
+
+
+def results_path(profile: str) -> Path:
+    """``results/car.json`` at quick and full; ``build/results/car.json`` at smoke (tests)."""
+    sub = ("build", "results") if check_profile(profile) == "smoke" else ("results",)
+    return project_root().joinpath(*sub) / "car.json"
+
+
+def write_results(results: Mapping[str, Any], path: str | Path | None = None) -> Path:
+    """Write the results atomically to ``path`` (default: :func:`results_path` of their profile)."""
+    if "profile" not in results or "records" not in results:
+        raise ValueError("results need the keys 'profile' and 'records' (see results_from_runs)")
+    target = Path(path) if path is not None else results_path(results["profile"])
+    return atomic_write_json(target, dict(results))
+
+
+def load_results(path: str | Path) -> dict:
+    """Read a results file written by :func:`write_results`."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no Car results at {path}: run notebooks/04_results_car.ipynb (profile quick) first"
+        )
+    data = json.loads(path.read_text())
+    if not isinstance(data, dict) or "records" not in data:
+        raise ValueError(f"{path} is not a Car results file (no 'records' list)")
+    return data
+
+
+def _as_results(results: Mapping[str, Any] | str | Path) -> Mapping[str, Any]:
+    """A results mapping, read from disk when given a path."""
+    if isinstance(results, (str, Path)):
+        return load_results(results)
+    if not isinstance(results, Mapping) or "records" not in results:
+        raise ValueError("pass a results mapping with a 'records' list, or the path of car.json")
+    return results
+
+
+def select(records: Iterable[Mapping], **match: Any) -> list[dict]:
+    """The records whose fields equal every ``match`` (floats compared to 1e-9), sorted by seed."""
+    out = []
+    for rec in records:
+        ok = True
+        for key, want in match.items():
+            have = rec.get(key)
+            if isinstance(want, float) and isinstance(have, (int, float)):
+                ok &= abs(have - want) < 1e-9
+            else:
+                ok &= have == want
+        if ok:
+            out.append(dict(rec))
+    return sorted(out, key=lambda r: r.get("seed", 0))
+
+
+def agent_points(
+    results: Mapping[str, Any], preset: str, prob: float, exact: bool = True
+) -> dict[str, list[tuple[float, float]]]:
+    """Per agent, the (mean, CVaR_0.1) of every seed's final policy in one case: exact (from the
+    policy's (T, n)) or, with ``exact=False``, the sampled evaluation's."""
+    keys = ("exact_mean", "exact_cvar_0.1") if exact else ("mean", "cvar_0.1")
+    return {
+        agent: [
+            (float(r[keys[0]]), float(r[keys[1]]))
+            for r in select(results["records"], preset=preset, P=prob, agent=agent)
+        ]
+        for agent in ("Mean", "CVaR")
+    }
+
+
+def group_runs(runs: Iterable) -> dict[tuple[str, float, str], list]:
+    """Runs grouped by (preset, P, agent name), each group sorted by seed."""
+    groups: dict[tuple[str, float, str], list] = {}
+    for run in runs:
+        cfg = run.config
+        key = (cfg["preset"], float(cfg["penalty_prob"]), agent_name(cfg["alpha"]))
+        groups.setdefault(key, []).append(run)
+    return {k: sorted(v, key=lambda r: r.config["seed"]) for k, v in groups.items()}
+
+
+# --------------------------------------------------------------------------------------------------
+# Reproduction checks and the README table
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Target:
+    """One reproduction target: a per-seed predicate on a record, and an extra count to report."""
+
+    P: float
+    agent: str
+    text: str
+    passes: Callable[[Mapping], bool]
+    extra_text: str
+    extra: Callable[[Mapping], bool]
+
+
+_EPS = 1e-6
+
+
+#: The targets on the draft preset (this project's reading of the thesis's claims, see chapter 04).
+def _reaches_fast(r: Mapping) -> bool:
+    return r["transitions"] <= 21 + _EPS and r["mean"] >= 60 - _EPS
+
+
+def _cruises(r: Mapping) -> bool:
+    return r["speeding_steps"] <= _EPS and r["mean"] >= 10 - _EPS
+
+
+def _cruises_optimally(r: Mapping) -> bool:
+    return r["speeding_steps"] <= _EPS and r["mean"] >= 20 - _EPS
+
+
+TARGETS: tuple[Target, ...] = (
+    Target(
+        0.0, "Mean", "reaches the goal in ≤ 21 transitions (return ≥ 60)", _reaches_fast,
+        "return 70 (T = 20)", lambda r: r["mean"] >= 70 - _EPS,
+    ),
+    Target(
+        0.0, "CVaR", "reaches the goal in ≤ 21 transitions (return ≥ 60)", _reaches_fast,
+        "return 70 (T = 20)", lambda r: r["mean"] >= 70 - _EPS,
+    ),
+    Target(
+        1.0, "Mean", "never speeds, return ≥ 10", _cruises,
+        "return 20 (T = 25)", _cruises_optimally,
+    ),
+    Target(
+        1.0, "CVaR", "never speeds, return ≥ 10", _cruises,
+        "return 20 (T = 25)", _cruises_optimally,
+    ),
+    Target(
+        0.2, "Mean", "speeds ≥ 8 steps/episode, mean ≥ 15",
+        lambda r: r["speeding_steps"] >= 8 - _EPS and r["mean"] >= 15 - _EPS,
+        "full throttle (T = 20)", lambda r: r["transitions"] <= 20 + _EPS,
+    ),
+    Target(
+        0.2, "CVaR", "speeds < 0.5 steps/episode, CVaR_0.1 ≥ 10",
+        lambda r: r["speeding_steps"] < 0.5 and r["cvar_0.1"] >= 10 - _EPS,
+        "CVaR_0.1 = 20 (the optimum)", lambda r: r["cvar_0.1"] >= 20 - _EPS,
+    ),
+)  # fmt: skip
+
+
+def reproduction_checks(
+    results: Mapping[str, Any] | str | Path, preset: str = "draft", min_fraction: float = 0.8
+) -> list[dict]:
+    """Pass/fail of every target with "k/n seeds"; a case passes if ≥ ⌈min_fraction·n⌉ seeds do."""
+    if not 0.0 < min_fraction <= 1.0:
+        raise ValueError(f"min_fraction must lie in (0, 1], got {min_fraction}")
+    results = _as_results(results)
+    out = []
+    for t in TARGETS:
+        recs = select(results["records"], preset=preset, P=t.P, agent=t.agent)
+        n = len(recs)
+        k = sum(bool(t.passes(r)) for r in recs)
+        extra = sum(bool(t.extra(r)) for r in recs)
+        need = math.ceil(min_fraction * n - 1e-9)
+        out.append(
+            {
+                "case": f"{preset}, P = {t.P:g}, {t.agent}",
+                "target": t.text,
+                "seeds": f"{k}/{n} seeds",
+                "passing": k,
+                "n": n,
+                "passed": n > 0 and k >= need,
+                "extra": f"{extra}/{n}: {t.extra_text}",
+            }
+        )
+    return out
+
+
+def checks_table(checks: Sequence[Mapping]) -> str:
+    """The checks as a markdown table: case | target | seeds passing | also | result."""
+    lines = ["| case | target | seeds passing | also | result |", "|---|---|---|---|---|"]
+    for c in checks:
+        verdict = "pass" if c["passed"] else "FAIL"
+        lines.append(f"| {c['case']} | {c['target']} | {c['seeds']} | {c['extra']} | {verdict} |")
+    return "\n".join(lines)
+
+
+def case_params(preset: str, prob: float) -> CarParams:
+    """The task's parameters for a case (the 400-step limit of the thesis)."""
+    return car_params(preset, penalty_prob=prob)
+
+
+def exact_optimum(preset: str, prob: float, agent: str, alpha: float = ALPHA) -> dict:
+    """The open-loop plan the agent's objective prefers: the mean for "Mean", CVaR_α for "CVaR"."""
+    objective = {"Mean": "mean", "CVaR": "cvar"}.get(agent)
+    if objective is None:
+        raise ValueError(f"agent must be 'Mean' or 'CVaR', got {agent!r}")
+    return optimal_plan(case_params(preset, prob), objective, alpha)
+
+
+def _mean_std(values: Sequence[float]) -> str:
+    arr = np.asarray(values, dtype=float)
+    return f"{arr.mean():.1f} ± {arr.std():.1f}" if arr.size > 1 else f"{arr.mean():.1f}"
+
+
+def results_table(
+    results: Mapping[str, Any] | str | Path, cases: Sequence[tuple[str, float]] = CASES
+) -> str:
+    """The README table "case | exact optimum | thesis | this project" (markdown) from results.
+
+    This project: mean ± std over seeds of the final policies' mean, CVaR_0.1 and speeding steps.
+    """
+    results = _as_results(results)
+    lines = [
+        "| case | exact optimum | thesis | this project |",
+        "|---|---|---|---|",
+    ]
+    for preset, prob in cases:
+        for agent in ("Mean", "CVaR"):
+            opt = exact_optimum(preset, prob, agent)
+            best = f"μ {opt['mean']:.1f}, CVaR {opt['cvar']:.1f} (T {opt['T']}, n {opt['n']})"
+            thesis = THESIS_REPORTED.get((preset, prob, agent), {}).get("text", "–")
+            recs = select(results["records"], preset=preset, P=prob, agent=agent)
+            if recs:
+                ours = (
+                    f"μ {_mean_std([r['mean'] for r in recs])}, "
+                    f"CVaR {_mean_std([r['cvar_0.1'] for r in recs])}, "
+                    f"speeding {_mean_std([r['speeding_steps'] for r in recs])} "
+                    f"({len(recs)} seeds)"
+                )
+            else:
+                ours = "not run"
+            lines.append(f"| {preset}, P = {prob:g}, {agent} | {best} | {thesis} | {ours} |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------------
+# What the critic learns: the discounted return distribution
+# --------------------------------------------------------------------------------------------------
+
+
+def discounted_return_distribution(
+    policy_fn: PolicyFn,
+    params: CarParams,
+    gamma: float,
+    max_exact: int = 16,
+    n_samples: int = 200_000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Law of G = Σ_t γ^t r_t from x0 under a deterministic policy: values, probs and whether exact.
+
+    The trajectory fixes the arrival T and the speeding transitions S; the return is
+    Σ_{t<T} γ^t R_ts + γ^{T−1} R_F [reached] + Σ_{t∈S} γ^t R_v B_t, independent B_t ~ Bernoulli(P)
+    (the discounted form of draft eq. 6.1's binomial return; for γ = 1 it is R_F − 10T + R_v·K).
+    The 2^|S| atoms are enumerated (equal values merged) when |S| ≤ ``max_exact`` or P ∈ {0, 1};
+    otherwise ``n_samples`` seeded Monte Carlo draws stand in for them.
+    """
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+    traj = trajectory(policy_fn, params)
+    T = traj["T"]
+    discounts = gamma ** np.arange(T)  # (T,)
+    base = params.step_reward * discounts.sum()
+    if traj["reached"]:
+        base += params.goal_reward * discounts[T - 1]
+    speeding = traj["v"][1:] > params.speed_limit + params.tol  # (T,) v' after each transition
+    fines = params.speed_penalty * discounts[speeding]  # (n,)
+    p = params.penalty_prob
+    if p in (0.0, 1.0) or fines.size == 0:
+        return np.array([base + p * fines.sum()]), np.array([1.0]), True
+    if fines.size <= max_exact:
+        values, probs = np.array([base]), np.array([1.0])
+        for fine in fines:
+            values = np.concatenate([values, values + fine])  # (2m,)
+            probs = np.concatenate([probs * (1.0 - p), probs * p])  # (2m,)
+            values, inverse = np.unique(np.round(values, 9), return_inverse=True)
+            probs = np.bincount(inverse, weights=probs)
+        return values, probs, True
+    rng = np.random.default_rng(seed)
+    samples = np.full(n_samples, base)  # (M,)
+    for fine in fines:  # one column at a time: a never-arriving policy may speed 400 times
+        samples += fine * (rng.random(n_samples) < p)
+    return np.sort(samples), np.full(n_samples, 1.0 / n_samples), False
+
+
+def discounted_plan_cvar(
+    actions: np.ndarray, params: CarParams, gamma: float, alpha: float = ALPHA
+) -> float:
+    """CVaR_α of the discounted return of an open-loop plan from x0 (what an exact critic gives)."""
+    values, probs, _ = discounted_return_distribution(plan_policy(actions), params, gamma)
+    return exact_stats(values, probs, alpha)[1]
+
+
+def critic_quantile_data(agent, params: CarParams, n_levels: int = 200) -> dict:
+    """The critic's Z(x0, μ(x0); τ) on midpoint levels against the exact discounted law of μ; W1.
+
+    W1 = ∫_0^1 |Z(x0, μ(x0); τ) − F^{-1}(τ)| dτ by the midpoint rule (thesis eq. 4.8), with F the
+    law of the discounted return (γ of the agent), the quantity the critic is trained on.
+    """
+    from .evaluate import critic_quantiles_at_start
+
+    gamma = float(agent.config.gamma)
+    values, probs, exact = discounted_return_distribution(agent.act, params, gamma)
+    taus = quantile_midpoints(n_levels)  # (n_levels,)
+    learned = np.asarray(critic_quantiles_at_start(agent, params, taus), dtype=float)  # (n_levels,)
+    target = quantile_function(values, probs, taus)  # (n_levels,)
+    return {
+        "taus": taus,
+        "learned": learned,
+        "exact": target,
+        "values": values,
+        "probs": probs,
+        "exact_law": exact,
+        "gamma": gamma,
+        "w1": float(np.mean(np.abs(learned - target))),
+    }
+
+
+def final_returns(run, agent, n_episodes: int | None = None) -> np.ndarray:
+    """Returns of ``n_episodes`` (default: the run's final evaluation size) noise-free episodes."""
+    n = int(n_episodes or run.config["final_eval_episodes"])
+    seed = int(np.random.SeedSequence([run.config["seed"], 11]).generate_state(1)[0])
+    return np.asarray(rollout_policy(agent.act, run_params(run), n, seed)["returns"], dtype=float)
+
+
+# --------------------------------------------------------------------------------------------------
+# Aggregation over seeds
+# --------------------------------------------------------------------------------------------------
+
+
+def trajectory_bands(trajs: Sequence[Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
+    """Per step mean and std over seeds of x, v (length T+1) and a (length T); NaN once all ended.
+
+    Episodes end at different steps; a seed counts at step k while its episode is still running,
+    so ``count[k]`` tells how many seeds each value averages.
+    """
+    if not trajs:
+        raise ValueError("trajectory_bands needs at least one trajectory")
+    out = {}
+    for key in ("x", "v", "a"):
+        rows = [np.asarray(t[key], dtype=float) for t in trajs]
+        length = max(r.size for r in rows)
+        padded = np.full((len(rows), length), np.nan)  # (S, L)
+        for i, r in enumerate(rows):
+            padded[i, : r.size] = r
+        count = np.sum(~np.isnan(padded), axis=0)  # (L,)
+        with np.errstate(invalid="ignore"):
+            mean = np.nansum(padded, axis=0) / count  # (L,)
+            std = np.sqrt(np.nansum((padded - mean) ** 2, axis=0) / count)  # (L,)
+        out[key] = {"step": np.arange(length), "mean": mean, "std": std, "count": count}
+    return out
+
+
+def align_metric(
+    rows_per_seed: Sequence[Sequence[Mapping]], key: str, grid: np.ndarray, x: str = "step"
+) -> np.ndarray:
+    """Each seed's metric ``key`` on a common ``grid`` of ``x`` values (S, G): the last evaluation
+    at or before each grid point (zero-order hold), NaN before a seed's first evaluation."""
+    grid = np.asarray(grid, dtype=float)
+    out = np.full((len(rows_per_seed), grid.size), np.nan)  # (S, G)
+    for i, rows in enumerate(rows_per_seed):
+        pts = [(float(r[x]), r.get(key)) for r in rows if r.get(key) is not None]
+        if not pts:
+            continue
+        xs = np.array([p[0] for p in pts])  # (R,)
+        ys = np.array([float(p[1]) for p in pts])  # (R,)
+        order = np.argsort(xs, kind="stable")
+        xs, ys = xs[order], ys[order]
+        idx = np.searchsorted(xs, grid, side="right") - 1  # (G,) last row at or before
+        valid = idx >= 0
+        out[i, valid] = ys[idx[valid]]
+    return out
+
+
+def mean_std_over_seeds(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, std and count over axis 0 of (S, G), ignoring NaN; NaN where no seed has a value."""
+    values = np.asarray(values, dtype=float)
+    count = np.sum(~np.isnan(values), axis=0)  # (G,)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.nansum(values, axis=0) / count
+        std = np.sqrt(np.nansum((values - mean) ** 2, axis=0) / count)
+    return mean, std, count
+
+
+# --------------------------------------------------------------------------------------------------
+# Figures (one function each; only plots.save_figure writes files)
+# --------------------------------------------------------------------------------------------------
+
+
+def _color(label: str) -> str:
+    for name, color in AGENT_COLORS.items():
+        if label.startswith(name):
+            return color
+    return COLORS["learned"]
+
+
+def plot_trajectories(
+    groups: Mapping[str, Sequence[Mapping[str, np.ndarray]]],
+    params: CarParams,
+    references: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    title: str = "",
+) -> plt.Figure:
+    """Position, velocity and acceleration against the step for each agent (mean ± std over seeds),
+    with the goal, the speed limit and reference plans (e.g. the exact optima) dashed."""
+    fig, axes = plt.subplots(3, 1, figsize=(5.5, 5.6), sharex=True)
+    styles = ["--", ":", "-."]
+    for i, (name, traj) in enumerate((references or {}).items()):
+        for ax, key in zip(axes, ("x", "v", "a"), strict=True):
+            y = np.asarray(traj[key], dtype=float)
+            kw = dict(color=COLORS["exact"], lw=1.0, ls=styles[i % 3], label=name)
+            if key == "a":
+                ax.step(np.arange(y.size), y, where="post", **kw)
+            else:
+                ax.plot(np.arange(y.size), y, **kw)
+    for label, trajs in groups.items():
+        bands = trajectory_bands(trajs)
+        color = _color(label)
+        n = len(trajs)
+        for ax, key in zip(axes, ("x", "v", "a"), strict=True):
+            b = bands[key]
+            text = f"{label} ({n} seed{'s' if n != 1 else ''})"
+            if key == "a":
+                ax.step(b["step"], b["mean"], where="post", color=color, label=text)
+                ax.fill_between(
+                    b["step"],
+                    b["mean"] - b["std"],
+                    b["mean"] + b["std"],
+                    step="post",
+                    color=color,
+                    alpha=0.2,
+                    lw=0,
+                )
+            else:
+                ax.plot(b["step"], b["mean"], color=color, label=text)
+                ax.fill_between(
+                    b["step"],
+                    b["mean"] - b["std"],
+                    b["mean"] + b["std"],
+                    color=color,
+                    alpha=0.2,
+                    lw=0,
+                )
+    axes[0].axhline(params.x_goal, color="0.5", lw=0.8, ls=":")
+    axes[0].annotate(
+        "goal",
+        (0, params.x_goal),
+        xytext=(2, 2),
+        textcoords="offset points",
+        fontsize=8,
+        color="0.4",
+    )
+    axes[1].axhline(params.speed_limit, color="0.5", lw=0.8, ls=":")
+    axes[1].annotate(
+        "speed limit",
+        (0, params.speed_limit),
+        xytext=(2, 2),
+        textcoords="offset points",
+        fontsize=8,
+        color="0.4",
+    )
+    axes[0].set(ylabel="position x [m]")
+    axes[1].set(ylabel="velocity v [m/ts]")
+    axes[2].set(ylabel="acceleration a", xlabel="step", ylim=(-1.1, 1.1))
+    handles, labels = axes[0].get_legend_handles_labels()
+    legend = fig.legend(
+        handles, labels, loc="upper center", ncol=2, bbox_to_anchor=(0.5, 1.0), title=title or None
+    )
+    legend.get_title().set_fontsize(10)
+    rows = math.ceil(len(labels) / 2) + (1 if title else 0)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.04 * rows))
+    return fig
+
+
+def plot_training_curve(
+    groups: Mapping[str, Sequence[Sequence[Mapping]]],
+    key: str,
+    ylabel: str,
+    total_steps: int,
+    title: str = "",
+    hlines: Sequence[tuple[float, str, str]] = (),
+    warmup_steps: int | None = None,
+    n_grid: int = 200,
+) -> plt.Figure:
+    """A metric against environment steps for each agent: mean ± 1 std over seeds (each seed held at
+    its last evaluation), with horizontal reference lines ``(y, label, colour)``."""
+    fig, ax = plt.subplots()
+    grid = np.linspace(0.0, float(total_steps), n_grid)  # (G,)
+    for y, text, color in hlines:
+        ax.axhline(y, color=color, lw=1.0, ls="--", label=text)
+    for label, rows_per_seed in groups.items():
+        mean, std, count = mean_std_over_seeds(align_metric(rows_per_seed, key, grid))
+        color = _color(label)
+        n = len(rows_per_seed)
+        ax.plot(grid, mean, color=color, label=f"{label} ({n} seed{'s' if n != 1 else ''})")
+        ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+    if warmup_steps:
+        ax.axvline(warmup_steps, color="0.6", lw=0.8, ls=":")
+        ax.annotate(
+            "end of warm-up",
+            (warmup_steps, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(3, -10),
+            textcoords="offset points",
+            fontsize=8,
+            color="0.4",
+        )
+    ax.set(xlabel="environment steps", ylabel=ylabel, title=title)
+    ax.legend(loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def lattice_step(values: np.ndarray, default: float = 10.0) -> float:
+    """The spacing of the lattice integer-valued returns lie on: the gcd of their differences
+    (Car returns are R_F·[arrived] + R_ts·T + R_v·k); ``default`` for one value or non-integers."""
+    unique = np.unique(np.asarray(values, dtype=float))
+    if unique.size < 2 or not np.allclose(unique, np.round(unique)):
+        return float(default)
+    return float(np.gcd.reduce(np.diff(np.round(unique)).astype(np.int64)))
+
+
+def histogram_bins(
+    returns: Sequence[np.ndarray], width: float | None = None, max_bins: int = 80
+) -> np.ndarray:
+    """Bin edges centred on the returns' lattice (spacing ``width``, default :func:`lattice_step`),
+    widened by whole lattice steps to at most ``max_bins`` bins over the pooled range."""
+    pooled = np.concatenate([np.asarray(r, dtype=float).reshape(-1) for r in returns])
+    if pooled.size == 0:
+        raise ValueError("histogram_bins needs at least one return")
+    step = float(width) if width is not None else lattice_step(pooled)
+    if step <= 0:
+        raise ValueError(f"the bin width must be > 0, got {step}")
+    lo, hi = float(pooled.min()), float(pooled.max())
+    w = step * max(1, math.ceil((hi - lo) / (step * max_bins)))
+    start = w * math.floor(lo / w) - w / 2
+    stop = w * math.ceil(hi / w) + w / 2
+    return np.arange(start, stop + w / 2, w)
+
+
+def plot_return_histogram(
+    returns: Mapping[str, np.ndarray], alpha: float = ALPHA, title: str = ""
+) -> plt.Figure:
+    """Histograms of the final policies' evaluation returns per agent (bars side by side on the
+    return lattice), with each agent's mean (solid) and CVaR_α (dashed)."""
+    from .risk import cvar
+
+    fig, ax = plt.subplots()
+    arrays = [np.asarray(r, dtype=float).reshape(-1) for r in returns.values()]
+    bins = histogram_bins(arrays)
+    colors = [_color(label) for label in returns]
+    labels = []
+    for label, r, color in zip(returns, arrays, colors, strict=True):
+        mean, tail = float(r.mean()), float(cvar(r, alpha))
+        labels.append(f"{label}: μ = {mean:.1f}, CVaR$_{{{alpha:g}}}$ = {tail:.1f}")
+        ax.axvline(mean, color=color, lw=1.2)
+        ax.axvline(tail, color=color, lw=1.2, ls="--")
+    ax.hist(arrays, bins=bins, color=colors, label=labels, alpha=0.85)
+    ax.set(xlabel="return", ylabel="episodes", title=title)
+    ax.legend(loc="upper left", title="solid: mean, dashed: CVaR", title_fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_frontier(
+    points: Sequence[Mapping[str, float]],
+    agents: Mapping[str, Sequence[tuple[float, float]]],
+    thesis: Mapping[str, tuple[float, float]] | None = None,
+    alpha: float = ALPHA,
+    title: str = "",
+) -> plt.Figure:
+    """The exact risk–return frontier (mean vs CVaR_α of every optimal arrival (T, n)) with each
+    trained agent's final point; points far off the frontier are drawn hollow in the lower-left
+    corner."""
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    fm = np.array([p["mean"] for p in points], dtype=float)
+    fc = np.array([p["cvar"] for p in points], dtype=float)
+    ax.plot(fm, fc, ":o", color=COLORS["exact"], ms=4, lw=0.8, label="exact frontier (T, n)")
+    for i, p in enumerate(points):
+        ax.annotate(
+            f"{p['T']},{p['n']}",
+            (p["mean"], p["cvar"]),
+            xytext=(4, 3) if i % 2 else (4, -10),
+            textcoords="offset points",
+            fontsize=7,
+            color="0.35",
+        )
+    known = [
+        np.concatenate([fm, [v[0] for v in (thesis or {}).values()]]),
+        np.concatenate([fc, [v[1] for v in (thesis or {}).values()]]),
+    ]
+    span = max(np.ptp(known[0]), np.ptp(known[1]), 20.0)
+    all_pts = [pt for pts in agents.values() for pt in pts]
+    near = [pt for pt in all_pts if min(pt) >= min(known[0].min(), known[1].min()) - 0.5 * span]
+    xs = np.concatenate([known[0], [pt[0] for pt in near]])
+    ys = np.concatenate([known[1], [pt[1] for pt in near]])
+    pad = 0.08 * span
+    xlim = (xs.min() - pad, xs.max() + pad)
+    ylim = (ys.min() - pad, ys.max() + pad)
+    for j, (label, pts) in enumerate(agents.items()):
+        color = _color(label)
+        arr = np.asarray(pts, dtype=float).reshape(-1, 2)  # (S, 2)
+        inside = (arr[:, 0] >= xlim[0]) & (arr[:, 1] >= ylim[0])
+        seeds = f"{len(arr)} seed{'s' if len(arr) != 1 else ''}"
+        if inside.any():
+            # Seeds that found the same policy share a point: one marker, labelled with the count.
+            where, counts = np.unique(np.round(arr[inside], 6), axis=0, return_counts=True)
+            ax.scatter(
+                where[:, 0],
+                where[:, 1],
+                color=color,
+                s=24 + 8 * (counts - 1),
+                alpha=0.85,
+                zorder=3,
+                label=f"{label} agents ({seeds})",
+            )
+            for (m, c), k in zip(where, counts, strict=True):
+                if k > 1:
+                    ax.annotate(
+                        f"×{k}",
+                        (m, c),
+                        xytext=(-6, 5),
+                        textcoords="offset points",
+                        fontsize=7,
+                        color=color,
+                        ha="right",
+                    )
+        if (~inside).any():
+            # Far points (a car that never arrives returns about -4000) sit on the lower-left edge,
+            # one agent beside the other.
+            corner = (xlim[0] + pad * (0.5 + 0.7 * j), ylim[0] + pad / 2)
+            far = int((~inside).sum())
+            ax.scatter(
+                [corner[0]],
+                [corner[1]],
+                facecolor="none",
+                edgecolor=color,
+                s=36,
+                zorder=3,
+                label=f"{label} agents ({seeds}): {far} off the axes, drawn at the corner",
+            )
+    for label, (m, c) in (thesis or {}).items():
+        ax.scatter(
+            [m],
+            [c],
+            marker="*",
+            s=90,
+            facecolor="none",
+            edgecolor=_color(label),
+            zorder=4,
+            label=f"thesis: {label}",
+        )
+    ax.set(
+        xlim=xlim,
+        ylim=ylim,
+        xlabel="mean return",
+        ylabel=f"CVaR$_{{{alpha:g}}}$ of the return",
+        title=title,
+    )
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    return fig
+
+
+def plot_critic_quantiles(panels: Mapping[str, Sequence[Mapping[str, Any]]]) -> plt.Figure:
+    """Per agent: the critic's quantile function at x0 against the exact (discounted) one of its
+    own policy, for the first seed, with W1 for that seed and over all seeds."""
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(5.5 * max(1, len(panels)) / 1.6, 3.2), squeeze=False, sharey=True
+    )
+    for ax, (label, datas) in zip(axes[0], panels.items(), strict=True):
+        first = datas[0]
+        color = _color(label)
+        ax.plot(first["taus"], first["learned"], color=color, label="critic Z(x0, μ(x0); τ)")
+        ax.step(
+            first["taus"],
+            first["exact"],
+            where="mid",
+            color=COLORS["exact"],
+            lw=1.0,
+            ls="--",
+            label="exact, discounted",
+        )
+        w1s = np.array([d["w1"] for d in datas])
+        text = f"W1 = {first['w1']:.2f}"
+        if len(datas) > 1:
+            text += f"\nover {len(datas)} seeds: {w1s.mean():.2f} ± {w1s.std():.2f}"
+        ax.set(xlabel="level τ", title=f"{label} agent (γ = {first['gamma']:g})")
+        legend = ax.legend(loc="best", title=text)
+        legend.get_title().set_fontsize(8)
+    axes[0, 0].set_ylabel("return at the start state")
+    fig.tight_layout()
+    return fig
+
+
+def frontier_table(points: Sequence[Mapping[str, float]]) -> str:
+    """The exact frontier as a markdown table: T | n | mean | CVaR_0.1."""
+    lines = ["| T | n | mean | CVaR_0.1 |", "|---|---|---|---|"]
+    lines += [f"| {p['T']} | {p['n']} | {p['mean']:.2f} | {p['cvar']:.2f} |" for p in points]
+    return "\n".join(lines)

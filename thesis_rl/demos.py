@@ -1,0 +1,414 @@
+"""Small, tested helpers behind the demos of chapter 03 (the algorithm: DDPG, IQN, risk, TD3).
+
+Each helper feeds one demo of ``notebooks/03_ddpg_and_iqn.py`` and leans on the package's own pieces
+(the DDACVaR losses, the TD3 smoothing, the OU noise, the exact Car references):
+
+* a hand-made critic :class:`QuadraticCritic` whose action gradient is known in closed form, the
+  deterministic policy gradient assembled from its two factors (thesis eq. 3.1), and a short actor
+  ascent on it;
+* Ornstein–Uhlenbeck paths over episodes and the closed-form spread of the process;
+* the Car's two reference policies as torch modules, transitions gathered by a noisy behaviour
+  policy, and the critic half of DDACVaR run as policy evaluation of a fixed policy (eqs. 3.2–3.3);
+* sampled distorted expectations (eq. 3.12) and exact distorted expectations of given return laws;
+* the probability that target policy smoothing (TD3) turns a given action into a speeding one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+from scipy.special import ndtr
+from torch import nn
+
+from .agents.common import OUNoise, make_adam, make_target, smoothed_target_action, soft_update
+from .agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
+from .agents.ddpg import q_actor_loss
+from .data.replay import ReplayBuffer
+from .envs.car import BatchedCar, CarParams, car_step
+from .nets import IQNCritic
+from .quantile import quantile_function
+from .risk import as_distortion, distorted_expectation, sample_taus
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+# --------------------------------------------------------------------------------------------------
+# The deterministic policy gradient on a hand-made critic (thesis eq. 3.1)
+# --------------------------------------------------------------------------------------------------
+
+
+class QuadraticCritic(nn.Module):
+    """Q(x, a) = −½·c·(a − a*(x))² with a*(x) = gain·(v_limit − v): a critic with a known argmax.
+
+    Its action gradient is ∇_a Q = −c·(a − a*(x)), so the deterministic policy gradient pushes
+    μ(x) toward a*(x), "accelerate in proportion to the gap to the speed limit".
+    """
+
+    def __init__(self, gain: float = 0.5, v_limit: float = 1.0, curvature: float = 1.0):
+        super().__init__()
+        if curvature <= 0:
+            raise ValueError(f"curvature must be > 0 for Q to have a maximum, got {curvature}")
+        self.gain, self.v_limit, self.curvature = float(gain), float(v_limit), float(curvature)
+
+    def best_action(self, obs: torch.Tensor) -> torch.Tensor:
+        """a*(x) = gain·(v_limit − v) for obs (B, 2) → (B, 1)."""
+        return self.gain * (self.v_limit - obs[:, 1:2])  # (B, 1)
+
+    def action_gradient(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """The closed form ∇_a Q(x, a) = −c·(a − a*(x)), (B, 2), (B, 1) → (B, 1)."""
+        return -self.curvature * (act - self.best_action(obs))  # (B, 1)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """(B, 2), (B, 1) → Q values (B,)."""
+        gap = act - self.best_action(obs)  # (B, 1)
+        return -0.5 * self.curvature * (gap**2).sum(dim=-1)  # (B,)
+
+
+def dpg_gradient(actor: nn.Module, critic: nn.Module, obs: torch.Tensor) -> list[torch.Tensor]:
+    """∇_θ J ≈ mean_x ∇_θ μ(x)·∇_a Q(x, a)|_{a=μ(x)}, assembled from its two factors (thesis eq. 3.1).
+
+    First ∇_a Q at the actor's actions (the critic's parameters play no part), then the vector-Jacobian
+    product with μ. One tensor per actor parameter; it equals minus the autograd gradient of
+    :func:`thesis_rl.agents.ddpg.q_actor_loss`.
+    """
+    act = actor(obs)  # (B, act_dim)
+    a = act.detach().requires_grad_(True)  # (B, act_dim), a leaf at a = μ(x)
+    (dq_da,) = torch.autograd.grad(critic(obs, a).sum(), a)  # (B, act_dim)
+    grads = torch.autograd.grad(act, list(actor.parameters()), grad_outputs=dq_da / len(obs))
+    return [g.detach() for g in grads]
+
+
+def train_actor_dpg(
+    actor: nn.Module,
+    critic: nn.Module,
+    obs: torch.Tensor,
+    probe_obs: torch.Tensor,
+    n_steps: int,
+    lr: float = 1e-3,
+) -> dict[str, np.ndarray]:
+    """Ascend Q(x, μ(x)) on a fixed set of states with Adam (the actor half of DDPG, thesis eq. 3.1).
+
+    Returns ``probe_actions`` (n_steps + 1, P): μ at the probe states before every step and after the
+    last, and ``objective`` (n_steps + 1,): mean_x Q(x, μ(x)) at the same moments.
+    """
+    if n_steps < 0:
+        raise ValueError(f"n_steps must be ≥ 0, got {n_steps}")
+    opt = torch.optim.Adam(actor.parameters(), lr=lr)
+    probes, objective = [], []
+    for step in range(n_steps + 1):
+        with torch.no_grad():
+            probes.append(actor(probe_obs)[:, 0].numpy().copy())  # (P,)
+            objective.append(float(critic(obs, actor(obs)).mean()))
+        if step == n_steps:
+            break
+        loss = q_actor_loss(actor, critic, obs)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return {"probe_actions": np.stack(probes), "objective": np.array(objective)}
+
+
+# --------------------------------------------------------------------------------------------------
+# Ornstein–Uhlenbeck exploration noise
+# --------------------------------------------------------------------------------------------------
+
+
+def ou_marginal_std(theta: float, sigma: float, n_steps, dt: float = 1.0) -> np.ndarray:
+    """Std of the discretised OU state after k steps from its mean: σ·√dt·√((1 − ρ^{2k})/(1 − ρ²)).
+
+    With ρ = 1 − θ·dt the update x_k − μ = ρ(x_{k−1} − μ) + σ√dt·ε_k sums k independent terms
+    (Uhlenbeck & Ornstein 1930, discretised as in :class:`thesis_rl.agents.OUNoise`); as k grows
+    the std tends to σ·√(dt/(1 − ρ²)). ``n_steps`` may be an array of step counts.
+    """
+    if sigma < 0 or dt <= 0:
+        raise ValueError(f"ou_marginal_std needs sigma ≥ 0 and dt > 0, got {sigma}, {dt}")
+    k = np.asarray(n_steps, dtype=np.float64)
+    rho2 = (1.0 - theta * dt) ** 2
+    if not rho2 < 1.0:
+        raise ValueError(
+            f"the OU process is stationary only for 0 < theta·dt < 2, got {theta * dt}"
+        )
+    return sigma * np.sqrt(dt * (1.0 - rho2**k) / (1.0 - rho2))
+
+
+def ou_episode_paths(
+    episodes: Sequence[int],
+    n_steps: int,
+    n_paths: int = 1,
+    theta: float = 0.15,
+    sigma: float = 0.3,
+    decay: float = 0.99,
+    seed: int = 0,
+) -> np.ndarray:
+    """OU noise as an agent sees it: ``n_steps`` samples per episode, a reset (and decay) between.
+
+    Runs every episode up to ``max(episodes)`` and keeps those listed; ``n_paths`` independent
+    processes run side by side as the coordinates of one :class:`~thesis_rl.agents.OUNoise`.
+    Returns (len(episodes), n_steps, n_paths).
+    """
+    keep = [int(e) for e in episodes]
+    if not keep or min(keep) < 0:
+        raise ValueError(f"episodes must be a non-empty list of indices ≥ 0, got {episodes!r}")
+    if min(n_steps, n_paths) < 1:
+        raise ValueError("n_steps and n_paths must be positive integers")
+    noise = OUNoise(n_paths, theta=theta, sigma=sigma, decay=decay, seed=seed)
+    out = np.zeros((len(keep), n_steps, n_paths))
+    for episode in range(max(keep) + 1):
+        path = np.stack([noise.sample() for _ in range(n_steps)])  # (n_steps, n_paths)
+        for i, e in enumerate(keep):
+            if e == episode:
+                out[i] = path
+        noise.reset()
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Car policies as torch modules, behaviour data, and policy evaluation with the IQN critic
+# --------------------------------------------------------------------------------------------------
+
+
+class SafeActor(nn.Module):
+    """μ(x) = clip((v_c − v)/dt, −1, 1): accelerate to the cruise speed v_c, then hold it.
+
+    With ``cruise_speed=None`` v_c is the speed limit, and this is the Car's safe policy
+    (:func:`thesis_rl.envs.car.safe_policy`) as a torch actor without parameters.
+    """
+
+    def __init__(self, params: CarParams, cruise_speed: float | None = None):
+        super().__init__()
+        self.cruise_speed = params.speed_limit if cruise_speed is None else float(cruise_speed)
+        if not 0.0 < self.cruise_speed:
+            raise ValueError(f"cruise_speed must be > 0, got {cruise_speed}")
+        self.dt = params.dt
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs (B, 2) → actions (B, 1)."""
+        return ((self.cruise_speed - obs[:, 1:2]) / self.dt).clamp(-1.0, 1.0)  # (B, 1)
+
+
+class ConstantActor(nn.Module):
+    """μ(x) = a for every state (a = 1: full throttle) as a torch actor (no parameters)."""
+
+    def __init__(self, act: float = 1.0):
+        super().__init__()
+        if not -1.0 <= act <= 1.0:
+            raise ValueError(f"the Car's actions lie in [-1, 1], got {act}")
+        self.act = float(act)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs (B, 2) → actions (B, 1)."""
+        return torch.full((obs.shape[0], 1), self.act, dtype=obs.dtype, device=obs.device)
+
+
+def torch_policy_fn(actor: nn.Module) -> PolicyFn:
+    """A torch actor as a numpy policy obs (n, 2) → act (n,), for the Car's rollouts."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            obs_t = torch.as_tensor(np.atleast_2d(np.asarray(obs, np.float32)))  # (n, 2)
+            return actor(obs_t)[:, 0].double().numpy()  # (n,)
+
+    return policy
+
+
+def noisy_policy(
+    policy_fn: PolicyFn, noise_std: float, noise_clip: float | None = None, seed: int = 0
+) -> PolicyFn:
+    """clip(μ(x) + ε, −1, 1), ε ~ N(0, σ²) drawn afresh each call (clipped to ±noise_clip if given).
+
+    With ``noise_clip`` it is the policy that TD3's target smoothing evaluates; without, a simple
+    Gaussian behaviour policy.
+    """
+    if noise_std < 0:
+        raise ValueError(f"noise_std must be ≥ 0, got {noise_std}")
+    rng = np.random.default_rng(seed)
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        act = np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1)  # (n,)
+        eps = noise_std * rng.standard_normal(act.shape)  # (n,)
+        if noise_clip is not None:
+            eps = np.clip(eps, -noise_clip, noise_clip)
+        return np.clip(act + eps, -1.0, 1.0)
+
+    policy.reset = getattr(policy_fn, "reset", lambda: None)  # type: ignore[attr-defined]
+    return policy
+
+
+def collect_transitions(
+    policy_fn: PolicyFn, params: CarParams, n_transitions: int, n_envs: int = 16, seed: int = 0
+) -> ReplayBuffer:
+    """Fill a replay buffer with ``n_transitions`` Car transitions of a (noisy) behaviour policy.
+
+    ``n_envs`` episodes run side by side (:class:`~thesis_rl.envs.car.BatchedCar`), all restarted
+    together once every one has ended; ``done`` marks reaching the goal, not truncation.
+    """
+    if n_transitions < 1 or n_envs < 1:
+        raise ValueError("n_transitions and n_envs must be positive integers")
+    buffer = ReplayBuffer(2, 1, capacity=n_transitions, seed=seed)
+    env = BatchedCar(params, n_envs, seed=seed)
+    obs = env.reset()
+    while len(buffer) < n_transitions:
+        active = ~env.done  # (n,)
+        act = np.clip(np.asarray(policy_fn(obs), dtype=np.float64).reshape(n_envs), -1.0, 1.0)
+        next_obs, rew, terminated, _, _ = env.step(act)
+        take = np.nonzero(active)[0][: n_transitions - len(buffer)]
+        buffer.add(obs[take], act[take], rew[take], next_obs[take], terminated[take])
+        obs = next_obs
+        if env.all_done:
+            _ = getattr(policy_fn, "reset", lambda: None)()
+            obs = env.reset()
+    return buffer
+
+
+def evaluate_policy_iqn(
+    buffer: ReplayBuffer,
+    target_actor: nn.Module,
+    config: DDACVaRConfig,
+    n_updates: int,
+    seed: int = 0,
+) -> tuple[IQNCritic, np.ndarray]:
+    """The critic half of DDACVaR with the actor frozen: learn Z^μ of a fixed policy μ from replay.
+
+    Each update draws a minibatch and τ_i, τ'_j ~ U[0, 1], builds y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j)
+    with a' = ``target_actor``(x') plus the config's target smoothing (thesis eq. 3.2), steps Adam on
+    the quantile-Huber loss (eq. 3.3) and, every ``policy_delay`` updates, soft-updates Z' with rate
+    ``polyak``, exactly as :meth:`thesis_rl.agents.DDACVaR.update` does. Returns the critic (its
+    outputs are in reward units × ``reward_scale``) and the loss per update.
+    """
+    if n_updates < 0:
+        raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
+    c = config
+    if getattr(c, "target", "distribution") != "distribution":
+        raise ValueError(
+            f"evaluate_policy_iqn learns the return distribution (thesis eq. 3.2); got a config with "
+            f"target={c.target!r}: pass target='distribution'"
+        )
+    torch.manual_seed(seed)
+    critic = IQNCritic(2, 1, hidden=c.critic_hidden, feature_dim=c.critic_features)
+    critic_targ = make_target(critic)
+    opt = make_adam(critic.parameters(), c.critic_lr)
+    gen = torch.Generator().manual_seed(seed + 1)
+    buffer.rng = np.random.default_rng(seed + 2)
+    losses = np.zeros(n_updates)
+    for step in range(n_updates):
+        batch = buffer.sample(c.batch_size)
+        b = len(batch)
+        taus = uniform_taus(b, c.n_taus, gen)  # (B, N)
+        tau_primes = uniform_taus(b, c.n_tau_primes, gen)  # (B, N')
+        target = iqn_td_target(
+            critic_targ, target_actor, batch, tau_primes, c.gamma,
+            c.target_noise, c.target_noise_clip, c.reward_scale, gen,
+        )  # fmt: skip
+        loss = iqn_critic_loss(critic, batch, taus, target, c.kappa)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        losses[step] = loss.item()
+        if (step + 1) % c.policy_delay == 0:
+            soft_update(critic, critic_targ, c.polyak)
+    return critic, losses
+
+
+@torch.no_grad()
+def critic_quantiles(critic: IQNCritic, obs, act, levels, reward_scale: float = 1.0) -> np.ndarray:
+    """Z(x, a; τ) at one state-action pair and the given levels (L,), in return units → (L,)."""
+    obs_t = torch.as_tensor(np.asarray(obs, np.float32)).reshape(1, -1)  # (1, obs_dim)
+    act_t = torch.as_tensor(np.asarray(act, np.float32)).reshape(1, -1)  # (1, act_dim)
+    taus = torch.as_tensor(np.asarray(levels, np.float32)).reshape(1, -1)  # (1, L)
+    return critic(obs_t, act_t, taus)[0].double().numpy() / reward_scale  # (L,)
+
+
+# --------------------------------------------------------------------------------------------------
+# Distorted expectations: exact and sampled (thesis eqs. 3.8–3.12)
+# --------------------------------------------------------------------------------------------------
+
+
+def sampled_distorted_expectation(
+    values, probs, distortion, k: int, n_reps: int = 1, seed: int = 0
+) -> np.ndarray:
+    """mean_k F⁻¹(β(ũ_k)), ũ_k ~ U[0, 1]: the actor's K-sample estimate (thesis eq. 3.12), repeated.
+
+    ``values``/``probs`` define the return law, ``F⁻¹`` is its exact quantile function, ``β`` the
+    distortion's level map (for CVaR_α the levels are uniform on [0, α]). Returns (n_reps,).
+    Unbiased for the distorted expectation; its spread falls like 1/√k.
+    """
+    if k < 1 or n_reps < 1:
+        raise ValueError(f"k and n_reps must be positive integers, got {k}, {n_reps}")
+    levels = sample_taus(distortion, (n_reps, k), np.random.default_rng(seed))  # (n_reps, k)
+    z = quantile_function(values, probs, levels.ravel()).reshape(n_reps, k)  # (n_reps, k)
+    return z.mean(axis=1)  # (n_reps,)
+
+
+def distortion_table(
+    laws: Mapping[str, tuple[np.ndarray, np.ndarray]], distortions: Sequence
+) -> dict[str, dict[str, float]]:
+    """Exact distorted expectation of every named return law under every distortion (eq. 3.8).
+
+    ``laws`` maps a name to (values, probs); the answer maps each distortion's label to
+    {name: value}, computed by :func:`thesis_rl.risk.distorted_expectation`.
+    """
+    table: dict[str, dict[str, float]] = {}
+    for d in distortions:
+        d = as_distortion(d)
+        table[d.label] = {
+            name: float(distorted_expectation(values, d, weights=probs))
+            for name, (values, probs) in laws.items()
+        }
+    return table
+
+
+# --------------------------------------------------------------------------------------------------
+# Target policy smoothing at the speed limit (TD3)
+# --------------------------------------------------------------------------------------------------
+
+
+def smoothing_speeding_probability(
+    act: float, v: float, params: CarParams, noise_std: float = 0.2, noise_clip: float = 0.5
+) -> float:
+    """P(v + a'·dt > v_limit + tol) for a' = clip(a + clip(ε, −c, c), −1, 1), ε ~ N(0, σ²), exactly.
+
+    The chance that TD3's smoothed target action (Fujimoto et al. 2018, eq. 14) turns the action
+    ``act`` at speed ``v`` into a speeding transition of the Car.
+    """
+    if noise_std < 0 or noise_clip < 0:
+        raise ValueError(f"noise_std and noise_clip must be ≥ 0, got {noise_std}, {noise_clip}")
+    threshold = (params.speed_limit + params.tol - v) / params.dt  # a' must exceed this
+    if threshold >= 1.0:
+        return 0.0
+    if threshold < -1.0:
+        return 1.0
+    gap = threshold - act  # the clipped noise must exceed this
+    if gap >= noise_clip:
+        return 0.0
+    if gap < -noise_clip:
+        return 1.0
+    if noise_std == 0:
+        return float(gap < 0)
+    return float(1.0 - ndtr(gap / noise_std))
+
+
+@torch.no_grad()
+def smoothing_speeding_fraction(
+    actor: nn.Module,
+    obs: np.ndarray,
+    params: CarParams,
+    noise_std: float = 0.2,
+    noise_clip: float = 0.5,
+    n_draws: int = 10_000,
+    seed: int = 0,
+) -> np.ndarray:
+    """Fraction of ``n_draws`` smoothed target actions a' = clip(μ(x) + clip(ε), −1, 1) that speed.
+
+    Uses :func:`thesis_rl.agents.common.smoothed_target_action` itself, at each state of ``obs``
+    (S, 2) → (S,).
+    """
+    obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))  # (S, 2)
+    gen = torch.Generator().manual_seed(seed)
+    out = np.zeros(len(obs))
+    for i, (x, v) in enumerate(obs):
+        rep = torch.tensor([[x, v]], dtype=torch.float64).expand(n_draws, 2)  # (n_draws, 2)
+        act = smoothed_target_action(actor, rep, noise_std, noise_clip, gen)  # (n_draws, 1)
+        _, next_v = car_step(x, v, act[:, 0].numpy(), params.dt)  # (n_draws,)
+        out[i] = np.mean(next_v > params.speed_limit + params.tol)
+    return out

@@ -1,0 +1,494 @@
+"""Online training on the Car: the loop, its evaluation schedule, checkpoints, resume and a run grid.
+
+The loop (thesis §3.3, DDPG's Algorithm 1 with the thesis's exploration):
+
+    for each environment step:
+        act: uniform random during the warm-up, else clip(μ(x) + OU noise, −1, 1)
+        step the Car, store (x, a, r, x', terminated) in the replay buffer
+        after the warm-up: one agent update on a replay minibatch
+        at the end of an episode: reset the env and the OU noise (whose scale decays per episode);
+            every ``eval_every`` episodes: evaluate μ noise-free and log a metrics row;
+            every ``checkpoint_every`` episodes: save a checkpoint
+
+A run is a pure function of its :class:`CarRunConfig` (seed included). It lives in a run folder keyed
+by the config's hash (:mod:`thesis_rl.runs`); a finished run is returned without retraining, and an
+interrupted one resumes from its last checkpoint and ends with the same metrics as an uninterrupted
+one. The checkpoint holds the networks, targets, optimisers, replay buffer, noise, environment and
+every generator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import pickle
+import random
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .agents.common import OUNoise, speed_setup
+from .agents.ddacvar import DDACVaR, DDACVaRConfig
+from .agents.ddpg import DDPG, DDPGConfig
+from .data.replay import ReplayBuffer
+from .envs.car import CarEnv, car_params
+from .evaluate import evaluate_agent
+from .runs import Run, find_run, get_run
+
+AGENTS = {"ddacvar": (DDACVaR, DDACVaRConfig), "ddpg": (DDPG, DDPGConfig)}
+CHECKPOINT = "checkpoint.pt"
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A training loss became NaN or infinite; the run stopped and kept its last good checkpoint."""
+
+
+class TrainingInterrupted(RuntimeError):
+    """Raised by ``train_car(..., interrupt_after=n)``: a stand-in for a killed process in tests."""
+
+
+@dataclass(frozen=True)
+class CarRunConfig:
+    """One online Car run; each field names the source of its default."""
+
+    preset: str = "draft"
+    """Car preset: draft (the thesis draft) or final (the finished thesis) (THESIS_FACTS §1)."""
+    penalty_prob: float = 0.2
+    """P: probability of the speeding penalty per transition above v = 1 (thesis; 0.2 = risk case)."""
+    max_steps: int = 400
+    """Time limit of an episode in transitions (thesis); tests shorten it."""
+    agent: str = "ddacvar"
+    """ddacvar (IQN critic, risk-distorted actor) or ddpg (scalar critic) (thesis)."""
+    alpha: float = 1.0
+    """CVaR level of the DDACVaR actor; 1 = the risk-neutral Mean agent (thesis); ignored by ddpg."""
+    distortion: str = "cvar"
+    """Risk distortion of the DDACVaR actor: cvar, wang, cpw or power (finished thesis §3.5)."""
+    seed: int = 0
+    """Seed of everything in the run (this project)."""
+    total_steps: int = 20_000
+    """Environment steps in the run, warm-up included (this project: ≈70 s on one core)."""
+    warmup_steps: int = 2_000
+    """Uniform random steps before learning (thesis: 25,000 on long tasks; scaled to the Car)."""
+    eval_every: int = 10
+    """Evaluate every this many training episodes (thesis)."""
+    eval_episodes: int = 500
+    """Noise-free episodes per evaluation during training (thesis)."""
+    final_eval_episodes: int = 5000
+    """Noise-free episodes in the final policy's evaluation (thesis draft)."""
+    eval_alpha: float = 0.1
+    """CVaR level reported by the evaluations (thesis)."""
+    replay_capacity: int = 1_000_000
+    """Replay buffer capacity (thesis)."""
+    ou_theta: float = 0.15
+    """Mean reversion θ of the Ornstein–Uhlenbeck exploration noise (thesis)."""
+    ou_sigma: float = 0.3
+    """Scale σ of the Ornstein–Uhlenbeck noise (thesis)."""
+    ou_decay: float = 0.99
+    """Per-episode decay factor of σ (thesis: exponential decay; rate: this project)."""
+    ou_sigma_min: float = 0.0
+    """Floor of the decayed σ (this project)."""
+    random_start_prob: float = 0.0
+    """Probability that a training episode after the warm-up starts at a random state, x uniform in
+    [x0, x_goal) and v uniform in [0, random_start_vmax] ("exploring starts"); evaluation always
+    starts at x0 (0 = thesis; this project: under study, not shown to fix the Car)."""
+    random_start_vmax: float = 1.5
+    """Upper end of the random start velocity (this project)."""
+    agent_config: DDACVaRConfig | DDPGConfig | None = field(default=None)
+    """The agent's hyperparameters; None = the agent's defaults with this run's alpha/distortion."""
+
+    def __post_init__(self):
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent must be one of {sorted(AGENTS)}, got {self.agent!r}")
+        if self.preset not in ("draft", "final"):
+            raise ValueError(f"preset must be 'draft' or 'final', got {self.preset!r}")
+        if not 0.0 <= self.penalty_prob <= 1.0:
+            raise ValueError(f"penalty_prob must lie in [0, 1], got {self.penalty_prob}")
+        for name in (
+            "max_steps",
+            "total_steps",
+            "eval_every",
+            "eval_episodes",
+            "final_eval_episodes",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if not 0.0 <= self.random_start_prob <= 1.0:
+            raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be ≥ 0, got {self.warmup_steps}")
+        cls = AGENTS[self.agent][1]
+        cfg = self.agent_config
+        if cfg is None:
+            cfg = cls()
+        if not isinstance(cfg, cls):
+            raise ValueError(
+                f"agent {self.agent!r} needs agent_config of type {cls.__name__}, "
+                f"got {type(cfg).__name__}"
+            )
+        if self.agent == "ddacvar":
+            default = DDACVaRConfig()
+            for name in ("alpha", "distortion"):
+                mine, theirs = getattr(self, name), getattr(cfg, name)
+                if theirs != getattr(default, name) and theirs != mine:
+                    raise ValueError(
+                        f"{name} is set twice ({mine!r} on the run, {theirs!r} in agent_config): "
+                        "set it on the CarRunConfig only"
+                    )
+            cfg = dataclasses.replace(cfg, alpha=self.alpha, distortion=self.distortion)
+        else:
+            # DDPG has no risk level; pin alpha/distortion so equal runs hash equally.
+            object.__setattr__(self, "alpha", 1.0)
+            object.__setattr__(self, "distortion", "cvar")
+        object.__setattr__(self, "agent_config", cfg)
+
+    @property
+    def kind(self) -> str:
+        """The run-folder prefix, e.g. ``car-ddacvar``."""
+        return f"car-{self.agent}"
+
+
+# --- the pieces of a run -------------------------------------------------------------------------
+
+
+def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=None):
+    """The run's agent, its networks initialised from the run's seed."""
+    cls = AGENTS[config.agent][0]
+    return cls(obs_dim, act_dim, config.agent_config, seed=config.seed, device=device)
+
+
+def _eval_seed(config: CarRunConfig, index: int) -> int:
+    """An evaluation seed independent of the training generators (so evaluating changes nothing)."""
+    return int(np.random.SeedSequence([config.seed, 7, index]).generate_state(1)[0])
+
+
+class _Loop:
+    """The mutable state of one training run (everything a checkpoint holds)."""
+
+    def __init__(self, config: CarRunConfig, device=None):
+        c = config
+        self.config = c
+        self.params = car_params(c.preset, penalty_prob=c.penalty_prob, max_steps=c.max_steps)
+        self.env = CarEnv.from_params(self.params)
+        self.agent = make_agent(c, device=device)
+        self.buffer = ReplayBuffer(2, 1, c.replay_capacity, seed=c.seed + 2)
+        self.noise = OUNoise(
+            1, c.ou_theta, c.ou_sigma, c.ou_decay, c.ou_sigma_min, seed=c.seed + 3
+        )  # fmt: skip
+        self.warmup_rng = np.random.default_rng(c.seed + 4)
+        self.start_rng = np.random.default_rng(c.seed + 6)
+        self.obs, _ = self.env.reset(seed=c.seed + 5)
+        self.step = 0
+        self.episode = 0
+        self.n_evals = 0
+        self.n_rows = 0
+        self.ep_return = 0.0
+        self.last_losses: dict[str, float | None] = {"critic_loss": None, "actor_loss": None}
+        self.train_returns: list[float] = []
+
+    def state_dict(self) -> dict:
+        """The whole loop: agent, buffer, noise, env (pickled), counters and every generator."""
+        return {
+            "agent": self.agent.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "noise": self.noise.state_dict(),
+            "env": pickle.dumps(self.env),
+            "obs": self.obs,
+            "warmup_rng": self.warmup_rng.bit_generator.state,
+            "start_rng": self.start_rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": np.random.get_state(),
+            "python_rng": random.getstate(),
+            "counters": {
+                "step": self.step,
+                "episode": self.episode,
+                "n_evals": self.n_evals,
+                "n_rows": self.n_rows,
+                "ep_return": self.ep_return,
+            },
+            "last_losses": dict(self.last_losses),
+            "train_returns": list(self.train_returns),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a checkpoint written from :meth:`state_dict`."""
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.noise.load_state_dict(state["noise"])
+        self.env = pickle.loads(state["env"])
+        self.obs = state["obs"]
+        self.warmup_rng.bit_generator.state = state["warmup_rng"]
+        self.start_rng.bit_generator.state = state["start_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        np.random.set_state(state["numpy_rng"])
+        random.setstate(state["python_rng"])
+        for name, value in state["counters"].items():
+            setattr(self, name, value)
+        self.last_losses = dict(state["last_losses"])
+        self.train_returns = list(state["train_returns"])
+
+    def select_action(self) -> np.ndarray:
+        """Uniform random in the warm-up, else clip(μ(x) + OU noise, −1, 1)."""
+        if self.step < self.config.warmup_steps:
+            return self.warmup_rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
+        act = self.agent.act(self.obs[None])[0] + self.noise.sample()  # (1,)
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
+    def start_state(self) -> dict | None:
+        """Where the next training episode starts: x0, or (exploring starts) a random state."""
+        c, p = self.config, self.params
+        if c.random_start_prob <= 0.0 or self.step < c.warmup_steps:
+            return None
+        u = self.start_rng.random(3)  # one fixed-size draw per episode keeps the stream simple
+        if u[0] >= c.random_start_prob:
+            return None
+        return {"x": p.x0 + u[1] * (p.x_goal - p.x0), "v": u[2] * c.random_start_vmax}
+
+    def env_step(self) -> bool:
+        """One environment step and (after the warm-up) one update; True when an episode ended."""
+        c = self.config
+        act = self.select_action()
+        next_obs, rew, terminated, truncated, _ = self.env.step(act)
+        self.buffer.add(self.obs, act, rew, next_obs, float(terminated))
+        self.ep_return += float(rew)
+        self.obs = next_obs
+        self.step += 1
+        if self.step > c.warmup_steps and len(self.buffer) >= c.agent_config.batch_size:
+            batch = self.buffer.sample(c.agent_config.batch_size, self.agent.device)
+            losses = self.agent.update(batch)
+            for name, value in losses.items():
+                if not math.isfinite(value):
+                    raise NonFiniteLossError(
+                        f"{name} became {value} at environment step {self.step} "
+                        f"(update {self.agent.n_updates}); the run stopped and kept its last good "
+                        "checkpoint. Lower the learning rates or scale the rewards (reward_scale)."
+                    )
+            self.last_losses.update(losses)
+        if terminated or truncated:
+            self.episode += 1
+            self.train_returns.append(self.ep_return)
+            self.ep_return = 0.0
+            self.obs, _ = self.env.reset(options=self.start_state())
+            self.noise.reset()
+            return True
+        return False
+
+    def evaluate(self, n_episodes: int, detailed: bool = False) -> dict:
+        """Evaluate the current policy noise-free (seeded apart from training)."""
+        c = self.config
+        row = evaluate_agent(
+            self.agent, self.params, n_episodes, _eval_seed(c, self.n_evals), c.eval_alpha,
+            detailed=detailed,
+        )  # fmt: skip
+        self.n_evals += 1
+        return row
+
+    def metrics_row(self) -> dict:
+        """A metrics row: counters, the last losses, recent training returns and an evaluation."""
+        row = {
+            "step": self.step,
+            "episode": self.episode,
+            "updates": self.agent.n_updates,
+            "noise_scale": self.noise.scale,
+            "train_return": float(np.mean(self.train_returns[-self.config.eval_every :])),
+        }
+        row.update(self.last_losses)  # None until learning starts
+        row.update(self.evaluate(self.config.eval_episodes))
+        return row
+
+
+# --- the public entry points ---------------------------------------------------------------------
+
+
+def train_car(
+    config: CarRunConfig,
+    progress: bool = True,
+    root: str | Path | None = None,
+    checkpoint_every: int = 50,
+    interrupt_after: int | None = None,
+    device=None,
+    num_threads: int | None = 1,
+) -> Run:
+    """Train (or resume, or fetch the finished) run of ``config`` and return its :class:`Run`.
+
+    ``checkpoint_every`` is in episodes. ``interrupt_after=n`` stops with :class:`TrainingInterrupted`
+    once n episodes have run in this call (a stand-in for a killed process, for tests).
+    ``num_threads`` sets torch's intra-op threads while training (1: these small networks run
+    fastest single-threaded, and a second run can use the other core); None leaves it alone.
+    """
+    if not isinstance(config, CarRunConfig):
+        raise ValueError(f"train_car needs a CarRunConfig, got {type(config).__name__}")
+    if checkpoint_every < 1:
+        raise ValueError(
+            f"checkpoint_every must be a positive number of episodes, got {checkpoint_every}"
+        )
+    finished = find_run(config.kind, config, root)
+    if finished is not None:
+        return finished
+    threads = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        return _train(config, progress, root, checkpoint_every, interrupt_after, device)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(config, progress, root, checkpoint_every, interrupt_after, device) -> Run:
+    speed_setup()
+    run = get_run(config.kind, config, root)
+    loop = _Loop(config, device=device)
+    resumed_at = 0
+    if run.file(CHECKPOINT).exists():
+        loop.load_state_dict(run.load_torch(CHECKPOINT))
+        run.write_metrics(run.metrics()[: loop.n_rows])  # drop rows logged after the checkpoint
+        resumed_at = loop.step
+    else:
+        run.write_metrics([])
+    from tqdm.auto import tqdm
+
+    start, episodes_here = time.perf_counter(), 0
+    with tqdm(
+        total=config.total_steps, initial=loop.step, disable=not progress, desc=run.path.name,
+        unit="step", mininterval=1.0,
+    ) as bar:  # fmt: skip
+        while loop.step < config.total_steps:
+            ended = loop.env_step()
+            bar.update(1)
+            if not ended:
+                continue
+            episodes_here += 1
+            if loop.episode % config.eval_every == 0:
+                row = loop.metrics_row()
+                run.log(row)
+                loop.n_rows += 1
+                bar.set_postfix(ret=f"{row['eval_mean']:.1f}", cvar=f"{row['eval_cvar']:.1f}")
+            if loop.episode % checkpoint_every == 0:
+                run.save_torch(CHECKPOINT, loop.state_dict())
+            if interrupt_after is not None and episodes_here >= interrupt_after:
+                raise TrainingInterrupted(
+                    f"stopped after {episodes_here} episodes on request (step {loop.step})"
+                )
+    seconds = time.perf_counter() - start
+    final = loop.evaluate(config.final_eval_episodes, detailed=True)
+    torch.save(loop.agent.state_dict(), run.file("agent.pt"))
+    updates_here = loop.agent.n_updates - max(0, resumed_at - config.warmup_steps)
+    run.finish(
+        {
+            "final": final,
+            "steps": loop.step,
+            "episodes": loop.episode,
+            "updates": loop.agent.n_updates,
+            "train_seconds": seconds,
+            "updates_per_second": updates_here / seconds if seconds > 0 else float("nan"),
+        }
+    )
+    run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
+    return run
+
+
+def load_agent(run: Run, device=None):
+    """The final agent of a finished run (networks restored from ``agent.pt``)."""
+    config = run_config(run)
+    agent = make_agent(config, device=device)
+    agent.load_state_dict(run.load_torch("agent.pt"))
+    return agent
+
+
+def run_config(run: Run) -> CarRunConfig:
+    """Rebuild the :class:`CarRunConfig` stored in a run folder."""
+    data = dict(run.config)
+    agent_cfg = data.pop("agent_config")
+    cls = AGENTS[data["agent"]][1]
+    return CarRunConfig(**data, agent_config=cls(**agent_cfg))
+
+
+def _train_in_worker(args: tuple[CarRunConfig, str | None]) -> str:
+    config, root = args
+    return str(train_car(config, progress=False, root=root).path)
+
+
+def run_car_grid(
+    configs: list[CarRunConfig], workers: int = 2, root: str | Path | None = None
+) -> list[Run]:
+    """Run independent configs in ``workers`` processes (each single-threaded); returns their runs in
+    the order given. Finished runs are reused; results do not depend on the number of workers.
+
+    Workers are started with "spawn" (safe with torch's threads); a script that calls this needs the
+    usual ``if __name__ == "__main__":`` guard (notebooks do not).
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers}")
+    root_s = None if root is None else str(root)
+    todo = [c for c in configs if find_run(c.kind, c, root) is None]
+    if todo and workers == 1:
+        for c in todo:
+            train_car(c, progress=False, root=root)
+    elif todo:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            list(pool.map(_train_in_worker, [(c, root_s) for c in todo]))
+    runs = [find_run(c.kind, c, root) for c in configs]
+    assert all(r is not None for r in runs)
+    return runs
+
+
+#: Budgets per profile (profiles scale only these, never the algorithm).
+CAR_BUDGETS: dict[str, dict[str, int]] = {
+    "smoke": {
+        "seeds": 1, "total_steps": 300, "warmup_steps": 100, "eval_every": 2,
+        "eval_episodes": 20, "final_eval_episodes": 50,
+    },
+    "quick": {
+        "seeds": 5, "total_steps": 12_000, "warmup_steps": 2_000, "eval_every": 10,
+        "eval_episodes": 500, "final_eval_episodes": 5000,
+    },
+    "full": {
+        "seeds": 5, "total_steps": 60_000, "warmup_steps": 2_000, "eval_every": 10,
+        "eval_episodes": 500, "final_eval_episodes": 5000,
+    },
+}  # fmt: skip
+
+#: The Car cases of the thesis: (preset, penalty probability).
+CAR_CASES = (("draft", 0.0), ("draft", 1.0), ("draft", 0.2), ("final", 0.2))
+
+
+def car_grid_configs(
+    profile: str = "quick",
+    alphas: tuple[float, ...] = (1.0, 0.1),
+    cases: tuple[tuple[str, float], ...] = CAR_CASES,
+    agent_config: DDACVaRConfig | None = None,
+) -> list[CarRunConfig]:
+    """The Car grid: every case × every α × every seed, with the profile's budget.
+
+    ``agent_config`` (alpha and distortion are taken from the grid) sets the DDACVaR
+    hyperparameters, e.g. a fix studied in chapter 04; None uses :data:`CAR_AGENT_CONFIG`.
+    """
+    from .paths import check_profile
+
+    budget = dict(CAR_BUDGETS[check_profile(profile)])
+    seeds = budget.pop("seeds")
+    base = CAR_AGENT_CONFIG if agent_config is None else agent_config
+    return [
+        CarRunConfig(
+            preset=preset,
+            penalty_prob=p,
+            alpha=alpha,
+            seed=seed,
+            agent_config=dataclasses.replace(base, alpha=alpha),
+            **budget,
+        )  # fmt: skip
+        for preset, p in cases
+        for alpha in alphas
+        for seed in range(seeds)
+    ]
+
+
+#: The DDACVaR settings used for the Car results: the thesis's, except rewards × 0.01 inside the
+#: critic (returns span about −4000 to +70, and an IQN output moves by about the learning rate per
+#: Adam step: at raw scale the runs do not reach the goal within the budget).
+CAR_AGENT_CONFIG = DDACVaRConfig(reward_scale=0.01)
