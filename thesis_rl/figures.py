@@ -361,3 +361,21 @@ def run_batch(
             print(f"  {f}", file=sys.stderr)
         return 1
     return 0
+
+
+def gallery_markdown(columns: int = 3, width: int = 260) -> str:
+    """HTML-in-markdown thumbnails of every registered figure, grouped by notebook (for the README)."""
+    out: list[str] = []
+    for stem in dict.fromkeys(s.notebook for s in FIGURES):
+        specs = [s for s in FIGURES if s.notebook == stem]
+        out.append(f"**{stem}**\n")
+        out.append("<table>")
+        for row in range(0, len(specs), columns):
+            cells = "".join(
+                f'<td><a href="figures/{s.slug}.png"><img src="figures/{s.slug}.png" '
+                f'width="{width}" alt="{s.slug}"></a><br><code>{s.slug}</code></td>'
+                for s in specs[row : row + columns]
+            )
+            out.append(f"<tr>{cells}</tr>")
+        out.append("</table>\n")
+    return "\n".join(out)
