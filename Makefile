@@ -19,12 +19,11 @@ figures: install
 	MPLBACKEND=Agg $(BIN)/thesis-rl figures --profile $(PROFILE)
 
 test: install
-	MPLBACKEND=Agg THESIS_RL_PROFILE=smoke $(BIN)/python -m pytest
-	$(BIN)/ruff check thesis_rl tests notebooks/*.py
+	$(BIN)/python -m pytest
 
 lint: install
-	$(BIN)/ruff check thesis_rl tests notebooks/*.py
-	$(BIN)/ruff format --check thesis_rl tests
+	$(BIN)/ruff check thesis_rl tests notebooks benchmarks
+	$(BIN)/ruff format --check thesis_rl tests benchmarks
 
 clean:
 	rm -rf build .pytest_cache

@@ -52,7 +52,9 @@ def main() -> None:
         ("ddpg", DDPG(2, 1, DDPGConfig(), seed=0, device="cpu")),
         ("ddpg-td3", DDPG(2, 1, DDPGConfig(td3=True), seed=0, device="cpu")),
     ):
-        print(f"{name:9s} {bench(agent, buffer, args.updates):7.1f} updates/s ({args.threads} thread)")
+        print(
+            f"{name:9s} {bench(agent, buffer, args.updates):7.1f} updates/s ({args.threads} thread)"
+        )
 
 
 if __name__ == "__main__":

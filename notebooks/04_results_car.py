@@ -468,26 +468,42 @@ display(Markdown(cr.results_table(RESULTS, cases=[("final", 0.2)])))
 # %% [markdown]
 # ## 8. Why the CVaR agent needs more than the plain recipe
 #
-# *(Placeholder, to be completed with the algorithmic change that the grid above uses.)*
+# **Status: open.** With the recipe of section 2 the check table above shows the Mean agent behaving
+# as the risk-neutral optimum predicts, while at $P = 1$ and for the CVaR agent at $P = 0.2$ the final
+# policies still speed. The thesis draft saw the same drift back towards speeding. What follows is
+# what we understand of the cause so far; the fix is still to be found.
 #
-# Trained with the recipe exactly as described (IQN critic, CVaR actor, TD3 target smoothing,
-# decaying Ornstein–Uhlenbeck exploration), the CVaR agent tends to end up speeding like the Mean
-# agent. The exact analysis of the Car explains why this is not just a matter of more training. The
-# DDACVaR actor improves its action at each replayed state separately: it picks the action whose
-# return-to-go law, "this action now, then the current policy", has the best CVaR. CVaR of the whole
-# return is not time-consistent, so the fixed points of this state-wise improvement are equilibria
-# between each state and the policy that follows it, not necessarily the CVaR-optimal policy.
+# *Two self-consistent policies.* The actor does not optimise the CVaR of the whole return from
+# $x_0$ directly. At each replayed state it moves its action towards the one whose return-to-go law,
+# "this action now, then the current policy", has the highest CVaR. Because CVaR of a sum is not
+# time-consistent, a policy that is a best response to itself at every state it visits is a resting
+# point of this update even if it is not CVaR-optimal. On the Car this can be checked exactly with
+# the return laws of `thesis_rl.envs.car`: along the full-throttle trajectory, no single-step
+# deviation improves the CVaR of the return-to-go (once the later steps speed anyway, slowing down
+# once costs a transition and removes little of the risk), and along the safe plan cruising is the
+# best response as well. Exact policy iteration that improves *every* state at once does travel from
+# full throttle to the safe plan, starting near the goal at $v \approx 1$ and working backwards, but
+# a speeding agent and its decaying exploration never visit those states.
 #
-# On the Car there are two such fixed points, and both can be checked exactly. Along the
-# full-throttle trajectory, no single deviation looks better: once the future policy speeds anyway,
-# slowing down for one step only adds a transition's cost and removes little of the risk, so even an
-# exact critic ranks $a = 1$ first at every state that full throttle visits. Along the safe plan
-# (accelerate to $v = 1$, cruise), cruising is the best response too. Exact policy iteration with
-# every state improved at once does escape the full-throttle point: the improvement starts at states
-# near the goal with $v \approx 1$, where cruising is clearly better, and moves backwards step by
-# step. But a speeding policy and its shrinking exploration noise never visit those states, so a
-# critic trained on its own data keeps confirming full throttle. Which change lets the learner leave
-# this trap is the subject of this section's final version.
+# *The same trap without risk.* At $P = 1$ the fine is certain, the return is deterministic and the
+# mean, the CVaR and every distortion agree, yet most final policies above still speed or never
+# reach the goal. So the
+# failure is not only about the risk measure or the distributional critic: the deterministic-gradient
+# learner locks into the first policy that reaches the goal, which is full throttle, and its tanh
+# output is then saturated (pre-activations of 4–5 were measured), so the critic's later preference
+# for smaller actions near $v = 1$ barely moves it.
+#
+# *A narrow target.* Reaching the goal within 26 transitions without a fine requires cruising at a
+# speed between about 0.95 and $1 + 10^{-6}$; just above that window the car is fined on some fifteen
+# transitions. A smooth critic has to learn a cliff there.
+#
+# Exploratory single-seed runs of several changes (scaling the Huber threshold $\kappa$ with the
+# rewards, which makes the critic's lower quantiles close to exact; no target smoothing; an iterated
+# CVaR target; exploring starts; an actor initialised on the safe plan; a straight-through gradient
+# past the tanh) did not change the outcome at this budget. They are not part of this chapter's grid
+# and are not claimed as results. The promising directions are a learner that can leave the
+# full-throttle basin at $P = 1$ first, and a time-consistent formulation of the static CVaR by
+# augmenting the state with a running return threshold (Bäuerle and Ott, 2011).
 
 # %%
 # NBVAL_CHECK_OUTPUT
