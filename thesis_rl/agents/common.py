@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import numpy as np
@@ -41,6 +42,30 @@ def make_target(net: nn.Module) -> nn.Module:
     for p in target.parameters():
         p.requires_grad_(False)
     return target
+
+
+def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One optimiser step on ``loss``: clear the gradients, back-propagate, step."""
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+
+
+@contextlib.contextmanager
+def frozen(net: nn.Module):
+    """Inside the block ``net`` takes no gradient (the critic while the actor's loss is built)."""
+    net.requires_grad_(False)
+    try:
+        yield net
+    finally:
+        net.requires_grad_(True)
+
+
+@torch.no_grad()
+def noise_free_action(actor: nn.Module, obs, device: torch.device) -> np.ndarray:
+    """μ(x) for a batch of observations (n, obs_dim) → actions (n, act_dim) as a numpy array."""
+    obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=device)
+    return actor(obs_t.reshape(-1, obs_t.shape[-1])).cpu().numpy()
 
 
 @torch.no_grad()

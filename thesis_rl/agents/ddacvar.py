@@ -35,8 +35,11 @@ from ..risk import Distortion, sample_taus
 from .common import (
     actor_action,
     default_device,
+    frozen,
+    gradient_step,
     make_adam,
     make_target,
+    noise_free_action,
     smoothed_target_action,
     soft_update,
 )
@@ -248,21 +251,16 @@ class DDACVaR:
             c.target_noise, c.target_noise_clip, c.reward_scale, g, nested,
         )  # fmt: skip  # (B, N') or (B, 1)
         critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss)
         self.n_updates += 1
         out = {"critic_loss": critic_loss.item()}
         if self.n_updates % c.policy_delay == 0:
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
-            self.critic.requires_grad_(False)  # the actor's loss only trains the actor
-            actor_loss = risk_actor_loss(
-                self.actor, self.critic, batch.obs, taus_k, c.actor_gradient
-            )
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
-            self.critic.requires_grad_(True)
+            with frozen(self.critic):  # the actor's loss only trains the actor
+                actor_loss = risk_actor_loss(
+                    self.actor, self.critic, batch.obs, taus_k, c.actor_gradient
+                )
+                gradient_step(self.actor_opt, actor_loss)
             soft_update(self.critic, self.critic_targ, c.polyak)
             soft_update(self.actor, self.actor_targ, c.polyak)
             out["actor_loss"] = actor_loss.item()
@@ -271,8 +269,7 @@ class DDACVaR:
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(x) for a batch of observations (n, obs_dim) → actions (n, act_dim), noise-free."""
-        obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
-        return self.actor(obs_t.reshape(-1, obs_t.shape[-1])).cpu().numpy()
+        return noise_free_action(self.actor, obs, self.device)
 
     @torch.no_grad()
     def quantiles(self, obs: np.ndarray, taus: np.ndarray) -> np.ndarray:

@@ -24,8 +24,11 @@ from ..nets import Actor, ScalarCritic
 from .common import (
     actor_action,
     default_device,
+    frozen,
+    gradient_step,
     make_adam,
     make_target,
+    noise_free_action,
     smoothed_target_action,
     soft_update,
 )
@@ -153,19 +156,14 @@ class DDPG:
             c.target_noise_clip, c.reward_scale, self.generator,
         )  # fmt: skip
         critic_loss = sum(q_critic_loss(q, batch, target) for q in self.critics)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        gradient_step(self.critic_opt, critic_loss)
         self.n_updates += 1
         out = {"critic_loss": critic_loss.item()}
         delay = c.policy_delay if c.td3 else 1
         if self.n_updates % delay == 0:
-            self.critics.requires_grad_(False)  # the actor's loss only trains the actor
-            actor_loss = q_actor_loss(self.actor, self.critic, batch.obs, c.actor_gradient)
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            self.actor_opt.step()
-            self.critics.requires_grad_(True)
+            with frozen(self.critics):  # the actor's loss only trains the actor
+                actor_loss = q_actor_loss(self.actor, self.critic, batch.obs, c.actor_gradient)
+                gradient_step(self.actor_opt, actor_loss)
             soft_update(self.critics, self.critics_targ, c.polyak)
             soft_update(self.actor, self.actor_targ, c.polyak)
             out["actor_loss"] = actor_loss.item()
@@ -174,8 +172,7 @@ class DDPG:
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(x) for a batch of observations (n, obs_dim) → actions (n, act_dim), noise-free."""
-        obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
-        return self.actor(obs_t.reshape(-1, obs_t.shape[-1])).cpu().numpy()
+        return noise_free_action(self.actor, obs, self.device)
 
     @torch.no_grad()
     def value(self, obs: np.ndarray) -> np.ndarray:
