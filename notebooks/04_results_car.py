@@ -481,10 +481,35 @@ display(Markdown(cr.results_table(RESULTS, cases=[("final", 0.2)])))
 # the return laws of `thesis_rl.envs.car`: along the full-throttle trajectory, no single-step
 # deviation improves the CVaR of the return-to-go (once the later steps speed anyway, slowing down
 # once costs a transition and removes little of the risk), and along the safe plan cruising is the
-# best response as well. Exact policy iteration that improves *every* state at once does travel from
-# full throttle to the safe plan, starting near the goal at $v \approx 1$ and working backwards, but
-# a speeding agent and its decaying exploration never visit those states.
+# best response as well. In an exploratory computation (not part of this chapter), exact policy
+# iteration on a lattice of states, improving *every* state at once, did travel from full throttle
+# to the safe plan, starting near the goal at $v \approx 1$ and working backwards; but a speeding
+# agent and its decaying exploration never visit those states.
 #
+# The next cell does this check with `one_step_deviations`: at every state on a policy's own
+# trajectory it compares the exact CVaR$_{0.1}$ of the discounted return-to-go of each action in
+# $\{-1, -0.9, \dots, 1\}$ followed by the policy with that of the policy's own action.
+
+# %%
+show(cr.one_step_deviations)
+
+# %%
+from thesis_rl.envs.car import full_throttle, safe_policy
+
+for label, policy_fn, prob in (
+    ("full throttle, P = 0.2", full_throttle, 0.2),
+    ("safe plan, P = 0.2", safe_policy(cr.case_params("draft", 0.2)), 0.2),
+    ("full throttle, P = 1", full_throttle, 1.0),
+):
+    rows = cr.one_step_deviations(policy_fn, cr.case_params("draft", prob))
+    at_limit = next(r for r in rows if abs(r["x"] - 0.5) < 1e-9)
+    print(
+        f"{label}: {len(rows)} states, largest gain of a one-step deviation "
+        f"{max(r['gain'] for r in rows):.3f}; at (x 0.5, v 1) its own action {at_limit['action']:+.1f} "
+        f"has CVaR {at_limit['cvar']:.2f}"
+    )
+
+# %% [markdown]
 # *The same trap without risk.* At $P = 1$ the fine is certain, the return is deterministic and the
 # mean, the CVaR and every distortion agree, yet most final policies above still speed or never
 # reach the goal. So the

@@ -438,3 +438,32 @@ def test_frontier_figure_keeps_the_frontier_and_pins_far_points_to_the_edge():
     assert "CVaR agents (1 seed)" in labels
     table = cr.frontier_table(points)
     assert "| 20 | 10 | 30.00 | -18.02 |" in table and "| 25 | 0 | 20.00 | 20.00 |" in table
+
+
+def test_full_throttle_and_safe_plan_are_both_resting_points_of_the_cvar_greedy_actor():
+    from thesis_rl.envs.car import full_throttle, safe_policy
+
+    params = cr.case_params("draft", 0.2)
+    throttle = cr.one_step_deviations(full_throttle, params)
+    safe = cr.one_step_deviations(safe_policy(params), params)
+    assert len(throttle) == 20 and len(safe) == 25  # one row per state on each trajectory
+    assert max(r["gain"] for r in throttle) <= 1e-9
+    assert max(r["gain"] for r in safe) <= 1e-9
+    at_limit = next(
+        r for r in throttle if abs(r["x"] - 0.5) < 1e-9
+    )  # (0.5, 1): where cruising starts
+    assert at_limit["v"] == pytest.approx(1.0) and at_limit["best_action"] == 1.0
+    # cruising one step at the limit, then throttling again, has a lower CVaR than throttling on
+    cruise_then_throttle = cr.one_step_deviations(full_throttle, params, actions=(0.0,))
+    row = next(r for r in cruise_then_throttle if abs(r["x"] - 0.5) < 1e-9)
+    assert row["best_cvar"] < row["cvar"]
+
+
+def test_a_policy_with_an_improving_deviation_is_detected():
+    params = cr.case_params("draft", 1.0)
+
+    def half(obs):
+        return np.full(len(obs), 0.5)
+
+    rows = cr.one_step_deviations(half, params)
+    assert max(r["gain"] for r in rows) > 1.0

@@ -951,3 +951,60 @@ def frontier_table(points: Sequence[Mapping[str, float]]) -> str:
     lines = ["| T | n | mean | CVaR_0.1 |", "|---|---|---|---|"]
     lines += [f"| {p['T']} | {p['n']} | {p['mean']:.2f} | {p['cvar']:.2f} |" for p in points]
     return "\n".join(lines)
+
+
+class _FirstThen:
+    """Take ``action`` on the first step of an episode, then follow ``policy_fn``."""
+
+    def __init__(self, action: float, policy_fn: PolicyFn):
+        self.action, self.policy_fn, self.first = float(action), policy_fn, True
+
+    def reset(self) -> None:
+        self.first = True
+        if hasattr(self.policy_fn, "reset"):
+            self.policy_fn.reset()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self.first:
+            self.first = False
+            return np.full(len(obs), self.action)
+        return self.policy_fn(obs)
+
+
+def one_step_deviations(
+    policy_fn: PolicyFn,
+    params: CarParams,
+    alpha: float = ALPHA,
+    gamma: float = 0.99,
+    actions: Sequence[float] = tuple(np.linspace(-1.0, 1.0, 21)),
+) -> list[dict[str, float]]:
+    """Is ``policy_fn`` a resting point of the state-wise CVaR-greedy actor along its own trajectory?
+
+    At every state (x_t, v_t) the policy visits, the exact CVaR_α of the discounted return-to-go of
+    "action a now, then the policy" is computed for each a in ``actions`` and for the policy's own
+    action μ(x_t) (the quantity the DDACVaR actor ascends, with an exact critic). Rows: t, x, v, the
+    policy's action and its CVaR, the best deviation and its CVaR; ``gain`` > 0 means a one-step
+    deviation would improve the CVaR of the return-to-go at that state.
+    """
+    traj = trajectory(policy_fn, params)
+    rows = []
+    for t in range(traj["T"]):
+        x, v = float(traj["x"][t]), float(traj["v"][t])
+        start = dataclasses.replace(params, x0=x, v0=v, max_steps=params.max_steps - t)
+        own = float(traj["a"][t])
+
+        def cvar_of(a: float, start=start) -> float:
+            values, probs, _ = discounted_return_distribution(
+                _FirstThen(a, policy_fn), start, gamma
+            )
+            return float(exact_stats(values, probs, alpha)[1])
+
+        own_cvar = cvar_of(own)
+        scores = [cvar_of(a) for a in actions]
+        best = int(np.argmax(scores))
+        rows.append(
+            {"t": t, "x": x, "v": v, "action": own, "cvar": own_cvar,
+             "best_action": float(actions[best]), "best_cvar": scores[best],
+             "gain": scores[best] - own_cvar}
+        )  # fmt: skip
+    return rows

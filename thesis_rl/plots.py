@@ -71,6 +71,10 @@ def save_figure(fig: plt.Figure, slug: str, *, profile: str) -> list[Path]:
     for ext in ("pdf", "png"):
         target = out / f"{slug}.{ext}"
         # Matplotlib picks the format from the extension; the temporary name hides it, so pass it.
-        atomic_write(target, lambda tmp, ext=ext: fig.savefig(tmp, format=ext))
+        # No creation date in the PDF, so regenerating an unchanged figure changes no bytes.
+        meta = {"CreationDate": None} if ext == "pdf" else None
+        atomic_write(
+            target, lambda tmp, ext=ext, meta=meta: fig.savefig(tmp, format=ext, metadata=meta)
+        )
         paths.append(target)
     return paths
