@@ -31,7 +31,9 @@
 #    policy, `car-critic-quantiles` (new);
 # 6. place every trained agent on the exact frontier, `car-frontier` (new), check the reproduction
 #    targets, and repeat the risk case on the finished thesis's Car, `car-frontier-final` (new);
-# 7. explain why the CVaR agent needs more than the plain recipe.
+# 7. explain why the CVaR agent needs more than the plain recipe;
+# 8. take the actor out of the loop and test the critic alone: `car-critic-evaluation` and
+#    `car-critic-cliff` (new).
 #
 # Training, evaluation and the agents live in `thesis_rl.train`, `thesis_rl.evaluate` and
 # `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car_results`.
@@ -52,6 +54,7 @@ import torch
 from IPython.display import Code, Markdown, display
 
 from thesis_rl import car_results as cr
+from thesis_rl import critic_study as cs
 from thesis_rl.envs.car import (
     exact_stats,
     frontier,
@@ -522,13 +525,111 @@ for label, policy_fn, prob in (
 # speed between about 0.95 and $1 + 10^{-6}$; just above that window the car is fined on some fifteen
 # transitions. A smooth critic has to learn a cliff there.
 #
-# Exploratory single-seed runs of several changes (scaling the Huber threshold $\kappa$ with the
-# rewards, which makes the critic's lower quantiles close to exact; no target smoothing; an iterated
-# CVaR target; exploring starts; an actor initialised on the safe plan; a straight-through gradient
-# past the tanh) did not change the outcome at this budget. They are not part of this chapter's grid
-# and are not claimed as results. The promising directions are a learner that can leave the
-# full-throttle basin at $P = 1$ first, and a time-consistent formulation of the static CVaR by
-# augmenting the state with a running return threshold (Bäuerle and Ott, 2011).
+# *What did not help.* Exploratory runs of one or two seeds each (not part of this chapter's grid,
+# not claimed as results) tried: scaling the Huber threshold $\kappa$ with the rewards; no target
+# smoothing; an iterated CVaR target; exploring starts; an actor initialised on the safe plan; a
+# straight-through gradient past the tanh; faster target networks; ε-uniform exploration; and an
+# *action search* (`DDACVaRConfig.search_candidates`, `thesis_rl.agents.ddacvar.search_actions`):
+# the critic's target action is the best of the target actor's action and 16 stratified actions at
+# $x'$ under the agent's own risk measure, and the actor is pulled toward the best such action at
+# $x$ as well as along the policy gradient. The search is the one change that moved a case: at
+# $P = 1$ it removed the speeding (four of five runs ended with no fine) but left the car slower than
+# needed ($T$ = 27 to 37, returns between −100 and 0, short of the target's 10). At $P = 0.2$ every
+# one of the ten CVaR-agent runs with these changes ended at $T = 21$ with eleven speeding
+# transitions, like the recipe. The next section shows why: the critic itself cannot see the cliff.
+
+# %% [markdown]
+# ## 9. The critic alone
+#
+# To separate the critic from the actor and from exploration, we train the critic half of DDACVaR on
+# *fixed* replay buffers, where the right answer is known exactly (`thesis_rl.critic_study`).
+#
+# **Policy evaluation of full throttle.** A slightly noisy full-throttle driver fills the replay
+# (Gaussian noise of std 0.1 on a ≡ 1), and the critic learns $Z^\mu$ of the fixed policy
+# $\mu \equiv 1$ with the TD target of eq. 3.2 (no target smoothing, so that the exact law is the
+# discounted return of full throttle). Three settings are compared at the same number of updates:
+# the Car recipe (soft target rate 0.005, $\kappa = 1$, rewards × 0.01), faster targets (rate 0.05),
+# and faster targets with $\kappa = 0.03$, a threshold below the scaled size of one fine (0.2).
+# Two effects are expected. Values travel back from the goal one bootstrap at a time, and with a
+# soft rate of 0.005 applied every second update a target network needs about 400 updates to follow
+# the critic, so a 20-step horizon needs thousands of updates before the start state is reached.
+# And with $\kappa = 1$ every scaled TD error lies inside the Huber threshold, where the loss is the
+# asymmetric square $|\tau - 1\{u < 0\}|\,u^2/2\kappa$: its minimiser is an *expectile*, not a
+# quantile. Expectiles lie closer to the mean than quantiles, and because the next state's outputs
+# are then used as if they were quantile samples, the spread shrinks with every backup.
+
+# %%
+show(cs.evaluate_throttle)
+
+# %%
+STUDY = cs.run_study(cr.case_params("draft", 0.2), GRID[0].agent_config, PROFILE, seed=SEED)
+fig = cs.plot_throttle_evaluation(STUDY)
+_ = save_figure(fig, "car-critic-evaluation", profile=PROFILE)
+LEVELS = STUDY["levels"]
+
+
+def spread(q):
+    """Distance between the 5% and the 95% quantile, read off the 100 midpoint levels."""
+    return float(np.interp(0.95, LEVELS, q) - np.interp(0.05, LEVELS, q))
+
+
+rows = [("exact", STUDY["exact_quantiles"])] + list(STUDY["evaluation"].items())
+table = ["| setting | mean at x0 | q(0.05) | q(0.95) − q(0.05) |", "|---|---|---|---|"]
+for name, q in rows:
+    table.append(
+        f"| {name} | {q.mean():.1f} | {np.interp(0.05, LEVELS, q):.1f} | {spread(q):.1f} |"
+    )
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# **The speed cliff.** The second buffer holds one transition from each of many uniformly drawn
+# states and actions, a third of them at $v \approx 1$, so every state–action pair the safe plan
+# needs is covered. The critic learns the law of "this action, then the best action under its own
+# CVaR$_{0.1}$" (the action-search target above, with $a = 0$ always among the candidates). We read
+# its CVaR$_{0.1}$ at the state one cruising step before the goal, $x = x_F - 0.1$, $v = 1$, for a
+# sweep of first actions. The exact answer (`cliff_values`, checked against rollouts in the tests) is
+# a step function: every $a > 0$ is fined with probability 0.2, so its CVaR$_{0.1}$ carries the
+# whole fine, 240; $a = 0$ arrives unfined, 260; $a < 0$ stops short and arrives one transition
+# later, $-10 + 0.99 \cdot 260 = 247.4$.
+
+# %%
+show(cs.cliff_values)
+
+# %%
+fig = cs.plot_cliff(STUDY)
+_ = save_figure(fig, "car-critic-cliff", profile=PROFILE)
+A = STUDY["actions"]
+picks = [np.argmin(np.abs(A - a)) for a in (-1.0, -0.1, 0.0, 0.1, 1.0)]
+table = ["| | " + " | ".join(f"a = {A[i]:+.2f}" for i in picks) + " |", "|---" * 6 + "|"]
+table.append("| exact | " + " | ".join(f"{STUDY['exact_cliff'][i]:.1f}" for i in picks) + " |")
+for name, z in STUDY["cliff"].items():
+    table.append(f"| critic, {name} | " + " | ".join(f"{z[i]:.1f}" for i in picks) + " |")
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# **What the two experiments say** (profile `quick`, seed 0; the numbers are in the tables above).
+#
+# 1. *Slow targets.* With the recipe's soft rate the critic's whole quantile function at $x_0$ is
+#    still far below the exact law after thousands of updates: the value of the goal has not yet
+#    travelled back to the start. The grid's runs make about 10,000 updates in all, while the policy
+#    keeps changing, so their critics at $x_0$ are far from their policies' laws too (the W1 of §5).
+# 2. *Expectiles, not quantiles.* With faster targets and $\kappa = 1$ the level is much closer, but
+#    the spread between the 5% and the 95% levels is a small fraction of the exact one: the lower
+#    quantiles, which are all the CVaR actor looks at, hardly see the fines. With $\kappa = 0.03$ the
+#    spread comes back (with an unstable top level, which CVaR$_{0.1}$ never reads).
+# 3. *No cliff.* Even with every state and action covered and the best continuation in the target,
+#    the critic's CVaR$_{0.1}$ at the cliff state is nearly flat in the action, with none of the
+#    exact 20-point step between $a = 0$ and $a > 0$ (and, for $\kappa = 0.03$, too low overall at
+#    this budget). A smooth ReLU critic with the thesis's sizes does not resolve a jump of this width
+#    within the updates the runs can afford. An actor that follows such a critic has nothing that
+#    tells it to stop accelerating at $v = 1$, which is what the grid shows at $P = 0.2$.
+#
+# So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
+# risk it is meant to expose, and only then one of the actor. Fixing it needs a critic that can
+# represent a sharp drop in its lower quantiles at the speed limit (an input encoding or an
+# architecture with a much finer resolution in $v' = v + a\,dt$, and a loss in the quantile rather
+# than the expectile regime), fast enough value propagation, and the action search or another way
+# past the one-step resting points of §8. This chapter does not claim that fix.
 
 # %%
 # NBVAL_CHECK_OUTPUT

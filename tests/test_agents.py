@@ -10,9 +10,13 @@ from thesis_rl.agents import DDPG, DDACVaR, DDACVaRConfig, DDPGConfig, OUNoise
 from thesis_rl.agents.common import actor_action, make_target, smoothed_target_action, soft_update
 from thesis_rl.agents.ddacvar import (
     actor_taus,
+    candidate_actions,
     iqn_critic_loss,
     iqn_td_target,
     risk_actor_loss,
+    risk_levels,
+    search_actions,
+    search_actor_loss,
     uniform_taus,
 )
 from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
@@ -343,3 +347,85 @@ def test_straight_through_actor_gradient():
     assert actor.net[-1].bias.grad.abs().item() < 4.0 * 1e-2
     with pytest.raises(ValueError, match="straight_through"):
         actor_action(actor, obs, "sigmoid")
+
+
+# --- the action search ---------------------------------------------------------------------------
+
+
+def test_candidate_values_equal_the_critic_on_every_pair():
+    torch.manual_seed(0)
+    critic = IQNCritic(2, 1, hidden=16, feature_dim=8)
+    obs, cands, levels = torch.randn(5, 2), torch.rand(7, 1) * 2 - 1, torch.rand(1, 4)
+    z = critic.candidate_values(obs, cands, levels)  # (5, 7, 4)
+    assert z.shape == (5, 7, 4)
+    for m in range(7):
+        ref = critic(obs, cands[m].expand(5, 1), levels.expand(5, -1))  # (5, 4)
+        torch.testing.assert_close(z[:, m], ref, rtol=1e-5, atol=1e-6)
+
+
+def test_candidate_actions_are_one_per_slice_of_the_action_box():
+    gen = torch.Generator().manual_seed(0)
+    cands = candidate_actions(16, 1, gen)
+    assert cands.shape == (16, 1)
+    slices = torch.floor((cands[:, 0] + 1.0) / 2.0 * 16).long()
+    assert torch.equal(slices, torch.arange(16))
+    with pytest.raises(ValueError, match="positive"):
+        candidate_actions(0, 1, gen)
+
+
+def test_search_actions_pick_the_best_candidate_and_keep_ties_with_the_actor():
+    torch.manual_seed(1)
+    critic = IQNCritic(2, 1, hidden=16, feature_dim=8)
+    levels = risk_levels(Distortion("cvar", alpha=0.1), 8)
+    obs, center = torch.randn(6, 2), torch.rand(6, 1) * 2 - 1
+    cands = candidate_actions(9, 1, torch.Generator().manual_seed(2))
+    best = search_actions(critic, obs, center, cands, levels)
+    for b in range(6):
+        options = torch.cat([center[b : b + 1], cands])  # (10, 1)
+        scores = critic(obs[b].expand(10, 2), options, levels.expand(10, -1)).mean(dim=1)
+        torch.testing.assert_close(best[b], options[scores.argmax()])
+    # a candidate set that only repeats the actor's action leaves it unchanged
+    same = search_actions(critic, obs[:1], center[:1], center[:1].expand(4, 1), levels)
+    assert torch.equal(same, center[:1])
+
+
+def test_risk_levels_are_the_midpoints_of_the_cvar_tail():
+    levels = risk_levels(Distortion("cvar", alpha=0.2), 4)
+    torch.testing.assert_close(levels, torch.tensor([[0.025, 0.075, 0.125, 0.175]]))
+
+
+def test_search_actor_loss_pulls_a_saturated_actor_straight_through_tanh():
+    torch.manual_seed(0)
+    actor = Actor(2, 1, (8,))
+    obs = torch.randn(4, 2)
+    pre = actor.net(obs).detach().requires_grad_(True)
+    best = torch.zeros(4, 1)
+    search_actor_loss(actor, obs, best, pre=pre).backward()
+    mu = torch.tanh(pre.detach())
+    torch.testing.assert_close(pre.grad, (mu - best) / 4)  # d/dpre of ½·mean(μ − a*)², no tanh'
+    with torch.no_grad():
+        actor.net[-1].bias.fill_(5.0)  # saturate: μ ≈ 1 everywhere
+    actor.zero_grad()
+    search_actor_loss(actor, obs, best).backward()
+    assert actor.net[-1].bias.grad.abs().item() > 0.5  # plain tanh would give ≈ 1e-4
+
+
+def test_ddacvar_update_with_the_action_search():
+    cfg = DDACVaRConfig(alpha=0.1, search_candidates=8, critic_hidden=32, **SMALL)
+    a, b = DDACVaR(2, 1, cfg, seed=3), DDACVaR(2, 1, cfg, seed=3)
+    batch = _batch(32)
+    out = [a.update(batch) for _ in range(4)]
+    assert "search_loss" in out[1] and np.isfinite(out[1]["search_loss"])
+    assert "search_loss" not in out[0]  # the actor steps every policy_delay updates
+    assert [b.update(batch) for _ in range(4)] == out  # seeded: identical
+    plain = DDACVaR(2, 1, DDACVaRConfig(alpha=0.1, critic_hidden=32, **SMALL), seed=3)
+    assert "search_loss" not in plain.update(batch) | plain.update(batch)
+
+
+def test_search_config_validation():
+    with pytest.raises(ValueError, match="search_candidates"):
+        DDACVaRConfig(search_candidates=-1)
+    with pytest.raises(ValueError, match="search_candidates"):
+        DDACVaRConfig(search_candidates=2.5)
+    with pytest.raises(ValueError, match="search_weight"):
+        DDACVaRConfig(search_candidates=4, search_weight=-0.1)

@@ -90,3 +90,20 @@ def test_evaluate_agent_row_and_histogram():
     assert hist["counts"] == [1, 3] and hist["edges"] == [1.0, 2.0, 3.0]
     with pytest.raises(ValueError, match="n_episodes"):
         evaluate_policy(full_throttle, params, 0, seed=0)
+
+
+def test_noise_free_evaluation_runs_the_policy_once_per_distinct_state():
+    params = car_params("draft", penalty_prob=0.2)
+    calls = []
+
+    def policy(obs):
+        calls.append(len(obs))
+        return np.where(obs[:, 1] < 1.0 - 1e-9, 1.0, 0.0)  # the safe plan as state feedback
+
+    out = evaluate_policy(policy, params, n_episodes=300, seed=3)
+    assert set(calls) == {1}  # every episode is in the same state
+    from thesis_rl.envs.car import rollout_policy
+
+    ref = rollout_policy(policy, params, 300, seed=3)
+    np.testing.assert_array_equal(out["returns"], ref["returns"])
+    assert out["transitions"] == 25 and out["speeding"] == 0 and out["mean"] == 20.0

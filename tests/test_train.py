@@ -144,3 +144,23 @@ def test_exploring_starts_only_after_the_warm_up():
     assert train._Loop(_config(), device="cpu").start_state() is None
     with pytest.raises(ValueError, match="random_start_prob"):
         _config(random_start_prob=2.0)
+
+
+def test_epsilon_uniform_exploration_replaces_the_noisy_action():
+    cfg = _config(explore_random_prob=1.0, warmup_steps=0)
+    loop = train._Loop(cfg, device="cpu")
+    rng = np.random.default_rng(cfg.seed + 4)  # the loop's warm-up generator, replayed
+    for _ in range(5):
+        assert rng.random() < 1.0
+        expected = rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
+        np.testing.assert_array_equal(loop.select_action(), expected)
+    plain = train._Loop(_config(warmup_steps=0), device="cpu")
+    noisy = (
+        plain.agent.act(plain.obs[None])[0]
+        + train.OUNoise(
+            1, cfg.ou_theta, cfg.ou_sigma, cfg.ou_decay, cfg.ou_sigma_min, seed=cfg.seed + 3
+        ).sample()
+    )
+    np.testing.assert_allclose(plain.select_action(), np.clip(noisy, -1, 1), rtol=1e-6)
+    with pytest.raises(ValueError, match="explore_random_prob"):
+        _config(explore_random_prob=-0.1)

@@ -261,6 +261,18 @@ def collect_transitions(
     return buffer
 
 
+def fresh_car_critic(config: DDACVaRConfig, buffer: ReplayBuffer, seed: int = 0):
+    """A Car IQN critic initialised from ``seed``, its frozen target, its Adam optimiser and a torch
+    generator for the τ's; the buffer's sampling is reseeded too, so a study is a function of seed."""
+    torch.manual_seed(seed)
+    critic = IQNCritic(2, 1, hidden=config.critic_hidden, feature_dim=config.critic_features)
+    critic_targ = make_target(critic)
+    opt = make_adam(critic.parameters(), config.critic_lr)
+    gen = torch.Generator().manual_seed(seed + 1)
+    buffer.rng = np.random.default_rng(seed + 2)
+    return critic, critic_targ, opt, gen
+
+
 def evaluate_policy_iqn(
     buffer: ReplayBuffer,
     target_actor: nn.Module,
@@ -284,12 +296,7 @@ def evaluate_policy_iqn(
             f"evaluate_policy_iqn learns the return distribution (thesis eq. 3.2); got a config with "
             f"target={c.target!r}: pass target='distribution'"
         )
-    torch.manual_seed(seed)
-    critic = IQNCritic(2, 1, hidden=c.critic_hidden, feature_dim=c.critic_features)
-    critic_targ = make_target(critic)
-    opt = make_adam(critic.parameters(), c.critic_lr)
-    gen = torch.Generator().manual_seed(seed + 1)
-    buffer.rng = np.random.default_rng(seed + 2)
+    critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
     losses = np.zeros(n_updates)
     for step in range(n_updates):
         batch = buffer.sample(c.batch_size)

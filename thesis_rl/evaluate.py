@@ -31,13 +31,35 @@ from .risk import cvar
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 
+class _distinct_rows:
+    """A deterministic policy evaluated once per distinct observation and broadcast back.
+
+    The penalty never moves the car, so every noise-free episode sits in the same state: the network
+    then runs on one row instead of thousands, with the same actions.
+    """
+
+    def __init__(self, policy_fn: PolicyFn):
+        self.policy_fn = policy_fn
+
+    def reset(self) -> None:
+        reset = getattr(self.policy_fn, "reset", None)
+        if callable(reset):
+            reset()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        rows, inverse = np.unique(obs.reshape(len(obs), -1), axis=0, return_inverse=True)
+        act = np.asarray(self.policy_fn(rows.astype(obs.dtype)))
+        return act.reshape(len(rows), -1)[inverse.reshape(-1)]
+
+
 def evaluate_policy(
     policy_fn: PolicyFn, params: CarParams, n_episodes: int, seed: int, alpha: float = 0.1
 ) -> dict:
     """Noise-free rollouts of ``policy_fn``: mean return, CVaR_α, speeding steps, transitions."""
     if n_episodes < 1:
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes}")
-    out = rollout_policy(policy_fn, params, n_episodes, seed)
+    out = rollout_policy(_distinct_rows(policy_fn), params, n_episodes, seed)
     returns = np.asarray(out["returns"], dtype=float)  # (n_episodes,)
     return {
         "mean": float(returns.mean()),

@@ -210,6 +210,22 @@ FIGURES: tuple[FigureSpec, ...] = (
         "The exact frontier of the finished thesis's Car preset (P = 0.2) with the trained agents' "
         "final points and the finished thesis's reported ones.",
     ),
+    FigureSpec(
+        "car-critic-evaluation",
+        None,
+        "04_results_car",
+        "The IQN critic alone, learning full throttle's return law at the start state from a fixed "
+        "replay (draft Car, P = 0.2): the Car recipe, faster target networks, and faster targets "
+        "with a smaller Huber threshold, against the exact law.",
+    ),
+    FigureSpec(
+        "car-critic-cliff",
+        None,
+        "04_results_car",
+        "The IQN critic alone, trained on uniformly covering transitions with a searched target "
+        "action: its CVaR_0.1 over the first action one cruising step before the goal, against "
+        "the exact step function of the fine.",
+    ),
 )
 
 

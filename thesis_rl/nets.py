@@ -88,6 +88,26 @@ class IQNCritic(nn.Module):
         """``obs`` (B, obs_dim), ``act`` (B, act_dim), ``taus`` (B, N) → Z values (B, N)."""
         return self.head(self.features(obs, act), taus)
 
+    def candidate_values(
+        self, obs: torch.Tensor, candidates: torch.Tensor, levels: torch.Tensor
+    ) -> torch.Tensor:
+        """Z(x_b, c_m; τ_k) for M candidate actions shared by all B states and K levels shared by
+        all pairs: ``obs`` (B, obs_dim), ``candidates`` (M, act_dim), ``levels`` (1, K) → (B, M, K).
+
+        Equal to calling the critic on every (x_b, c_m) pair, but cheaper: the joint layer is split
+        into its state and action blocks, so the state branch runs once per state, the action branch
+        once per candidate and φ(τ) once in all.
+        """
+        hidden = self.obs_net[0].out_features
+        joint = self.joint[0]
+        w_obs, w_act = joint.weight[:, :hidden], joint.weight[:, hidden:]  # (F, H) each
+        s = self.obs_net(obs) @ w_obs.T + joint.bias  # (B, F)
+        a = self.act_net(candidates) @ w_act.T  # (M, F)
+        psi = torch.relu(s.unsqueeze(1) + a.unsqueeze(0))  # (B, M, F)
+        phi = self.head.embed(levels)  # (1, K, F)
+        h = psi.unsqueeze(2) * phi.unsqueeze(1)  # (B, M, K, F)
+        return self.head.out(h).squeeze(-1)  # (B, M, K)
+
 
 class ScalarCritic(nn.Module):
     """Q(x, a): the risk-neutral critic of DDPG/TD3."""

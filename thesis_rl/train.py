@@ -92,6 +92,9 @@ class CarRunConfig:
     """Per-episode decay factor of σ (thesis: exponential decay; rate: this project)."""
     ou_sigma_min: float = 0.0
     """Floor of the decayed σ (this project)."""
+    explore_random_prob: float = 0.0
+    """Probability that a training step after the warm-up takes a uniform random action instead of
+    clip(μ(x) + OU noise) (ε-uniform exploration; 0 = thesis; this project)."""
     random_start_prob: float = 0.0
     """Probability that a training episode after the warm-up starts at a random state, x uniform in
     [x0, x_goal) and v uniform in [0, random_start_vmax] ("exploring starts"); evaluation always
@@ -117,6 +120,10 @@ class CarRunConfig:
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if not 0.0 <= self.explore_random_prob <= 1.0:
+            raise ValueError(
+                f"explore_random_prob must lie in [0, 1], got {self.explore_random_prob}"
+            )
         if not 0.0 <= self.random_start_prob <= 1.0:
             raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
         if self.warmup_steps < 0:
@@ -233,7 +240,10 @@ class _Loop:
 
     def select_action(self) -> np.ndarray:
         """Uniform random in the warm-up, else clip(μ(x) + OU noise, −1, 1)."""
-        if self.step < self.config.warmup_steps:
+        c = self.config
+        if self.step < c.warmup_steps:
+            return self.warmup_rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
+        if c.explore_random_prob > 0.0 and self.warmup_rng.random() < c.explore_random_prob:
             return self.warmup_rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
         act = self.agent.act(self.obs[None])[0] + self.noise.sample()  # (1,)
         return np.clip(act, -1.0, 1.0).astype(np.float32)

@@ -180,16 +180,24 @@ class _StraightThroughTanh(torch.autograd.Function):
         return grad_out.masked_fill(outward, 0.0), None
 
 
-def actor_action(actor: nn.Module, obs: torch.Tensor, gradient: str = "tanh", bound: float = 3.0):
+def actor_action(
+    actor: nn.Module,
+    obs: torch.Tensor,
+    gradient: str = "tanh",
+    bound: float = 3.0,
+    pre: torch.Tensor | None = None,
+):
     """μ(x) for the actor's loss. ``gradient="tanh"`` is the plain actor (thesis). With
     ``"straight_through"`` the forward value is the same but the backward pass skips tanh's
     derivative 1 − tanh²(u), which vanishes once the actor saturates (|u| ≳ 3): a saturated actor can
     then still follow the critic back inside (a straight-through estimator, Bengio et al. 2013; this
-    project; under study). Pre-activations are not pushed beyond ±``bound``.
+    project). Pre-activations are not pushed beyond ±``bound``. ``pre``: the actor's pre-activations
+    f(x), when already computed (several losses can then share one forward pass).
     """
-    if gradient == "tanh":
-        return actor(obs)
-    if gradient != "straight_through":
+    if gradient not in ("tanh", "straight_through"):
         raise ValueError(f"actor gradient must be 'tanh' or 'straight_through', got {gradient!r}")
-    pre = actor.net(obs)  # (B, act_dim) pre-activations
+    if pre is None:
+        pre = actor.net(obs)  # (B, act_dim) pre-activations
+    if gradient == "tanh":
+        return actor.max_action * torch.tanh(pre)
     return actor.max_action * _StraightThroughTanh.apply(pre, bound)

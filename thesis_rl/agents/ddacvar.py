@@ -31,7 +31,7 @@ from torch import nn
 from ..data.replay import Batch
 from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
-from ..risk import Distortion, sample_taus
+from ..risk import Distortion, level_map, sample_taus
 from .common import (
     actor_action,
     default_device,
@@ -87,6 +87,13 @@ class DDACVaRConfig:
     target: str = "distribution"
     """Critic target: "distribution" = r + γZ'(x', a'; τ'), τ' ~ U[0, 1] (thesis eq. 3.2); "nested" =
     r + γ·(the actor's risk measure of Z'(x', a')), an iterated CVaR (this project; an option under study, not shown to fix the Car)."""
+    search_candidates: int = 0
+    """M: sampled actions for the action search (0 = thesis: no search). With M > 0 the critic's
+    target action is the best of μ'(x') and M stratified uniform actions under the actor's risk
+    measure, ranked by the online critic and valued by the target one, and the actor is also pulled
+    toward the best of μ(x) and M such actions at x (this project; see :func:`search_actions`)."""
+    search_weight: float = 1.0
+    """Weight of the actor's pull toward the best candidate (this project)."""
     actor_gradient: str = "tanh"
     """How the actor's loss differentiates its tanh: "tanh" (thesis) or "straight_through", which
     keeps a saturated actor responsive (this project; under study, not shown to fix the Car)."""
@@ -109,6 +116,13 @@ class DDACVaRConfig:
             raise ValueError(
                 f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
             )
+        if not isinstance(self.search_candidates, int) or self.search_candidates < 0:
+            raise ValueError(
+                f"search_candidates must be an integer ≥ 0 (0 = no action search), "
+                f"got {self.search_candidates!r}"
+            )
+        if self.search_weight < 0:
+            raise ValueError(f"search_weight must be ≥ 0, got {self.search_weight}")
         if self.kappa < 0:
             raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
         if self.actor_gradient not in ("tanh", "straight_through"):
@@ -152,6 +166,7 @@ def iqn_td_target(
     reward_scale: float = 1.0,
     generator: torch.Generator | None = None,
     nested: bool = False,
+    next_act: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j) with a' the smoothed target action (thesis eq. 3.2,
     TD3 eq. 14); shape (B, N'). No gradient flows into the targets.
@@ -161,10 +176,13 @@ def iqn_td_target(
     risk measure of the next return, so the critic learns the law of r + γ·ρ(Z(x')) and its CVaR is
     the iterated (nested) CVaR V(x) = CVaR_α[r + γV(x')] (Ruszczyński 2010) instead of the static
     CVaR of the whole return.
+
+    ``next_act`` (B, act_dim), when given, replaces the smoothed target action (the action search).
     """
-    next_act = smoothed_target_action(
-        actor_targ, batch.next_obs, target_noise, target_noise_clip, generator
-    )  # (B, act_dim)
+    if next_act is None:
+        next_act = smoothed_target_action(
+            actor_targ, batch.next_obs, target_noise, target_noise_clip, generator
+        )  # (B, act_dim)
     next_z = critic_targ(batch.next_obs, next_act, tau_primes)  # (B, N')
     if nested:
         next_z = next_z.mean(dim=1, keepdim=True)  # (B, 1)
@@ -202,12 +220,76 @@ def risk_actor_loss(
     obs: torch.Tensor,
     taus: torch.Tensor,
     gradient: str = "tanh",
+    pre: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """−mean_k Z(x, μ(x); τ_k): minus the sampled distorted expectation (thesis eq. 3.12–3.13; the
-    draft's factor 1/α only rescales the gradient and is left out). ``gradient``: see
+    draft's factor 1/α only rescales the gradient and is left out). ``gradient`` and ``pre``: see
     :func:`~thesis_rl.agents.common.actor_action`."""
-    z = critic(obs, actor_action(actor, obs, gradient), taus)  # (B, K)
+    z = critic(obs, actor_action(actor, obs, gradient, pre=pre), taus)  # (B, K)
     return -z.mean()
+
+
+# --- the action search (this project) ------------------------------------------------------------
+
+
+def risk_levels(distortion: Distortion | str, k: int, device=None) -> torch.Tensor:
+    """K fixed levels β((k + ½)/K), k = 0..K−1, shape (1, K): the midpoint rule for the distorted
+    expectation, used to rank candidate actions without sampling noise."""
+    u = (torch.arange(k, dtype=torch.float32, device=device) + 0.5) / k  # (K,)
+    return level_map(distortion, u).reshape(1, k)  # (1, K)
+
+
+def candidate_actions(
+    m: int,
+    act_dim: int,
+    generator: torch.Generator | None = None,
+    device=None,
+    max_action: float = 1.0,
+) -> torch.Tensor:
+    """M candidate actions shared by a minibatch, (M, act_dim): a stratified uniform sample of the
+    action box, one uniform draw in each of M equal slices of the first coordinate (the Car's only
+    one) and uniform draws in the others."""
+    if m < 1:
+        raise ValueError(f"the number of candidate actions must be positive, got {m}")
+    u = torch.rand(m, act_dim, generator=generator, device=device)  # (M, A)
+    u[:, 0] = (torch.arange(m, device=u.device) + u[:, 0]) / m  # one draw per slice
+    return (2.0 * u - 1.0) * max_action  # (M, A)
+
+
+@torch.no_grad()
+def search_actions(
+    critic: IQNCritic,
+    obs: torch.Tensor,
+    center: torch.Tensor,
+    candidates: torch.Tensor,
+    levels: torch.Tensor,
+) -> torch.Tensor:
+    """The best of the actor's action ``center`` (B, A) and the shared ``candidates`` (M, A) at each
+    state under the critic's distorted expectation mean_k Z(x, c; β_k), ``levels`` (1, K) → (B, A).
+    Ties keep the actor's action.
+
+    Why (this project): a deterministic policy gradient only sees the critic's slope at μ(x). On the
+    Car a saturated full-throttle actor sits on a flat stretch of Z(x, ·) while the better action
+    (cruise, a ≤ 0) lies behind the penalty's cliff at v' = 1, and a critic trained on a' = μ'(x') only
+    learns the value of the current policy, for which one-step deviations do not pay (chapter 04). A
+    search over sampled actions sees past both.
+    """
+    b = len(obs)
+    own = critic(obs, center, levels.expand(b, -1)).mean(dim=1)  # (B,)
+    others = critic.candidate_values(obs, candidates, levels).mean(dim=2)  # (B, M)
+    best_other, idx = others.max(dim=1)  # (B,), (B,)
+    better = (best_other > own).unsqueeze(-1)  # (B, 1)
+    return torch.where(better, candidates[idx], center)  # (B, A)
+
+
+def search_actor_loss(
+    actor: Actor, obs: torch.Tensor, best: torch.Tensor, pre: torch.Tensor | None = None
+) -> torch.Tensor:
+    """½·mean ||μ(x) − a*(x)||², differentiated straight through the actor's tanh so that a saturated
+    actor still moves toward the searched action a*(x) (this project). ``pre``: see
+    :func:`~thesis_rl.agents.common.actor_action`."""
+    mu = actor_action(actor, obs, "straight_through", pre=pre)  # (B, A)
+    return 0.5 * (mu - best).pow(2).sum(dim=-1).mean()
 
 
 # --- the agent -----------------------------------------------------------------------------------
@@ -235,6 +317,7 @@ class DDACVaR:
         self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed + 1)
+        self.levels = risk_levels(self.risk, config.n_actor_taus, self.device)  # (1, K)
         self.n_updates = 0
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -246,9 +329,17 @@ class DDACVaR:
             tau_primes = actor_taus(b, c.n_tau_primes, self.risk, g, self.device)  # (B, N')
         else:
             tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
+        next_act = None
+        if (
+            c.search_candidates > 0
+        ):  # a' = the best candidate at x' (ranked online, valued by targets)
+            with torch.no_grad():
+                center = self.actor_targ(batch.next_obs)  # (B, A)
+                cands = candidate_actions(c.search_candidates, center.shape[1], g, self.device)
+                next_act = search_actions(self.critic, batch.next_obs, center, cands, self.levels)
         target = iqn_td_target(
             self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
-            c.target_noise, c.target_noise_clip, c.reward_scale, g, nested,
+            c.target_noise, c.target_noise_clip, c.reward_scale, g, nested, next_act,
         )  # fmt: skip  # (B, N') or (B, 1)
         critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
         gradient_step(self.critic_opt, critic_loss)
@@ -257,9 +348,17 @@ class DDACVaR:
         if self.n_updates % c.policy_delay == 0:
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
+                pre = self.actor.net(batch.obs)  # (B, A): one forward pass for both losses
                 actor_loss = risk_actor_loss(
-                    self.actor, self.critic, batch.obs, taus_k, c.actor_gradient
+                    self.actor, self.critic, batch.obs, taus_k, c.actor_gradient, pre
                 )
+                if c.search_candidates > 0 and c.search_weight > 0:
+                    center = self.actor.max_action * torch.tanh(pre.detach())  # μ(x), (B, A)
+                    cands = candidate_actions(c.search_candidates, center.shape[1], g, self.device)
+                    best = search_actions(self.critic, batch.obs, center, cands, self.levels)
+                    search_loss = search_actor_loss(self.actor, batch.obs, best, pre)
+                    actor_loss = actor_loss + c.search_weight * search_loss
+                    out["search_loss"] = search_loss.item()
                 gradient_step(self.actor_opt, actor_loss)
             soft_update(self.critic, self.critic_targ, c.polyak)
             soft_update(self.actor, self.actor_targ, c.polyak)

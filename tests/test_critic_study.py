@@ -1,0 +1,87 @@
+"""The critic-only experiments of chapter 04 §9: exact references, replays and the runners."""
+
+import numpy as np
+import pytest
+import torch
+
+from thesis_rl import critic_study as cs
+from thesis_rl.envs.car import BatchedCar, car_params, car_step
+from thesis_rl.risk import cvar
+from thesis_rl.train import CAR_AGENT_CONFIG
+
+torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
+
+
+@pytest.mark.parametrize("preset", ["draft", "final"])
+def test_cliff_values_match_rollouts(preset):
+    params = car_params(preset, penalty_prob=0.2)
+    gamma, n = 0.99, 20_000
+    for first, expected in zip(
+        [-0.5, 0.0, 0.5], cs.cliff_values(params, [-0.5, 0.0, 0.5], 0.1, gamma), strict=True
+    ):
+        env = BatchedCar(params, n, seed=1)
+        env.reset()
+        env.x[:], env.v[:] = cs.cliff_state(params)
+        returns, discount, act = np.zeros(n), 1.0, first
+        while not env.all_done:
+            _, rew, _, _, _ = env.step(np.full(n, act))
+            returns += discount * rew
+            discount *= gamma
+            act = 0.0  # then cruise: never fined, arrives on the next transition
+        assert cvar(returns, 0.1) == pytest.approx(expected, abs=1e-9)
+    arrive = params.step_reward + params.goal_reward
+    assert cs.cliff_values(params, [0.0], 0.5, gamma)[0] == arrive
+    # CVaR_0.5 of a fine with probability 0.2: the worst half holds all of it, 0.4 of the mass
+    assert cs.cliff_values(params, [1.0], 0.5, gamma)[0] == pytest.approx(
+        arrive + params.speed_penalty * 0.4
+    )
+    with pytest.raises(ValueError, match="alpha"):
+        cs.cliff_values(params, [0.0], 0.0, gamma)
+
+
+def test_exact_throttle_quantiles_without_risk_are_the_discounted_return():
+    params = car_params("draft", penalty_prob=0.0)
+    gamma = 0.99
+    expected = -10 * sum(gamma**t for t in range(20)) + 270 * gamma**19
+    q = cs.exact_throttle_quantiles(params, gamma, np.array([0.05, 0.5, 0.95]))
+    np.testing.assert_allclose(q, expected)
+    risky = cs.exact_throttle_quantiles(
+        car_params("draft", penalty_prob=0.2), gamma, np.array([0.05, 0.95])
+    )
+    assert risky[0] < risky[1] <= expected + 1e-9
+
+
+def test_coverage_replay_holds_true_car_transitions():
+    params = car_params("draft", penalty_prob=0.2)
+    buf = cs.coverage_replay(params, 3000, at_limit=0.3, seed=0)
+    obs, act, rew = buf.obs[: len(buf)], buf.act[: len(buf), 0], buf.rew[: len(buf)]
+    nx, nv = car_step(obs[:, 0], obs[:, 1], act, params.dt)
+    np.testing.assert_allclose(
+        buf.next_obs[: len(buf)], np.stack([nx, nv], 1), rtol=1e-6, atol=1e-7
+    )  # float32
+    near = np.abs(obs[:, 1] - 1.0) <= 0.05
+    assert 0.25 < near.mean() < 0.45
+    assert set(np.round(np.unique(rew), 6)) <= {-10.0, -30.0, 260.0, 240.0}
+    with pytest.raises(ValueError, match="at_limit"):
+        cs.coverage_replay(params, 10, at_limit=1.5)
+
+
+def test_critic_runners_are_seeded_and_finite():
+    params = car_params("draft", penalty_prob=0.2)
+    config = cs.study_configs(CAR_AGENT_CONFIG)["polyak 0.05, κ 1"]
+    assert config.alpha == 0.1 and config.polyak == 0.05 and config.target_noise == 0.0
+    buf = cs.throttle_replay(params, 500)
+    levels = np.array([0.1, 0.5, 0.9])
+    q1 = cs.evaluate_throttle(buf, config, 20, levels, seed=0)
+    q2 = cs.evaluate_throttle(buf, config, 20, levels, seed=0)
+    assert q1.shape == (3,) and np.all(np.isfinite(q1))
+    np.testing.assert_array_equal(q1, q2)
+    cover = cs.coverage_replay(params, 500)
+    acts = [-1.0, 0.0, 1.0]
+    z1 = cs.cliff_study(cover, config, 20, acts, cs.cliff_state(params))
+    z2 = cs.cliff_study(cover, config, 20, acts, cs.cliff_state(params))
+    assert z1.shape == (3,) and np.all(np.isfinite(z1))
+    np.testing.assert_array_equal(z1, z2)
+    with pytest.raises(ValueError, match="n_updates"):
+        cs.cliff_study(cover, config, -1, acts, cs.cliff_state(params))
+    assert set(cs.budget("smoke")) == {"transitions", "evaluation_updates", "cliff_updates"}

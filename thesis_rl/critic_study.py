@@ -1,0 +1,303 @@
+"""The IQN critic on its own: what it learns of the Car when the actor is taken out of the loop.
+
+Two controlled experiments behind chapter 04 §9, each run from a fixed replay buffer so that the
+critic's errors cannot be blamed on exploration or on a moving policy:
+
+* **policy evaluation of full throttle** (:func:`evaluate_throttle`): the critic half of DDACVaR
+  learns Z^μ of the fixed policy a ≡ 1 from transitions of a slightly noisy full-throttle driver;
+  its quantile function at x0 is set against the exact law of the discounted return
+  (:func:`exact_throttle_quantiles`). This isolates two settings: the soft target rate (how fast
+  values travel back from the goal) and the Huber threshold κ against the reward scale (inside
+  |u| ≤ κ the quantile-Huber loss is an asymmetric square, whose minimiser is an expectile);
+* **the speed cliff** (:func:`cliff_study`): the critic learns, from transitions at uniformly
+  drawn states and actions (many of them at the speed limit), the law of "this action, then the
+  best action under the critic's own CVaR" (the action search of
+  :func:`thesis_rl.agents.ddacvar.search_actions` in the target). Its CVaR_α over the action at the
+  state one cruising step before the goal is compared with the exact step function
+  (:func:`cliff_values`): a fine for any a > 0, none at a = 0, one more transition for a < 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from .agents.common import gradient_step, soft_update
+from .agents.ddacvar import (
+    DDACVaRConfig,
+    candidate_actions,
+    iqn_critic_loss,
+    iqn_td_target,
+    risk_levels,
+    search_actions,
+    uniform_taus,
+)
+from .data.replay import ReplayBuffer
+from .envs.car import BatchedCar, CarParams, full_throttle
+from .paths import check_profile
+from .quantile import quantile_function
+from .risk import Distortion
+
+#: Budgets per profile: replay size and critic updates of each experiment.
+BUDGETS: dict[str, dict[str, int]] = {
+    "smoke": {"transitions": 2_000, "evaluation_updates": 150, "cliff_updates": 150},
+    "quick": {"transitions": 20_000, "evaluation_updates": 3_000, "cliff_updates": 6_000},
+    "full": {"transitions": 30_000, "evaluation_updates": 10_000, "cliff_updates": 20_000},
+}  # fmt: skip
+
+
+def budget(profile: str) -> dict[str, int]:
+    """The replay size and update counts of ``profile`` (smoke, quick or full)."""
+    return dict(BUDGETS[check_profile(profile)])
+
+
+# --------------------------------------------------------------------------------------------------
+# Policy evaluation of full throttle
+# --------------------------------------------------------------------------------------------------
+
+
+def throttle_replay(
+    params: CarParams, n_transitions: int, noise_std: float = 0.1, seed: int = 0
+) -> ReplayBuffer:
+    """Transitions of clip(1 + ε, −1, 1), ε ~ N(0, noise_std²): full throttle with a little noise,
+    so the replay holds some actions below 1 at every visited state."""
+    from .demos import collect_transitions, noisy_policy
+
+    behaviour = noisy_policy(full_throttle, noise_std, seed=seed)
+    return collect_transitions(behaviour, params, n_transitions, seed=seed)
+
+
+def evaluate_throttle(
+    buffer: ReplayBuffer,
+    config: DDACVaRConfig,
+    n_updates: int,
+    levels: np.ndarray,
+    seed: int = 0,
+) -> np.ndarray:
+    """The critic's quantiles Z(x0, 1; τ) at ``levels`` (m,) in reward units, after ``n_updates``
+    of the DDACVaR critic update for the fixed policy a ≡ 1 (target smoothing as in ``config``)."""
+    from .demos import ConstantActor, critic_quantiles, evaluate_policy_iqn
+
+    critic, _ = evaluate_policy_iqn(buffer, ConstantActor(1.0), config, n_updates, seed)
+    obs, act = np.array([[0.0, 0.0]]), np.array([[1.0]])
+    return critic_quantiles(critic, obs, act, levels, config.reward_scale).reshape(-1)
+
+
+def exact_throttle_quantiles(params: CarParams, gamma: float, levels: np.ndarray) -> np.ndarray:
+    """Quantiles at ``levels`` of the exact law of Σ_t γ^t r_t from x0 under full throttle."""
+    from .car_results import discounted_return_distribution
+
+    values, probs, _ = discounted_return_distribution(full_throttle, params, gamma)
+    return quantile_function(values, probs, np.asarray(levels, dtype=float))
+
+
+# --------------------------------------------------------------------------------------------------
+# The speed cliff
+# --------------------------------------------------------------------------------------------------
+
+
+def cliff_state(params: CarParams) -> np.ndarray:
+    """[x, v] one cruising step before the goal at the speed limit: x = x_goal − v_lim·dt."""
+    v = params.speed_limit
+    return np.array([params.x_goal - v * params.dt, v])
+
+
+def cliff_values(params: CarParams, actions: Sequence[float], alpha: float, gamma: float):
+    """Exact CVaR_α of the discounted return at :func:`cliff_state` for each first action a, the
+    later actions chosen optimally (closed form, checked against rollouts in the tests):
+
+    * a > 0 speeds and arrives: R_ts + R_F + R_v·B, B ~ Bernoulli(P), whose CVaR_α is
+      R_ts + R_F + R_v·min(1, P/α);
+    * a = 0 arrives at the limit, unfined: R_ts + R_F;
+    * a < 0 stops short of the goal below the limit, and the next transition arrives unfined:
+      R_ts + γ(R_ts + R_F).
+
+    "= 0" means |a|·dt within the speed tolerance; the formulas need |a|·dt² / 2 < v_lim·dt, true for
+    the Car's presets.
+    """
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"alpha must lie in (0, 1], got {alpha}")
+    a = np.asarray(actions, dtype=float)
+    arrive = params.step_reward + params.goal_reward
+    fined = arrive + params.speed_penalty * min(1.0, params.penalty_prob / alpha)
+    short = params.step_reward + gamma * arrive
+    eps = params.tol / params.dt
+    return np.where(a > eps, fined, np.where(a < -eps, short, arrive))
+
+
+def coverage_replay(
+    params: CarParams, n_transitions: int, at_limit: float = 0.3, seed: int = 0
+) -> ReplayBuffer:
+    """Transitions from uniformly drawn states x ∈ [x0, x_goal), v ∈ [0, 1.6·v_lim] with uniform
+    actions; a share ``at_limit`` of the states sits just around the limit, v ∈ v_lim + [−0.05, 0.02].
+    Each transition is one step of :class:`~thesis_rl.envs.car.BatchedCar` (its fines included)."""
+    if n_transitions < 1 or not 0.0 <= at_limit <= 1.0:
+        raise ValueError("n_transitions must be positive and at_limit in [0, 1]")
+    rng = np.random.default_rng(seed)
+    n = n_transitions
+    x = rng.uniform(params.x0, params.x_goal, n)
+    v = rng.uniform(0.0, 1.6 * params.speed_limit, n)
+    near = rng.random(n) < at_limit
+    v[near] = params.speed_limit + rng.uniform(-0.05, 0.02, int(near.sum()))
+    act = rng.uniform(-1.0, 1.0, n)
+    env = BatchedCar(params, n, seed=seed + 1)
+    env.reset()
+    env.x, env.v = x.copy(), v.copy()
+    next_obs, rew, terminated, _, _ = env.step(act)
+    buffer = ReplayBuffer(2, 1, capacity=n, seed=seed + 2)
+    buffer.add(np.stack([x, v], axis=1), act[:, None], rew, next_obs, terminated.astype(float))
+    return buffer
+
+
+def cliff_study(
+    buffer: ReplayBuffer,
+    config: DDACVaRConfig,
+    n_updates: int,
+    actions: Sequence[float],
+    state: Sequence[float],
+    n_candidates: int = 16,
+    seed: int = 0,
+) -> np.ndarray:
+    """Train an IQN critic on ``buffer`` with the action-search target (the best of a = 0 and
+    ``n_candidates`` stratified actions at x' under the config's CVaR, ranked by the online critic,
+    valued by the target) and return its CVaR_α at ``state`` for each of ``actions``, in reward units.
+    """
+    if n_updates < 0:
+        raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
+    from .demos import fresh_car_critic
+
+    c = config
+    critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
+    levels = risk_levels(Distortion("cvar", alpha=c.alpha), c.n_actor_taus)  # (1, K)
+    for step in range(n_updates):
+        batch = buffer.sample(c.batch_size)
+        b = len(batch)
+        center = torch.zeros(b, 1)  # a = 0, the cruising action, is always a candidate
+        cands = candidate_actions(n_candidates, 1, gen)
+        next_act = search_actions(critic, batch.next_obs, center, cands, levels)
+        taus = uniform_taus(b, c.n_taus, gen)
+        tau_primes = uniform_taus(b, c.n_tau_primes, gen)
+        target = iqn_td_target(
+            critic_targ, None, batch, tau_primes, c.gamma,
+            reward_scale=c.reward_scale, next_act=next_act,
+        )  # fmt: skip
+        gradient_step(opt, iqn_critic_loss(critic, batch, taus, target, c.kappa))
+        if (step + 1) % c.policy_delay == 0:
+            soft_update(critic, critic_targ, c.polyak)
+    acts = torch.as_tensor(np.asarray(actions, dtype=np.float32)).reshape(-1, 1)  # (m, 1)
+    obs = torch.as_tensor(np.asarray(state, dtype=np.float32)).reshape(1, 2).expand(len(acts), 2)
+    with torch.no_grad():
+        z = critic(obs, acts, levels.expand(len(acts), -1))  # (m, K)
+    return z.mean(dim=1).numpy() / c.reward_scale
+
+
+def study_configs(base: DDACVaRConfig) -> dict[str, DDACVaRConfig]:
+    """The critic settings compared in chapter 04 §9, each a change of ``base`` (alpha 0.1):
+    the Car recipe (polyak 0.005, κ = 1), faster targets (0.05), and faster targets with κ
+    scaled down to the rewards (0.03)."""
+    b = dataclasses.replace(base, alpha=0.1, target_noise=0.0)
+    return {
+        "recipe: polyak 0.005, κ 1": b,
+        "polyak 0.05, κ 1": dataclasses.replace(b, polyak=0.05),
+        "polyak 0.05, κ 0.03": dataclasses.replace(b, polyak=0.05, kappa=0.03),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# Both experiments at a profile's budget, and their figures
+# --------------------------------------------------------------------------------------------------
+
+
+def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 0) -> dict:
+    """Both experiments on the Car ``params`` at ``profile``'s budget, for the settings of
+    :func:`study_configs`; returns plain arrays for the figures and the chapter's tables."""
+    b = budget(profile)
+    configs = study_configs(base)
+    gamma = base.gamma
+    levels = (np.arange(100) + 0.5) / 100  # (100,) midpoint levels
+    replay = throttle_replay(params, b["transitions"], seed=seed)
+    evaluation = {
+        name: evaluate_throttle(replay, cfg, b["evaluation_updates"], levels, seed)
+        for name, cfg in configs.items()
+    }
+    actions = np.linspace(-1.0, 1.0, 41)  # (41,), a = 0 included
+    cover = coverage_replay(params, b["transitions"], seed=seed)
+    state = cliff_state(params)
+    cliff = {
+        name: cliff_study(cover, cfg, b["cliff_updates"], actions, state, seed=seed)
+        for name, cfg in configs.items()
+        if name != "recipe: polyak 0.005, κ 1"
+    }
+    return {
+        "budget": b,
+        "levels": levels,
+        "exact_quantiles": exact_throttle_quantiles(params, gamma, levels),
+        "evaluation": evaluation,
+        "actions": actions,
+        "state": state,
+        "exact_cliff": cliff_values(params, actions, 0.1, gamma),
+        "cliff": cliff,
+    }
+
+
+_STUDY_COLORS = ("#CC79A7", "#0072B2", "#009E73")
+
+
+def _study_axes():
+    """A figure and axes of the study's size, and the colour of exact references."""
+    import matplotlib.pyplot as plt
+
+    from .plots import COLORS
+
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    return fig, ax, COLORS["exact"]
+
+
+def plot_throttle_evaluation(study: dict):
+    """The critic's quantile function of full throttle at x0 for each setting, against the exact
+    law of the discounted return."""
+    fig, ax, exact_color = _study_axes()
+    for color, (name, q) in zip(_STUDY_COLORS, study["evaluation"].items(), strict=False):
+        ax.plot(study["levels"], q, color=color, label=name)
+    ax.step(
+        study["levels"], study["exact_quantiles"], where="mid", color=exact_color, lw=1.0,
+        ls="--", label="exact, discounted",
+    )  # fmt: skip
+    n = study["budget"]["evaluation_updates"]
+    ax.set(
+        xlabel="level τ", ylabel="return of full throttle from x0",
+        title=f"Policy evaluation from a fixed replay, {n} updates",
+    )  # fmt: skip
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_cliff(study: dict):
+    """The critic's CVaR_0.1 over the first action at the cliff state, against the exact step."""
+    fig, ax, exact_color = _study_axes()
+    for color, (name, z) in zip(_STUDY_COLORS[1:], study["cliff"].items(), strict=False):
+        ax.plot(study["actions"], z, color=color, marker=".", ms=3, label=f"critic, {name}")
+    a, exact = study["actions"], study["exact_cliff"]
+    for part in (a < 0, a == 0, a > 0):
+        ax.plot(
+            a[part],
+            exact[part],
+            color=exact_color,
+            ls="--",
+            lw=1.2,
+            marker="o" if part.sum() == 1 else None,
+        )
+    ax.plot([], [], color=exact_color, ls="--", label="exact")
+    x, v = study["state"]
+    n = study["budget"]["cliff_updates"]
+    ax.set(
+        xlabel="first action a", ylabel="CVaR$_{0.1}$ of the return",
+        title=f"At x = {x:.2f}, v = {v:.2f}: a > 0 is fined ({n} updates)",
+    )  # fmt: skip
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig
