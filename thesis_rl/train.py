@@ -447,12 +447,9 @@ def run_car_grid(
     return runs
 
 
-#: Budgets per profile (profiles scale only these, never the algorithm).
+#: The Car grid's budgets at profiles quick and full (profiles scale only these, never the algorithm).
+#: The grid itself, and its shorter smoke budget, are :func:`thesis_rl.car_results.car_grid`.
 CAR_BUDGETS: dict[str, dict[str, int]] = {
-    "smoke": {
-        "seeds": 1, "total_steps": 300, "warmup_steps": 100, "eval_every": 2,
-        "eval_episodes": 20, "final_eval_episodes": 50,
-    },
     "quick": {
         "seeds": 5, "total_steps": 12_000, "warmup_steps": 2_000, "eval_every": 10,
         "eval_episodes": 500, "final_eval_episodes": 5000,
@@ -462,40 +459,6 @@ CAR_BUDGETS: dict[str, dict[str, int]] = {
         "eval_episodes": 500, "final_eval_episodes": 5000,
     },
 }  # fmt: skip
-
-#: The Car cases of the thesis: (preset, penalty probability).
-CAR_CASES = (("draft", 0.0), ("draft", 1.0), ("draft", 0.2), ("final", 0.2))
-
-
-def car_grid_configs(
-    profile: str = "quick",
-    alphas: tuple[float, ...] = (1.0, 0.1),
-    cases: tuple[tuple[str, float], ...] = CAR_CASES,
-    agent_config: DDACVaRConfig | None = None,
-) -> list[CarRunConfig]:
-    """The Car grid: every case × every α × every seed, with the profile's budget.
-
-    ``agent_config`` (alpha and distortion are taken from the grid) sets the DDACVaR
-    hyperparameters, e.g. a fix studied in chapter 04; None uses :data:`CAR_AGENT_CONFIG`.
-    """
-    from .paths import check_profile
-
-    budget = dict(CAR_BUDGETS[check_profile(profile)])
-    seeds = budget.pop("seeds")
-    base = CAR_AGENT_CONFIG if agent_config is None else agent_config
-    return [
-        CarRunConfig(
-            preset=preset,
-            penalty_prob=p,
-            alpha=alpha,
-            seed=seed,
-            agent_config=dataclasses.replace(base, alpha=alpha),
-            **budget,
-        )  # fmt: skip
-        for preset, p in cases
-        for alpha in alphas
-        for seed in range(seeds)
-    ]
 
 
 #: The DDACVaR settings used for the Car results: the thesis's, except rewards × 0.01 inside the
