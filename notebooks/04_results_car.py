@@ -590,7 +590,9 @@ display(Markdown("\n".join(table)))
 # sweep of first actions. The exact answer (`cliff_values`, checked against rollouts in the tests) is
 # a step function: every $a > 0$ is fined with probability 0.2, so its CVaR$_{0.1}$ carries the
 # whole fine, 240; $a = 0$ arrives unfined, 260; $a < 0$ stops short and arrives one transition
-# later, $-10 + 0.99 \cdot 260 = 247.4$.
+# later, $-10 + 0.99 \cdot 260 = 247.4$. The dotted curve repeats the study with the fine made
+# certain ($P = 1$). Its exact CVaR$_{0.1}$ is the same step, but now the fine moves the whole
+# return law and not only its lowest fifth.
 
 # %%
 show(cs.cliff_values)
@@ -602,7 +604,7 @@ A = STUDY["actions"]
 picks = [np.argmin(np.abs(A - a)) for a in (-1.0, -0.1, 0.0, 0.1, 1.0)]
 table = ["| | " + " | ".join(f"a = {A[i]:+.2f}" for i in picks) + " |", "|---" * 6 + "|"]
 table.append("| exact | " + " | ".join(f"{STUDY['exact_cliff'][i]:.1f}" for i in picks) + " |")
-for name, z in STUDY["cliff"].items():
+for name, z in (STUDY["cliff"] | STUDY["cliff_certain"]).items():
     table.append(f"| critic, {name} | " + " | ".join(f"{z[i]:.1f}" for i in picks) + " |")
 display(Markdown("\n".join(table)))
 
@@ -620,9 +622,12 @@ display(Markdown("\n".join(table)))
 # 3. *No cliff.* Even with every state and action covered and the best continuation in the target,
 #    the critic's CVaR$_{0.1}$ at the cliff state is nearly flat in the action, with none of the
 #    exact 20-point step between $a = 0$ and $a > 0$ (and, for $\kappa = 0.03$, too low overall at
-#    this budget). A smooth ReLU critic with the thesis's sizes does not resolve a jump of this width
-#    within the updates the runs can afford. An actor that follows such a critic has nothing that
-#    tells it to stop accelerating at $v = 1$, which is what the grid shows at $P = 0.2$.
+#    this budget). With the fine certain the same critic does learn a drop of about 10 between
+#    $a = 0$ and $a = 0.1$ (without the exact peak at $a = 0$, and sliding on toward $a = 1$); so
+#    the cliff can be learned where it moves the whole law, and it is the lower tail that the
+#    critic misses. An actor that follows such a
+#    critic has nothing that tells it to stop accelerating at $v = 1$, which is what the grid shows
+#    at $P = 0.2$; at $P = 1$ the critic's drop is there, and the trap of §8 is what remains.
 #
 # So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
 # risk it is meant to expose, and only then one of the actor. Fixing it needs a critic that can

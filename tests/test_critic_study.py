@@ -85,3 +85,11 @@ def test_critic_runners_are_seeded_and_finite():
     with pytest.raises(ValueError, match="n_updates"):
         cs.cliff_study(cover, config, -1, acts, cs.cliff_state(params))
     assert set(cs.budget("smoke")) == {"transitions", "evaluation_updates", "cliff_updates"}
+
+
+def test_the_cliff_is_the_same_step_with_the_fine_certain():
+    acts = np.linspace(-1, 1, 9)
+    risky, certain = car_params("draft", penalty_prob=0.2), car_params("draft", penalty_prob=1.0)
+    np.testing.assert_array_equal(
+        cs.cliff_values(risky, acts, 0.1, 0.99), cs.cliff_values(certain, acts, 0.1, 0.99)
+    )

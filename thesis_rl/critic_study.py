@@ -15,6 +15,8 @@ critic's errors cannot be blamed on exploration or on a moving policy:
   :func:`thesis_rl.agents.ddacvar.search_actions` in the target). Its CVaR_α over the action at the
   state one cruising step before the goal is compared with the exact step function
   (:func:`cliff_values`): a fine for any a > 0, none at a = 0, one more transition for a < 0.
+  The same study with the fine made certain (P = 1) shows whether the critic can learn the cliff at
+  all when the fine moves the whole return law rather than only its lower tail.
 """
 
 from __future__ import annotations
@@ -231,6 +233,16 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
         for name, cfg in configs.items()
         if name != "recipe: polyak 0.005, κ 1"
     }
+    # the same study with the fine certain (P = 1): it moves the whole law, not only its tail, and
+    # the exact CVaR_0.1 over the first action is the same step as at P = 0.2 (α ≤ P in both)
+    certain = dataclasses.replace(params, penalty_prob=1.0)
+    cover_certain = coverage_replay(certain, b["transitions"], seed=seed)
+    name = "polyak 0.05, κ 1"
+    cliff_certain = {
+        f"{name}, P = 1": cliff_study(
+            cover_certain, configs[name], b["cliff_updates"], actions, state, seed=seed
+        )
+    }
     return {
         "budget": b,
         "levels": levels,
@@ -240,6 +252,8 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
         "state": state,
         "exact_cliff": cliff_values(params, actions, 0.1, gamma),
         "cliff": cliff,
+        "cliff_certain": cliff_certain,
+        "exact_cliff_certain": cliff_values(certain, actions, 0.1, gamma),
     }
 
 
@@ -281,6 +295,8 @@ def plot_cliff(study: dict):
     fig, ax, exact_color = _study_axes()
     for color, (name, z) in zip(_STUDY_COLORS[1:], study["cliff"].items(), strict=False):
         ax.plot(study["actions"], z, color=color, marker=".", ms=3, label=f"critic, {name}")
+    for name, z in study.get("cliff_certain", {}).items():
+        ax.plot(study["actions"], z, color=_STUDY_COLORS[1], ls=":", label=f"critic, {name}")
     a, exact = study["actions"], study["exact_cliff"]
     for part in (a < 0, a == 0, a > 0):
         ax.plot(
