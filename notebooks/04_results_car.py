@@ -533,8 +533,9 @@ for label, policy_fn, prob in (
 # the critic's target action is the best of the target actor's action and 16 stratified actions at
 # $x'$ under the agent's own risk measure, and the actor is pulled toward the best such action at
 # $x$ as well as along the policy gradient. The search is the one change that moved a case: at
-# $P = 1$ it removed the speeding (four of five runs ended with no fine) but left the car slower than
-# needed ($T$ = 27 to 37, returns between −100 and 0, short of the target's 10). At $P = 0.2$ every
+# $P = 1$, with the recipe's $\kappa$ and soft target rate, five of six runs ended with no fine, but
+# slower than needed ($T$ = 27 to 37, returns between −100 and 0, short of the target's 10); with
+# $\kappa = 0.01$ or a soft rate of 0.05 added, three of three sped again. At $P = 0.2$ every
 # one of the ten CVaR-agent runs with these changes ended at $T = 21$ with eleven speeding
 # transitions, like the recipe. The next section shows why: the critic itself cannot see the cliff.
 
@@ -585,7 +586,8 @@ display(Markdown("\n".join(table)))
 # **The speed cliff.** The second buffer holds one transition from each of many uniformly drawn
 # states and actions, a third of them at $v \approx 1$, so every state–action pair the safe plan
 # needs is covered. The critic learns the law of "this action, then the best action under its own
-# CVaR$_{0.1}$" (the action-search target above, with $a = 0$ always among the candidates). We read
+# CVaR$_{0.1}$" (the action-search target above, with $a = 0$ always among the candidates), with the
+# faster targets and $\kappa = 1$. We read
 # its CVaR$_{0.1}$ at the state one cruising step before the goal, $x = x_F - 0.1$, $v = 1$, for a
 # sweep of first actions. The exact answer (`cliff_values`, checked against rollouts in the tests) is
 # a step function: every $a > 0$ is fined with probability 0.2, so its CVaR$_{0.1}$ carries the
@@ -621,8 +623,7 @@ display(Markdown("\n".join(table)))
 #    spread comes back (with an unstable top level, which CVaR$_{0.1}$ never reads).
 # 3. *No cliff.* Even with every state and action covered and the best continuation in the target,
 #    the critic's CVaR$_{0.1}$ at the cliff state is nearly flat in the action, with none of the
-#    exact 20-point step between $a = 0$ and $a > 0$ (and, for $\kappa = 0.03$, too low overall at
-#    this budget). With the fine certain the same critic does learn a drop of about 10 between
+#    exact 20-point step between $a = 0$ and $a > 0$. With the fine certain the same critic does learn a drop of about 10 between
 #    $a = 0$ and $a = 0.1$ (without the exact peak at $a = 0$, and sliding on toward $a = 1$); so
 #    the cliff can be learned where it moves the whole law, and it is the lower tail that the
 #    critic misses. An actor that follows such a

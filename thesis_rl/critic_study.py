@@ -228,16 +228,14 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
     actions = np.linspace(-1.0, 1.0, 41)  # (41,), a = 0 included
     cover = coverage_replay(params, b["transitions"], seed=seed)
     state = cliff_state(params)
-    cliff = {
-        name: cliff_study(cover, cfg, b["cliff_updates"], actions, state, seed=seed)
-        for name, cfg in configs.items()
-        if name != "recipe: polyak 0.005, κ 1"
-    }
-    # the same study with the fine certain (P = 1): it moves the whole law, not only its tail, and
-    # the exact CVaR_0.1 over the first action is the same step as at P = 0.2 (α ≤ P in both)
+    # the cliff with the faster targets and κ = 1 (the recipe's targets are too slow to say anything),
+    # then the same with the fine certain
+    # (P = 1): it moves the whole law, not only its tail, and the exact CVaR_0.1 over the first
+    # action is the same step as at P = 0.2 (α ≤ P in both)
+    name = "polyak 0.05, κ 1"
+    cliff = {name: cliff_study(cover, configs[name], b["cliff_updates"], actions, state, seed=seed)}
     certain = dataclasses.replace(params, penalty_prob=1.0)
     cover_certain = coverage_replay(certain, b["transitions"], seed=seed)
-    name = "polyak 0.05, κ 1"
     cliff_certain = {
         f"{name}, P = 1": cliff_study(
             cover_certain, configs[name], b["cliff_updates"], actions, state, seed=seed

@@ -223,8 +223,8 @@ FIGURES: tuple[FigureSpec, ...] = (
         None,
         "04_results_car",
         "The IQN critic alone, trained on uniformly covering transitions with a searched target "
-        "action: its CVaR_0.1 over the first action one cruising step before the goal, against "
-        "the exact step function of the fine.",
+        "action: its CVaR_0.1 over the first action one cruising step before the goal, at P = 0.2 "
+        "and with the fine certain (P = 1), against the exact step function of the fine.",
     ),
 )
 
