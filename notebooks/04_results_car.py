@@ -151,7 +151,7 @@ display(Markdown("\n".join(lines)))
 # the critic; chapter 3) with the same settings, `thesis_rl.train.CAR_AGENT_CONFIG`, printed below;
 # only the actor's level differs: $\tau_k \sim U[0, 1]$ for the Mean agent and
 # $\tau_k \sim U[0, 0.1]$ for the CVaR agent. `run_car_grid` trains the runs that are not cached
-# yet in two single-threaded processes; at profile `quick` the 40 runs take about half an hour on
+# yet in two single-threaded processes; at profile `quick` the 40 runs take about 21 minutes on
 # two cores. Each run ends with an evaluation of its final policy on `final_eval_episodes`
 # noise-free episodes (5000, as in the draft's histogram); one record per run from that evaluation
 # goes to the results file.
@@ -537,7 +537,16 @@ for label, policy_fn, prob in (
 # slower than needed ($T$ = 27 to 37, returns between −100 and 0, short of the target's 10); with
 # $\kappa = 0.01$ or a soft rate of 0.05 added, three of three sped again. At $P = 0.2$ every
 # one of the ten CVaR-agent runs with these changes ended at $T = 21$ with eleven speeding
-# transitions, like the recipe. The next section shows why: the critic itself cannot see the cliff.
+# transitions, like the recipe. Later exploratory runs added three times the steps (36,000, with the
+# search and $\kappa = 0.01$: both seeds kept speeding to the end), critic inputs scaled up ten times,
+# a ten times larger actor learning rate, and a prototype of the state augmentation of Bäuerle and
+# Ott (2011), in which the state carries the running CVaR threshold and the actor minimises the
+# expected shortfall below it. None made the CVaR agent safe at $P = 0.2$. In four prototype runs
+# the final policies sped (three) or did not reach the goal (one) whatever the threshold, and the
+# critic's lower tail at the start state was so pessimistic that the threshold it chose was always
+# the lowest one offered. At $P = 1$, the search with exploring starts or with the larger actor
+# learning rate ended without fines in three of five runs, one of them within 26 transitions.
+# The next section shows why the CVaR agent cannot see the risk: the critic itself misses the cliff.
 
 # %% [markdown]
 # ## 9. The critic alone
@@ -611,11 +620,31 @@ for name, z in (STUDY["cliff"] | STUDY["cliff_certain"]).items():
 display(Markdown("\n".join(table)))
 
 # %% [markdown]
-# **What the two experiments say** (profile `quick`, seed 0; the numbers are in the tables above).
+# **The cliff without bootstrapping.** Can this critic hold a step in its lower tail at all? The
+# third experiment keeps the coverage replay and the critic but sets $\gamma = 0$, so that
+# $Z(x, a)$ is the law of the immediate reward alone, $-10$ with a fine of $-20$ added with
+# probability 0.2 whenever $v' > 1$, and the target network plays no part. At the speed limit
+# halfway to the goal ($x = 1$, $v = 1$, where no transition arrives) the exact CVaR$_{0.1}$ over the
+# action is $-10$ for $a \le 0$ and $-30$ for $a > 0$ (`immediate_values`). The critic is trained
+# once with $\kappa = 1$ and once with $\kappa = 0.01$, far below the scaled fine of 0.2.
+
+# %%
+show(cs.immediate_values)
+
+# %%
+picks = [np.argmin(np.abs(A - a)) for a in (-1.0, -0.3, -0.1, 0.0, 0.1, 0.3, 1.0)]
+table = ["| | " + " | ".join(f"a = {A[i]:+.2f}" for i in picks) + " |", "|---" * 8 + "|"]
+table.append("| exact | " + " | ".join(f"{STUDY['exact_immediate'][i]:.1f}" for i in picks) + " |")
+for name, z in STUDY["immediate"].items():
+    table.append(f"| critic, {name} | " + " | ".join(f"{z[i]:.1f}" for i in picks) + " |")
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# **What the three experiments say** (profile `quick`, seed 0; the numbers are in the tables above).
 #
 # 1. *Slow targets.* With the recipe's soft rate the critic's whole quantile function at $x_0$ is
 #    still far below the exact law after thousands of updates: the value of the goal has not yet
-#    travelled back to the start. The grid's runs make about 10,000 updates in all, while the policy
+#    travelled back to the start. The grid's runs make about 9,000 updates in all, while the policy
 #    keeps changing, so their critics at $x_0$ are far from their policies' laws too (the W1 of §5).
 # 2. *Expectiles, not quantiles.* With faster targets and $\kappa = 1$ the level is much closer, but
 #    the spread between the 5% and the 95% levels is a small fraction of the exact one: the lower
@@ -629,13 +658,25 @@ display(Markdown("\n".join(table)))
 #    critic misses. An actor that follows such a
 #    critic has nothing that tells it to stop accelerating at $v = 1$, which is what the grid shows
 #    at $P = 0.2$; at $P = 1$ the critic's drop is there, and the trap of §8 is what remains.
+# 4. *The step can be represented, but only without bootstrapping.* With $\gamma = 0$ and
+#    $\kappa = 0.01$ the critic's CVaR$_{0.1}$ falls from the exact $-10$ to about $-30$ between
+#    $a = -0.3$ and $a = 0.1$: the architecture can hold a step that lives only in the lower tail,
+#    about 0.04 wide in $v'$ and centred a little below the limit (so at $a = 0$ itself it already
+#    reads most of the fine). With $\kappa = 1$ the same critic slides evenly between the two
+#    levels, the expectile smear of point 2. What loses the step in the
+#    bootstrapped study is therefore the target. In exploratory runs of that study with
+#    $\kappa = 0.01$ (quick sizes, seed 0, not part of this chapter) the step did not appear after
+#    6,000 or 20,000 updates, and even at $P = 0$, where every return is deterministic, the critic's
+#    0.02-quantile at $x = 1$, $v = 1$, $a = 0$ lay at 61 with its median at 177. The quantile loss
+#    reads the network's approximation errors as spread, the targets carry that spread from state
+#    to state, and against a wide false lower tail a fine of 20 with probability 0.2 moves the
+#    CVaR$_{0.1}$ by much less than 20.
 #
 # So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
-# risk it is meant to expose, and only then one of the actor. Fixing it needs a critic that can
-# represent a sharp drop in its lower quantiles at the speed limit (an input encoding or an
-# architecture with a much finer resolution in $v' = v + a\,dt$, and a loss in the quantile rather
-# than the expectile regime), fast enough value propagation, and the action search or another way
-# past the one-step resting points of §8. This chapter does not claim that fix.
+# risk it is meant to expose, and only then one of the actor. Fixing it needs a critic whose lower
+# quantiles stay accurate through bootstrapping, with a loss in the quantile rather than the
+# expectile regime, fast enough value propagation, and the action search or another way past the
+# one-step resting points of §8. This chapter does not claim that fix.
 
 # %%
 # NBVAL_CHECK_OUTPUT

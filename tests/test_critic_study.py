@@ -1,5 +1,7 @@
 """The critic-only experiments of chapter 04 §9: exact references, replays and the runners."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -84,7 +86,15 @@ def test_critic_runners_are_seeded_and_finite():
     np.testing.assert_array_equal(z1, z2)
     with pytest.raises(ValueError, match="n_updates"):
         cs.cliff_study(cover, config, -1, acts, cs.cliff_state(params))
-    assert set(cs.budget("smoke")) == {"transitions", "evaluation_updates", "cliff_updates"}
+    assert set(cs.budget("smoke")) == {
+        "transitions", "evaluation_updates", "cliff_updates", "immediate_updates",
+    }  # fmt: skip
+    # γ = 0 skips the search and is seeded too
+    flat = dataclasses.replace(config, gamma=0.0)
+    y1 = cs.cliff_study(cover, flat, 20, acts, cs.immediate_state(params))
+    y2 = cs.cliff_study(cover, flat, 20, acts, cs.immediate_state(params))
+    assert np.all(np.isfinite(y1))
+    np.testing.assert_array_equal(y1, y2)
 
 
 def test_the_cliff_is_the_same_step_with_the_fine_certain():
@@ -93,3 +103,22 @@ def test_the_cliff_is_the_same_step_with_the_fine_certain():
     np.testing.assert_array_equal(
         cs.cliff_values(risky, acts, 0.1, 0.99), cs.cliff_values(certain, acts, 0.1, 0.99)
     )
+
+
+@pytest.mark.parametrize("preset", ["draft", "final"])
+@pytest.mark.parametrize("prob", [0.2, 1.0])
+def test_immediate_values_match_one_step_rollouts(preset, prob):
+    params = car_params(preset, penalty_prob=prob)
+    n, acts = 20_000, [-0.5, 0.0, 1e-7, 0.5, 1.0]
+    for act, expected in zip(acts, cs.immediate_values(params, acts, 0.1), strict=True):
+        env = BatchedCar(params, n, seed=2)
+        env.reset()
+        env.x[:], env.v[:] = cs.immediate_state(params)
+        _, rew, terminated, _, _ = env.step(np.full(n, act))
+        assert not terminated.any()
+        assert cvar(rew, 0.1) == pytest.approx(expected, abs=1e-9)
+    assert cs.immediate_values(params, [1.0], 1.0)[0] == pytest.approx(
+        params.step_reward + prob * params.speed_penalty
+    )
+    with pytest.raises(ValueError, match="alpha"):
+        cs.immediate_values(params, [0.0], 1.5)

@@ -16,7 +16,11 @@ critic's errors cannot be blamed on exploration or on a moving policy:
   state one cruising step before the goal is compared with the exact step function
   (:func:`cliff_values`): a fine for any a > 0, none at a = 0, one more transition for a < 0.
   The same study with the fine made certain (P = 1) shows whether the critic can learn the cliff at
-  all when the fine moves the whole return law rather than only its lower tail.
+  all when the fine moves the whole return law rather than only its lower tail;
+* **the cliff without bootstrapping** (:func:`immediate_values`): the same critic and replay with
+  γ = 0, so that Z(x, a) is the law of the immediate reward alone and no target network is involved.
+  Its CVaR_α over the action at the speed limit halfway to the goal is compared with the exact
+  step (a fine for any a > 0), once with κ = 1 and once with κ far below the scaled fine.
 """
 
 from __future__ import annotations
@@ -45,9 +49,18 @@ from .risk import Distortion
 
 #: Budgets per profile: replay size and critic updates of each experiment.
 BUDGETS: dict[str, dict[str, int]] = {
-    "smoke": {"transitions": 2_000, "evaluation_updates": 150, "cliff_updates": 150},
-    "quick": {"transitions": 20_000, "evaluation_updates": 3_000, "cliff_updates": 6_000},
-    "full": {"transitions": 30_000, "evaluation_updates": 10_000, "cliff_updates": 20_000},
+    "smoke": {
+        "transitions": 2_000, "evaluation_updates": 150, "cliff_updates": 150,
+        "immediate_updates": 150,
+    },
+    "quick": {
+        "transitions": 20_000, "evaluation_updates": 3_000, "cliff_updates": 6_000,
+        "immediate_updates": 4_000,
+    },
+    "full": {
+        "transitions": 30_000, "evaluation_updates": 10_000, "cliff_updates": 20_000,
+        "immediate_updates": 10_000,
+    },
 }  # fmt: skip
 
 
@@ -130,6 +143,28 @@ def cliff_values(params: CarParams, actions: Sequence[float], alpha: float, gamm
     return np.where(a > eps, fined, np.where(a < -eps, short, arrive))
 
 
+def immediate_state(params: CarParams) -> np.ndarray:
+    """[x, v] at the speed limit halfway from x0 to the goal: no single transition from it arrives."""
+    return np.array([0.5 * (params.x0 + params.x_goal), params.speed_limit])
+
+
+def immediate_values(params: CarParams, actions: Sequence[float], alpha: float) -> np.ndarray:
+    """Exact CVaR_α of the *immediate* reward at :func:`immediate_state` for each action a:
+    R_ts + R_v·min(1, P/α) for a > 0, which speeds (a fine with probability P), and R_ts for a ≤ 0
+    ("= 0" within the speed tolerance, as in :func:`cliff_values`). This is what a critic trained
+    with γ = 0 should learn; checked against one-step rollouts in the tests."""
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"alpha must lie in (0, 1], got {alpha}")
+    x, v = immediate_state(params)
+    if x + v * params.dt + 0.5 * params.dt**2 >= params.x_goal - params.tol:
+        raise ValueError(
+            "immediate_values needs a Car on which one transition cannot reach the goal"
+        )
+    a = np.asarray(actions, dtype=float)
+    fined = params.step_reward + params.speed_penalty * min(1.0, params.penalty_prob / alpha)
+    return np.where(a > params.tol / params.dt, fined, params.step_reward)
+
+
 def coverage_replay(
     params: CarParams, n_transitions: int, at_limit: float = 0.3, seed: int = 0
 ) -> ReplayBuffer:
@@ -166,6 +201,7 @@ def cliff_study(
     """Train an IQN critic on ``buffer`` with the action-search target (the best of a = 0 and
     ``n_candidates`` stratified actions at x' under the config's CVaR, ranked by the online critic,
     valued by the target) and return its CVaR_α at ``state`` for each of ``actions``, in reward units.
+    With ``config.gamma == 0`` the target is the immediate reward and the search is skipped.
     """
     if n_updates < 0:
         raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
@@ -178,8 +214,10 @@ def cliff_study(
         batch = buffer.sample(c.batch_size)
         b = len(batch)
         center = torch.zeros(b, 1)  # a = 0, the cruising action, is always a candidate
-        cands = candidate_actions(n_candidates, 1, gen)
-        next_act = search_actions(critic, batch.next_obs, center, cands, levels)
+        next_act = center
+        if c.gamma > 0:  # with γ = 0 the next state's value is multiplied by 0 anyway
+            cands = candidate_actions(n_candidates, 1, gen)
+            next_act = search_actions(critic, batch.next_obs, center, cands, levels)
         taus = uniform_taus(b, c.n_taus, gen)
         tau_primes = uniform_taus(b, c.n_tau_primes, gen)
         target = iqn_td_target(
@@ -241,6 +279,20 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
             cover_certain, configs[name], b["cliff_updates"], actions, state, seed=seed
         )
     }
+    # the same critic and replay without bootstrapping (γ = 0), with κ = 1 and with κ far below
+    # the scaled fine (0.2): can it represent a step in its lower tail at all?
+    mid = immediate_state(params)
+    immediate = {
+        f"γ 0, κ {kappa:g}": cliff_study(
+            cover,
+            dataclasses.replace(configs[name], gamma=0.0, kappa=kappa),
+            b["immediate_updates"],
+            actions,
+            mid,
+            seed=seed,
+        )  # fmt: skip
+        for kappa in (1.0, 0.01)
+    }
     return {
         "budget": b,
         "levels": levels,
@@ -252,6 +304,9 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
         "cliff": cliff,
         "cliff_certain": cliff_certain,
         "exact_cliff_certain": cliff_values(certain, actions, 0.1, gamma),
+        "immediate_state": mid,
+        "immediate": immediate,
+        "exact_immediate": immediate_values(params, actions, 0.1),
     }
 
 

@@ -71,7 +71,7 @@ class CarRunConfig:
     seed: int = 0
     """Seed of everything in the run (this project)."""
     total_steps: int = 20_000
-    """Environment steps in the run, warm-up included (this project: ≈70 s on one core)."""
+    """Environment steps in the run, warm-up included (this project: about 2 minutes on one core)."""
     warmup_steps: int = 2_000
     """Uniform random steps before learning (thesis: 25,000 on long tasks; scaled to the Car)."""
     eval_every: int = 10
@@ -449,9 +449,10 @@ def run_car_grid(
 
 #: The Car grid's budgets at profiles quick and full (profiles scale only these, never the algorithm).
 #: The grid itself, and its shorter smoke budget, are :func:`thesis_rl.car_results.car_grid`.
+#: quick: 11,000 steps (9,000 updates) keep chapter 04's 40 runs within 25 minutes on 2 cores.
 CAR_BUDGETS: dict[str, dict[str, int]] = {
     "quick": {
-        "seeds": 5, "total_steps": 12_000, "warmup_steps": 2_000, "eval_every": 10,
+        "seeds": 5, "total_steps": 11_000, "warmup_steps": 2_000, "eval_every": 10,
         "eval_episodes": 500, "final_eval_episodes": 5000,
     },
     "full": {
