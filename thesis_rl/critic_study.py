@@ -290,7 +290,7 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
             actions,
             mid,
             seed=seed,
-        )  # fmt: skip
+        )
         for kappa in (1.0, 0.01)
     }
     return {
