@@ -546,6 +546,15 @@ for label, policy_fn, prob in (
 # critic's lower tail at the start state was so pessimistic that the threshold it chose was always
 # the lowest one offered. At $P = 1$, the search with exploring starts or with the larger actor
 # learning rate ended without fines in three of five runs, one of them within 26 transitions.
+#
+# One change did move the CVaR agent at $P = 0.2$, though not far enough: a finer input encoding
+# for the critic. Random Fourier features (128 cosines of random projections of the input, scale
+# 10) were put in front of its state and action layers, together with $\kappa = 0.01$ and the
+# action search. With 22,000 steps, twice the quick budget, both seeds (0 and 1) ended without a
+# single speeding transition. They are the first CVaR runs to do so, but they cruised well below
+# the limit and arrived after 37 and 32 transitions (returns −100 and −50). Seed 0 run for 42,000
+# steps ended the same way ($T = 33$, $n = 0$). With scale 20 instead, seed 0 ended speeding
+# ($T = 24$, $n = 11$).
 # The next section shows why the CVaR agent cannot see the risk: the critic itself misses the cliff.
 
 # %% [markdown]
@@ -677,6 +686,13 @@ display(Markdown("\n".join(table)))
 # quantiles stay accurate through bootstrapping, with a loss in the quantile rather than the
 # expectile regime, fast enough value propagation, and the action search or another way past the
 # one-step resting points of §8. This chapter does not claim that fix.
+#
+# The finer input encoding of §8 is the most promising lead so far. On this coverage replay (an
+# exploratory run, seed 0, not part of the chapter), the critic with random Fourier features,
+# $\kappa = 0.01$ and 20,000 updates learned a drop of 20 to 27 in its CVaR$_{0.1}$ between $a = 0$
+# and $a = 1$ at $v = 1$ and $x$ = 1, 1.5 and 1.9, flat for $a \le 0$. The drop was still spread
+# over most positive actions. Without the features the same run learned none: its values at these
+# three states moved by at most 6 over the actions.
 
 # %%
 # NBVAL_CHECK_OUTPUT
