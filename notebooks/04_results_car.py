@@ -553,8 +553,9 @@ for label, policy_fn, prob in (
 # action search. With 22,000 steps, twice the quick budget, both seeds (0 and 1) ended without a
 # single speeding transition. They are the first CVaR runs to do so, but they cruised well below
 # the limit and arrived after 37 and 32 transitions (returns −100 and −50). Seed 0 run for 42,000
-# steps ended the same way ($T = 33$, $n = 0$). With scale 20 instead, seed 0 ended speeding
-# ($T = 24$, $n = 11$).
+# steps ended the same way ($T = 33$, $n = 0$). The result is fragile, though. With scale 15 or
+# 20 instead, or with 256 features at scale 10, seed 0 ended speeding ($T = 24$, 24 and 21, with
+# 11 speeding transitions each; one run per setting).
 # The next section shows why the CVaR agent cannot see the risk: the critic itself misses the cliff.
 
 # %% [markdown]
