@@ -555,7 +555,8 @@ for label, policy_fn, prob in (
 # the limit and arrived after 37 and 32 transitions (returns −100 and −50). Seed 0 run for 42,000
 # steps ended the same way ($T = 33$, $n = 0$). The result is fragile, though. With scale 15 or
 # 20 instead, or with 256 features at scale 10, seed 0 ended speeding ($T = 24$, 24 and 21, with
-# 11 speeding transitions each; one run per setting).
+# 11 speeding transitions each; one run per setting). So did seeds 0 and 2 with a different draw
+# of the random projections at scale 10 ($T = 22$ and 21). All three safe runs shared one draw.
 # The next section shows why the CVaR agent cannot see the risk: the critic itself misses the cliff.
 
 # %% [markdown]
@@ -688,10 +689,11 @@ display(Markdown("\n".join(table)))
 # expectile regime, fast enough value propagation, and the action search or another way past the
 # one-step resting points of §8. This chapter does not claim that fix.
 #
-# The finer input encoding of §8 is the most promising lead so far. On this coverage replay (an
-# exploratory run, seed 0, not part of the chapter), the critic with random Fourier features,
-# $\kappa = 0.01$ and 20,000 updates learned a drop of 20 to 27 in its CVaR$_{0.1}$ between $a = 0$
-# and $a = 1$ at $v = 1$ and $x$ = 1, 1.5 and 1.9, flat for $a \le 0$. The drop was still spread
+# The finer input encoding of §8 is the most promising lead so far, fragile as it is. On this
+# coverage replay (an exploratory run, seed 0, not part of the chapter), the critic with random
+# Fourier features, $\kappa = 0.01$ and 20,000 updates learned a drop of 20 to 27 in its
+# CVaR$_{0.1}$ between $a = 0$ and $a = 1$ at $v = 1$ and $x$ = 1, 1.5 and 1.9, flat for
+# $a \le 0$. The drop was still spread
 # over most positive actions. Without the features the same run learned none: its values at these
 # three states moved by at most 6 over the actions.
 
