@@ -323,6 +323,14 @@ def _study_axes():
     return fig, ax, COLORS["exact"]
 
 
+def _finish(fig, ax, xlabel: str, ylabel: str, title: str):
+    """Label the study's axes, add the legend and tighten the layout; returns the figure."""
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 def plot_throttle_evaluation(study: dict):
     """The critic's quantile function of full throttle at x0 for each setting, against the exact
     law of the discounted return."""
@@ -334,13 +342,10 @@ def plot_throttle_evaluation(study: dict):
         ls="--", label="exact, discounted",
     )  # fmt: skip
     n = study["budget"]["evaluation_updates"]
-    ax.set(
-        xlabel="level τ", ylabel="return of full throttle from x0",
-        title=f"Policy evaluation from a fixed replay, {n} updates",
+    return _finish(
+        fig, ax, "level τ", "return of full throttle from x0",
+        f"Policy evaluation from a fixed replay, {n} updates",
     )  # fmt: skip
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    return fig
 
 
 def plot_cliff(study: dict):
@@ -363,10 +368,7 @@ def plot_cliff(study: dict):
     ax.plot([], [], color=exact_color, ls="--", label="exact")
     x, v = study["state"]
     n = study["budget"]["cliff_updates"]
-    ax.set(
-        xlabel="first action a", ylabel="CVaR$_{0.1}$ of the return",
-        title=f"At x = {x:.2f}, v = {v:.2f}: a > 0 is fined ({n} updates)",
+    return _finish(
+        fig, ax, "first action a", "CVaR$_{0.1}$ of the return",
+        f"At x = {x:.2f}, v = {v:.2f}: a > 0 is fined ({n} updates)",
     )  # fmt: skip
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    return fig
