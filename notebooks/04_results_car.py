@@ -557,6 +557,37 @@ for label, policy_fn, prob in (
 # 20 instead, or with 256 features at scale 10, seed 0 ended speeding ($T = 24$, 24 and 21, with
 # 11 speeding transitions each; one run per setting). So did seeds 0 and 2 with a different draw
 # of the random projections at scale 10 ($T = 22$ and 21). All three safe runs shared one draw.
+#
+# A further round of exploratory runs (draft preset, one or two seeds each, not part of the grid)
+# moved nothing either:
+#
+# - *Five-step targets.* The critic's target sums five rewards and bootstraps once with $\gamma^5$,
+#   as distributional variants of DDPG do, so that its errors travel along a chain a fifth as
+#   long. The CVaR agent at $P = 0.2$ (seeds 0 and 1, quick budget) was at $T = 20$ or 21 with
+#   10–11 speeding transitions from episode 70 on, with and without the search and $\kappa = 0.01$.
+# - *A shared location output.* $Z(x, a; \tau) = g(\psi \odot \phi(\tau)) + \ell(\psi)$ adds a
+#   τ-free path that moves all levels together, so that the lowest levels need not be pulled up
+#   one by one. As an agent (quick budget, seeds 0 and 1) the CVaR agent at $P = 0.2$ with
+#   $\kappa = 0.01$ ended at $T = 21$, $n = 11$ twice, and at $P = 1$ it did not arrive or arrived
+#   after 36 transitions; with the recipe the Mean agent at $P = 0.2$ and $P = 1$ sped as before.
+#   In the critic-only study of §9 at $P = 0$ it removed the false lower tail of seed 0, but
+#   collapsed to a constant output for seeds 1 and 3.
+# - *The location output with the Fourier features*, $\kappa = 0.01$ and the search. On the
+#   coverage replay of §9 (20,000 updates, seed 0) this critic learned a cliff that moves with the
+#   speed as the exact one does: at $x = 1$ its CVaR$_{0.1}$ was flat over the safe actions and fell
+#   by about 19 past $a = 0$ at $v = 1$, past $a = 0.5$ at $v = 0.95$, by about 12 just before
+#   $a = 1$ at $v = 0.9$, and not at all at $v = 0.8$. With seed 1 the drops were only 5 to 9. As an
+#   agent (22,000 steps) it ended at $T = 28$, $n = 4$ (seed 0) and $T = 39$, $n = 0$ (seed 1), and
+#   the second critic was far off away from its trajectory (its start-state quantiles ran from −93 to
+#   501): high-frequency input features generalise poorly where the replay holds no data.
+# - At $P = 1$, the Fourier features with the search, $\kappa = 0.01$ and exploring starts (0.3):
+#   two of four runs never arrived, the other two sped ($T = 26$, $n = 6$ and $T = 62$, $n = 5$).
+# - *A rising discount* (point 5 of §9), from 0.5 to 0.99 over the first 6,000 of about 9,000
+#   updates, with $\kappa = 0.01$ and the quick budget, seeds 0 and 1. The idea: with a short horizon
+#   the first thing learned is the fine, not the goal, so that the agent would approach the limit
+#   from below. At $P = 1$ the Mean agent ended at $T = 28$, $n = 0$ (return −10) and at $T = 25$,
+#   $n = 9$; the CVaR agent at $P = 0.2$ sped ($T = 22$, $n = 11$) or never arrived.
+#
 # The next section shows why the CVaR agent cannot see the risk: the critic itself misses the cliff.
 
 # %% [markdown]
@@ -681,7 +712,29 @@ display(Markdown("\n".join(table)))
 #    0.02-quantile at $x = 1$, $v = 1$, $a = 0$ lay at 61 with its median at 177. The quantile loss
 #    reads the network's approximation errors as spread, the targets carry that spread from state
 #    to state, and against a wide false lower tail a fine of 20 with probability 0.2 moves the
-#    CVaR$_{0.1}$ by much less than 20.
+#    CVaR$_{0.1}$ by much less than 20. That false tail is not a steady feature, though: over seeds
+#    0–4 (4,000 updates each) the same $P = 0$ run gave a tight law for seed 1 (0.02-quantile 176,
+#    median 179), tails down to 41, 12 and −62 for seeds 0, 2 and 4 (with 95% levels up to about
+#    800), and a critic collapsed to one constant output for seed 3; with 64 features in $\psi$
+#    instead of 16 none collapsed, but three of five still had such tails. With $\kappa = 1$ (seed 0)
+#    all levels lay within 3 of each other. So with the threshold below the fine, which the tail
+#    needs, this bootstrapped critic is also unstable, and which of the two one sees depends on the
+#    seed. Without bootstrapping it is not: the $\gamma = 0$ step of the table above came out the
+#    same, smeared a little below the limit, for seeds 1 and 2 as well.
+# 5. *A short horizon keeps the step; a long one loses it.* In further exploratory runs of the
+#    bootstrapped cliff study ($P = 0.2$, $\kappa = 0.01$, 6,000 updates, read at $x = 1$), a
+#    discount of $\gamma = 0.5$ gave the step for seeds 0 and 1: flat over the lower actions, then
+#    a fall of about 20 that moves with the speed as the exact one does (at $v$ = 1, 0.95 and 0.9
+#    the exact step sits at $a$ = 0, 0.5 and 1; the critic's began up to 0.4 lower in $a$, that is
+#    up to 0.04 below the limit in $v'$), and none at $v = 0.8$. With $\gamma = 0.9$ (seed 0)
+#    there was none. A discount that starts at 0.5 and rises to 0.99 over the first 70% of the
+#    updates lost the step again by the end, and so did a state-value stream added to the critic
+#    ($Z = V(x) + g(\psi \odot \phi(\tau))$, so that $\psi$ need only carry what the action changes)
+#    and the iterated-CVaR target. Only layers of 512 with 128 features in $\psi$, together with the
+#    rising discount, kept a partial step (a fall of 11 to 17) in one of two seeds. A small
+#    discount is not a remedy in itself: it changes the objective. Already at $\gamma = 0.9$ the
+#    discounted CVaR$_{0.1}$ of full throttle ($-72.1$) is within one point of that of the safe plan
+#    ($-71.3$), against $-35.4$ and $-10.0$ at $\gamma = 0.99$ (exact, draft preset).
 #
 # So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
 # risk it is meant to expose, and only then one of the actor. Fixing it needs a critic whose lower
@@ -696,6 +749,20 @@ display(Markdown("\n".join(table)))
 # $a \le 0$. The drop was still spread
 # over most positive actions. Without the features the same run learned none: its values at these
 # three states moved by at most 6 over the actions.
+
+# %% [markdown]
+# The discount's effect on the objective, point 5 above, is exact and cheap to check: the discounted
+# CVaR$_{0.1}$ from $x_0$ of full throttle and of the safe plan (draft preset, $P = 0.2$).
+
+# %%
+# NBVAL_CHECK_OUTPUT
+RISK_CASE = cr.case_params("draft", 0.2)
+for g in (0.9, 0.95, 0.99):
+    cells = []
+    for label, policy_fn in (("full throttle", full_throttle), ("safe plan", safe_policy(RISK_CASE))):
+        values, probs, _ = cr.discounted_return_distribution(policy_fn, RISK_CASE, g)
+        cells.append(f"{label} {exact_stats(values, probs, 0.1)[1]:.1f}")
+    print(f"γ = {g}: discounted CVaR_0.1 of " + ", of ".join(cells))
 
 # %%
 # NBVAL_CHECK_OUTPUT
