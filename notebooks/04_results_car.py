@@ -682,7 +682,30 @@ for name, z in STUDY["immediate"].items():
 display(Markdown("\n".join(table)))
 
 # %% [markdown]
-# **What the three experiments say** (profile `quick`, seed 0; the numbers are in the tables above).
+# **A plan that is never fined.** The fourth experiment asks what the fines do to the value of a
+# plan that never meets one. On the same coverage replay the critic evaluates a fixed policy: $a = 0$
+# now, then cruise at 0.95, 5% below the limit (at that speed the draft Car still arrives within
+# the target's 26 transitions; at 0.93 it needs 27). Since this plan is never fined, its exact
+# return from $x = 1$, $v = 0.95$ is a single number whatever $P$ is (`cruise_value`). The critic is
+# trained twice, with the faster targets and $\kappa = 1$: on the replay above ($P = 0.2$) and on
+# the same transitions with their fines removed ($P = 0$). The gap between the two runs is what the
+# fines on *other* state–action pairs in the replay do to the value of this one.
+
+# %%
+show(cs.cruise_study)
+
+# %%
+table = [
+    "| replay | critic's CVaR$_{0.1}$ at (x 1, v 0.95), a = 0 | exact | error |",
+    "|---|---|---|---|",
+]
+for name, z in STUDY["cruise"].items():
+    gap = z - STUDY["exact_cruise"]
+    table.append(f"| {name} | {z:.1f} | {STUDY['exact_cruise']:.1f} | {gap:+.1f} |")
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# **What the four experiments say** (profile `quick`, seed 0; the numbers are in the tables above).
 #
 # 1. *Slow targets.* With the recipe's soft rate the critic's whole quantile function at $x_0$ is
 #    still far below the exact law after thousands of updates: the value of the goal has not yet
@@ -735,12 +758,25 @@ display(Markdown("\n".join(table)))
 #    discount is not a remedy in itself: it changes the objective. Already at $\gamma = 0.9$ the
 #    discounted CVaR$_{0.1}$ of full throttle ($-72.1$) is within one point of that of the safe plan
 #    ($-71.3$), against $-35.4$ and $-10.0$ at $\gamma = 0.99$ (exact, draft preset).
+# 6. *Fines the plan never meets.* In the fourth experiment (table above, quick, seed 0) the plan
+#    "$a = 0$, then cruise at 0.95" has the exact value 139.5 from $x = 1$, $v = 0.95$. Trained on
+#    the transitions without their fines, the critic reads 138.9; on the same transitions with
+#    them, 104.1, although the plan itself is never fined. The fines of speeding pairs elsewhere in
+#    the replay leak into its value: a smooth critic cannot keep them on their side of a band only
+#    0.05 wide, and each bootstrapped step of the cruise passes the leak on. In exploratory runs of
+#    the same evaluation (seed 0, not part of the chapter) the leak grew as the cruise speed neared
+#    the limit: about −14 for a cruise at 0.8 (exact 116.8), −35 at 0.95 and −47 at 1.0 (exact
+#    151.0), against −1, −1 and −10 without fines. For an agent this means that the critic values
+#    a cruise close to the limit as if it were fined on a share of its steps, and that a slower
+#    cruise, whose leak is smaller, can look better than a faster one although it is worse. That
+#    fits the exploratory runs of §8 that stopped speeding but arrived after 32 to 39 transitions.
 #
 # So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
 # risk it is meant to expose, and only then one of the actor. Fixing it needs a critic whose lower
 # quantiles stay accurate through bootstrapping, with a loss in the quantile rather than the
-# expectile regime, fast enough value propagation, and the action search or another way past the
-# one-step resting points of §8. This chapter does not claim that fix.
+# expectile regime, fast enough value propagation, a resolution near the limit fine enough that
+# the fines of speeding pairs do not leak into cruises just below it, and the action search or
+# another way past the one-step resting points of §8. This chapter does not claim that fix.
 #
 # The finer input encoding of §8 is the most promising lead so far, fragile as it is. On this
 # coverage replay (an exploratory run, seed 0, not part of the chapter), the critic with random
@@ -759,7 +795,10 @@ display(Markdown("\n".join(table)))
 RISK_CASE = cr.case_params("draft", 0.2)
 for g in (0.9, 0.95, 0.99):
     cells = []
-    for label, policy_fn in (("full throttle", full_throttle), ("safe plan", safe_policy(RISK_CASE))):
+    for label, policy_fn in (
+        ("full throttle", full_throttle),
+        ("safe plan", safe_policy(RISK_CASE)),
+    ):
         values, probs, _ = cr.discounted_return_distribution(policy_fn, RISK_CASE, g)
         cells.append(f"{label} {exact_stats(values, probs, 0.1)[1]:.1f}")
     print(f"γ = {g}: discounted CVaR_0.1 of " + ", of ".join(cells))

@@ -122,3 +122,56 @@ def test_immediate_values_match_one_step_rollouts(preset, prob):
     )
     with pytest.raises(ValueError, match="alpha"):
         cs.immediate_values(params, [0.0], 1.5)
+
+
+@pytest.mark.parametrize("preset", ["draft", "final"])
+def test_cruise_value_is_the_closed_form_and_the_rollout(preset):
+    params = car_params(preset, penalty_prob=0.2)
+    gamma, speed = 0.99, 0.95
+    x, v = 1.0, speed
+    # closed form: at v = speed with a = 0 every transition covers speed·dt, none is fined
+    n_steps = int(np.ceil((params.x_goal - x - params.tol) / (speed * params.dt)))
+    closed = sum(gamma**t * params.step_reward for t in range(n_steps - 1)) + gamma ** (
+        n_steps - 1
+    ) * (params.step_reward + params.goal_reward)
+    assert cs.cruise_value(params, [x, v], speed, gamma) == pytest.approx(closed, abs=1e-9)
+    # from below the cruise speed: a = 0, then accelerate to it; checked on the batched env,
+    # where any fine would show up as spread across episodes
+    n = 2_000
+    env = BatchedCar(params, n, seed=3)
+    env.reset()
+    env.x[:], env.v[:] = x, 0.8
+    returns, discount, act = np.zeros(n), 1.0, np.zeros(n)
+    while not env.all_done:
+        _, rew, _, _, _ = env.step(act)
+        returns += discount * rew
+        discount *= gamma
+        act = np.clip((speed - env.v) / params.dt, -1.0, 1.0)
+    assert np.ptp(returns) == 0.0
+    assert cs.cruise_value(params, [x, 0.8], speed, gamma) == pytest.approx(returns[0], abs=1e-9)
+
+
+def test_cruise_value_rejects_plans_that_speed():
+    params = car_params("draft", penalty_prob=0.2)
+    with pytest.raises(ValueError, match="speed must lie"):
+        cs.cruise_value(params, [1.0, 1.0], 1.05, 0.99)
+    with pytest.raises(ValueError, match="above the cruise speed"):
+        cs.cruise_value(params, [1.0, 1.0], 0.9, 0.99)
+
+
+def test_cruise_action_and_study():
+    params = car_params("draft", penalty_prob=0.2)
+    obs = torch.tensor([[0.5, 0.5], [0.5, 0.9], [0.5, 0.95], [0.5, 1.2]])
+    np.testing.assert_allclose(
+        cs.cruise_action(obs, 0.95, params.dt).numpy().ravel(), [1.0, 0.5, 0.0, -1.0], atol=1e-6
+    )
+    config = cs.study_configs(CAR_AGENT_CONFIG)["polyak 0.05, κ 1"]
+    cover = cs.coverage_replay(params, 500)
+    state = [1.0, 0.95]
+    z1 = cs.cruise_study(cover, params, config, 20, 0.95, state, seed=0)
+    z2 = cs.cruise_study(cover, params, config, 20, 0.95, state, seed=0)
+    assert np.isfinite(z1) and z1 == z2
+    with pytest.raises(ValueError, match="n_updates"):
+        cs.cruise_study(cover, params, config, -1, 0.95, state)
+    with pytest.raises(ValueError, match="speed must be positive"):
+        cs.cruise_study(cover, params, config, 5, 0.0, state)

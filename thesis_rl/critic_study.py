@@ -20,13 +20,18 @@ critic's errors cannot be blamed on exploration or on a moving policy:
 * **the cliff without bootstrapping** (:func:`immediate_values`): the same critic and replay with
   γ = 0, so that Z(x, a) is the law of the immediate reward alone and no target network is involved.
   Its CVaR_α over the action at the speed limit halfway to the goal is compared with the exact
-  step (a fine for any a > 0), once with κ = 1 and once with κ far below the scaled fine.
+  step (a fine for any a > 0), once with κ = 1 and once with κ far below the scaled fine;
+* **a fine-free plan near the limit** (:func:`cruise_study`): policy evaluation, on the same
+  coverage replay, of "a = 0, then cruise 5% below the limit", a plan that is never fined, so its
+  exact return (:func:`cruise_value`) is one number whatever P is. The critic is trained once on the
+  replay with fines and once on the same transitions without them: the difference is what the
+  fines on *other* state–action pairs do to the value of a plan that never meets one.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -42,7 +47,8 @@ from .agents.ddacvar import (
     uniform_taus,
 )
 from .data.replay import ReplayBuffer
-from .envs.car import BatchedCar, CarParams, full_throttle
+from .envs.car import BatchedCar, CarParams, car_step, full_throttle
+from .nets import IQNCritic
 from .paths import check_profile
 from .quantile import quantile_function
 from .risk import Distortion
@@ -189,6 +195,49 @@ def coverage_replay(
     return buffer
 
 
+def _train_critic(
+    buffer: ReplayBuffer,
+    config: DDACVaRConfig,
+    n_updates: int,
+    next_action: Callable[[IQNCritic, torch.Tensor, torch.Generator], torch.Tensor],
+    seed: int = 0,
+) -> IQNCritic:
+    """The critic half of DDACVaR on a fixed ``buffer``: ``n_updates`` quantile-Huber steps against
+    y = s·r + γ(1 − d)·Z'(x', a'; τ'), with a' = ``next_action(critic, x', generator)`` (B, 1), and
+    a soft target update every ``policy_delay`` steps. Returns the trained online critic."""
+    if n_updates < 0:
+        raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
+    from .demos import fresh_car_critic
+
+    c = config
+    critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
+    for step in range(n_updates):
+        batch = buffer.sample(c.batch_size)
+        next_act = next_action(critic, batch.next_obs, gen)  # (B, 1)
+        taus = uniform_taus(len(batch), c.n_taus, gen)
+        tau_primes = uniform_taus(len(batch), c.n_tau_primes, gen)
+        target = iqn_td_target(
+            critic_targ, None, batch, tau_primes, c.gamma,
+            reward_scale=c.reward_scale, next_act=next_act,
+        )  # fmt: skip
+        gradient_step(opt, iqn_critic_loss(critic, batch, taus, target, c.kappa))
+        if (step + 1) % c.policy_delay == 0:
+            soft_update(critic, critic_targ, c.polyak)
+    return critic
+
+
+def _critic_cvar(
+    critic: IQNCritic, config: DDACVaRConfig, state: Sequence[float], actions: Sequence[float]
+) -> np.ndarray:
+    """The critic's CVaR_α (config's α, K levels) at ``state`` for each of ``actions``, reward units."""
+    levels = risk_levels(Distortion("cvar", alpha=config.alpha), config.n_actor_taus)  # (1, K)
+    acts = torch.as_tensor(np.asarray(actions, dtype=np.float32)).reshape(-1, 1)  # (m, 1)
+    obs = torch.as_tensor(np.asarray(state, dtype=np.float32)).reshape(1, 2).expand(len(acts), 2)
+    with torch.no_grad():
+        z = critic(obs, acts, levels.expand(len(acts), -1))  # (m, K)
+    return z.mean(dim=1).numpy() / config.reward_scale
+
+
 def cliff_study(
     buffer: ReplayBuffer,
     config: DDACVaRConfig,
@@ -203,35 +252,72 @@ def cliff_study(
     valued by the target) and return its CVaR_α at ``state`` for each of ``actions``, in reward units.
     With ``config.gamma == 0`` the target is the immediate reward and the search is skipped.
     """
-    if n_updates < 0:
-        raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
-    from .demos import fresh_car_critic
+    levels = risk_levels(Distortion("cvar", alpha=config.alpha), config.n_actor_taus)  # (1, K)
 
-    c = config
-    critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
-    levels = risk_levels(Distortion("cvar", alpha=c.alpha), c.n_actor_taus)  # (1, K)
-    for step in range(n_updates):
-        batch = buffer.sample(c.batch_size)
-        b = len(batch)
-        center = torch.zeros(b, 1)  # a = 0, the cruising action, is always a candidate
-        next_act = center
-        if c.gamma > 0:  # with γ = 0 the next state's value is multiplied by 0 anyway
-            cands = candidate_actions(n_candidates, 1, gen)
-            next_act = search_actions(critic, batch.next_obs, center, cands, levels)
-        taus = uniform_taus(b, c.n_taus, gen)
-        tau_primes = uniform_taus(b, c.n_tau_primes, gen)
-        target = iqn_td_target(
-            critic_targ, None, batch, tau_primes, c.gamma,
-            reward_scale=c.reward_scale, next_act=next_act,
-        )  # fmt: skip
-        gradient_step(opt, iqn_critic_loss(critic, batch, taus, target, c.kappa))
-        if (step + 1) % c.policy_delay == 0:
-            soft_update(critic, critic_targ, c.polyak)
-    acts = torch.as_tensor(np.asarray(actions, dtype=np.float32)).reshape(-1, 1)  # (m, 1)
-    obs = torch.as_tensor(np.asarray(state, dtype=np.float32)).reshape(1, 2).expand(len(acts), 2)
-    with torch.no_grad():
-        z = critic(obs, acts, levels.expand(len(acts), -1))  # (m, K)
-    return z.mean(dim=1).numpy() / c.reward_scale
+    def best_next(critic, next_obs, gen):
+        center = torch.zeros(len(next_obs), 1)  # a = 0, the cruising action, is always a candidate
+        if config.gamma == 0:  # the next state's value is multiplied by 0 anyway
+            return center
+        cands = candidate_actions(n_candidates, 1, gen)
+        return search_actions(critic, next_obs, center, cands, levels)
+
+    critic = _train_critic(buffer, config, n_updates, best_next, seed)
+    return _critic_cvar(critic, config, state, actions)
+
+
+# --------------------------------------------------------------------------------------------------
+# Fine-free plans near the limit
+# --------------------------------------------------------------------------------------------------
+
+
+def cruise_action(next_obs: torch.Tensor, speed: float, dt: float) -> torch.Tensor:
+    """The cruise policy a = clip((speed − v)/dt, −1, 1) at states ``next_obs`` (B, 2) → (B, 1)."""
+    return torch.clamp((speed - next_obs[:, 1:2]) / dt, -1.0, 1.0)
+
+
+def cruise_value(params: CarParams, state: Sequence[float], speed: float, gamma: float) -> float:
+    """Exact discounted return from ``state`` = [x, v] of a = 0 now, then the cruise policy at
+    ``speed`` (:func:`cruise_action`). With ``speed`` at or below the limit and v ≤ ``speed`` no
+    transition speeds, so the return is deterministic whatever P is."""
+    if not 0.0 < speed <= params.speed_limit:
+        raise ValueError(
+            f"speed must lie in (0, speed_limit = {params.speed_limit}] so that the plan is "
+            f"never fined, got {speed}"
+        )
+    x, v = (float(z) for z in state)
+    if v > speed + params.tol:
+        raise ValueError(f"the state's speed {v} is above the cruise speed {speed}")
+    total, act = 0.0, 0.0
+    for t in range(params.max_steps):
+        x, v = car_step(x, v, act, params.dt)
+        if x >= params.x_goal - params.tol:
+            return total + gamma**t * (params.step_reward + params.goal_reward)
+        total += gamma**t * params.step_reward
+        act = float(np.clip((speed - v) / params.dt, -1.0, 1.0))
+    raise ValueError(f"the cruise at {speed} does not reach the goal within max_steps")
+
+
+def cruise_study(
+    buffer: ReplayBuffer,
+    params: CarParams,
+    config: DDACVaRConfig,
+    n_updates: int,
+    speed: float,
+    state: Sequence[float],
+    seed: int = 0,
+) -> float:
+    """Policy evaluation of "a = 0 now, then cruise at ``speed``" from ``buffer`` (transitions of the
+    Car ``params``): the critic's target action at every x' is :func:`cruise_action`. Returns its
+    CVaR_α at (``state``, a = 0) in reward units, to be set against :func:`cruise_value` (the plan
+    is never fined, so its CVaR is its value)."""
+    if not 0.0 < speed:
+        raise ValueError(f"speed must be positive, got {speed}")
+
+    def cruise_next(critic, next_obs, gen):
+        return cruise_action(next_obs, speed, params.dt)
+
+    critic = _train_critic(buffer, config, n_updates, cruise_next, seed)
+    return float(_critic_cvar(critic, config, state, [0.0])[0])
 
 
 def study_configs(base: DDACVaRConfig) -> dict[str, DDACVaRConfig]:
@@ -249,6 +335,11 @@ def study_configs(base: DDACVaRConfig) -> dict[str, DDACVaRConfig]:
 # --------------------------------------------------------------------------------------------------
 # Both experiments at a profile's budget, and their figures
 # --------------------------------------------------------------------------------------------------
+
+
+#: The cruise speed of the fine-free plan in :func:`run_study`, as a share of the speed limit: 5% below
+#: it, the draft Car still arrives within 26 transitions (the reproduction target; at 0.93 it needs 27).
+CRUISE_SPEED = 0.95
 
 
 def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 0) -> dict:
@@ -293,9 +384,26 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
         )
         for kappa in (1.0, 0.01)
     }
+    # policy evaluation of a plan that is never fined, "a = 0, then cruise at 0.95" from x = 1,
+    # once on the replay of this Car and once on the same transitions without fines (P = 0)
+    speed = CRUISE_SPEED * params.speed_limit
+    cruise_from = np.array([mid[0], speed])
+    free = dataclasses.replace(params, penalty_prob=0.0)
+    cruise = {
+        f"P = {params.penalty_prob:g}": cruise_study(
+            cover, params, configs[name], b["cliff_updates"], speed, cruise_from, seed=seed
+        ),
+        "P = 0": cruise_study(
+            coverage_replay(free, b["transitions"], seed=seed), free, configs[name],
+            b["cliff_updates"], speed, cruise_from, seed=seed,
+        ),
+    }  # fmt: skip
     return {
         "budget": b,
         "levels": levels,
+        "cruise_state": cruise_from,
+        "cruise": cruise,
+        "exact_cruise": cruise_value(params, cruise_from, speed, gamma),
         "exact_quantiles": exact_throttle_quantiles(params, gamma, levels),
         "evaluation": evaluation,
         "actions": actions,
