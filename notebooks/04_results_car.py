@@ -770,6 +770,13 @@ display(Markdown("\n".join(table)))
 #    a cruise close to the limit as if it were fined on a share of its steps, and that a slower
 #    cruise, whose leak is smaller, can look better than a faster one although it is worse. That
 #    fits the exploratory runs of §8 that stopped speeding but arrived after 32 to 39 transitions.
+#    The same evaluation makes a cheap screen for critic designs (exploratory, seed 0, the cruise at
+#    0.95 with fines, error against 139.5): −35 for this critic at 6,000 updates and −29 at 20,000;
+#    −33 with 512-wide layers and 128 features in $\psi$; −64 with $\kappa = 0.01$; −20 with the
+#    random Fourier features of §8 (scale 10) at 6,000 updates, −27 with scale 20, and −7 with
+#    scale 10 at 20,000 updates. Only the finer input encoding with several times the grid's
+#    updates comes close, and it needs a replay that covers the states near the limit, which an
+#    agent's own replay does not.
 #
 # So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
 # risk it is meant to expose, and only then one of the actor. Fixing it needs a critic whose lower
