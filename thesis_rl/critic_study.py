@@ -1,6 +1,6 @@
 """The IQN critic on its own: what it learns of the Car when the actor is taken out of the loop.
 
-Two controlled experiments behind chapter 04 §9, each run from a fixed replay buffer so that the
+The controlled experiments behind chapter 04 §9, each run from a fixed replay buffer so that the
 critic's errors cannot be blamed on exploration or on a moving policy:
 
 * **policy evaluation of full throttle** (:func:`evaluate_throttle`): the critic half of DDACVaR
@@ -343,7 +343,7 @@ CRUISE_SPEED = 0.95
 
 
 def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 0) -> dict:
-    """Both experiments on the Car ``params`` at ``profile``'s budget, for the settings of
+    """The four experiments on the Car ``params`` at ``profile``'s budget, for the settings of
     :func:`study_configs`; returns plain arrays for the figures and the chapter's tables."""
     b = budget(profile)
     configs = study_configs(base)
