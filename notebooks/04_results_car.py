@@ -582,6 +582,10 @@ for label, policy_fn, prob in (
 #   501): high-frequency input features generalise poorly where the replay holds no data.
 # - At $P = 1$, the Fourier features with the search, $\kappa = 0.01$ and exploring starts (0.3):
 #   two of four runs never arrived, the other two sped ($T = 26$, $n = 6$ and $T = 62$, $n = 5$).
+# - At $P = 0.2$, the Fourier features with the search, exploring starts (0.3) and $\kappa = 1$,
+#   where the leak of §9 point 6 is smaller than with $\kappa = 0.01$. The CVaR agent, seed 0, at
+#   22,000 steps ended without a fine but slowly ($T = 31$; with $\kappa = 0.1$, $T = 43$). At
+#   44,000 steps seeds 0 and 1 ended not arriving at all; seed 0 had passed $T = 30$ on the way.
 # - *A rising discount* (point 5 of §9), from 0.5 to 0.99 over the first 6,000 of about 9,000
 #   updates, with $\kappa = 0.01$ and the quick budget, seeds 0 and 1. The idea: with a short horizon
 #   the first thing learned is the fine, not the goal, so that the agent would approach the limit
