@@ -47,7 +47,7 @@ from .agents.ddacvar import (
     uniform_taus,
 )
 from .data.replay import ReplayBuffer
-from .envs.car import BatchedCar, CarParams, car_step, full_throttle
+from .envs.car import BatchedCar, CarParams, car_step, full_throttle, safe_policy
 from .nets import IQNCritic
 from .paths import check_profile
 from .quantile import quantile_function
@@ -287,13 +287,14 @@ def cruise_value(params: CarParams, state: Sequence[float], speed: float, gamma:
     x, v = (float(z) for z in state)
     if v > speed + params.tol:
         raise ValueError(f"the state's speed {v} is above the cruise speed {speed}")
+    cruise = safe_policy(dataclasses.replace(params, speed_limit=speed))  # the same rule at speed
     total, act = 0.0, 0.0
     for t in range(params.max_steps):
         x, v = car_step(x, v, act, params.dt)
         if x >= params.x_goal - params.tol:
             return total + gamma**t * (params.step_reward + params.goal_reward)
         total += gamma**t * params.step_reward
-        act = float(np.clip((speed - v) / params.dt, -1.0, 1.0))
+        act = float(cruise(np.array([[x, v]]))[0])
     raise ValueError(f"the cruise at {speed} does not reach the goal within max_steps")
 
 
