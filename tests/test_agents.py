@@ -429,3 +429,20 @@ def test_search_config_validation():
         DDACVaRConfig(search_candidates=2.5)
     with pytest.raises(ValueError, match="search_weight"):
         DDACVaRConfig(search_candidates=4, search_weight=-0.1)
+
+
+def test_action_quantiles_are_the_critic_at_the_given_actions_in_return_units():
+    cfg = DDACVaRConfig(alpha=0.1, critic_hidden=32, reward_scale=0.01, **SMALL)
+    agent = DDACVaR(2, 1, cfg, seed=0, device="cpu")
+    obs = np.array([[0.0, 0.0], [1.0, 0.9], [1.5, 1.2]], dtype=np.float32)
+    act = np.array([[-1.0], [0.0], [0.7]], dtype=np.float32)
+    taus = np.array([0.05, 0.5, 0.95], dtype=np.float32)
+    got = agent.action_quantiles(obs, act, taus)
+    with torch.no_grad():
+        manual = agent.critic(
+            torch.as_tensor(obs), torch.as_tensor(act), torch.as_tensor(taus).expand(3, -1)
+        )
+    assert got.shape == (3, 3)
+    np.testing.assert_allclose(got, manual.numpy() / 0.01, rtol=1e-6)
+    # without actions it is the critic at the actor's own action
+    np.testing.assert_allclose(agent.action_quantiles(obs, None, taus), agent.quantiles(obs, taus))

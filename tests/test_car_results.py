@@ -467,3 +467,71 @@ def test_a_policy_with_an_improving_deviation_is_detected():
 
     rows = cr.one_step_deviations(half, params)
     assert max(r["gain"] for r in rows) > 1.0
+
+
+class _SlopeCritic:
+    """A stand-in agent: full throttle, and a "critic" whose every level is slope·a (records τ)."""
+
+    def __init__(self, slope: float, alpha: float):
+        self.slope = slope
+        self.config = type("Config", (), {"alpha": alpha, "gamma": GAMMA})()
+        self.taus = []
+
+    def act(self, obs):
+        return full_throttle(obs)[:, None]
+
+    def action_quantiles(self, obs, act, taus):
+        self.taus.append(np.asarray(taus))
+        return np.repeat(self.slope * np.asarray(act, dtype=float).reshape(-1, 1), len(taus), 1)
+
+
+def test_critic_deviations_set_the_critic_beside_the_exact_one_step_deviations():
+    params = cr.case_params("draft", 0.2)
+    actions = (-1.0, 0.0, 1.0)
+    agent = _SlopeCritic(slope=-100.0, alpha=0.1)
+    rows = cr.critic_deviations(agent, params, actions=actions, n_levels=4)
+    exact = cr.one_step_deviations(full_throttle, params, alpha=0.1, gamma=GAMMA, actions=actions)
+    assert len(rows) == len(exact) == 20
+    for row, ex in zip(rows, exact, strict=True):
+        # the exact side is the one of one_step_deviations for the same policy
+        assert row["cvar"] == pytest.approx(ex["cvar"]) and row["gain"] == pytest.approx(ex["gain"])
+        assert row["best_action"] == ex["best_action"]
+        # the critic side: own action 1 is worth −100, braking (a = −1) +100, a gain of 200
+        assert row["action"] == 1.0 and row["critic_cvar"] == pytest.approx(-100.0)
+        assert row["critic_best_action"] == -1.0 and row["critic_gain"] == pytest.approx(200.0)
+    # the critic was read on midpoints of [0, α]
+    np.testing.assert_allclose(agent.taus[0], 0.1 * (np.arange(4) + 0.5) / 4)
+    summary = cr.deviation_summary(rows)
+    assert summary["states"] == 20 and summary["mean_error"] == pytest.approx(
+        np.mean([-100.0 - r["cvar"] for r in rows])
+    )
+    # along full throttle no deviation pays (see above), so every gain the critic shows is false
+    assert summary["improvable"] == 0 and summary["seen"] == 0 and summary["false"] == 20
+
+
+def test_critic_deviations_stop_after_max_states_and_reject_bad_input():
+    params = cr.case_params("draft", 1.0)
+    agent = _SlopeCritic(slope=1.0, alpha=1.0)
+    assert len(cr.critic_deviations(agent, params, actions=(0.0,), max_states=3)) == 3
+    with pytest.raises(ValueError, match="distributional"):
+        cr.critic_deviations(object(), params)
+    with pytest.raises(ValueError, match="alpha"):
+        cr.critic_deviations(agent, params, alpha=0.0)
+    with pytest.raises(ValueError, match="positive"):
+        cr.critic_deviations(agent, params, max_states=0)
+    with pytest.raises(ValueError, match="at least one row"):
+        cr.deviation_summary([])
+
+
+def test_deviation_summary_counts_seen_missed_and_false_gains():
+    rows = [
+        {"cvar": 10.0, "critic_cvar": 12.0, "gain": 5.0, "critic_gain": 3.0},  # seen
+        {"cvar": 10.0, "critic_cvar": 4.0, "gain": 5.0, "critic_gain": 0.0},  # missed
+        {"cvar": 10.0, "critic_cvar": 10.0, "gain": 0.0, "critic_gain": 2.0},  # false
+        {"cvar": 10.0, "critic_cvar": 10.0, "gain": 0.5, "critic_gain": 0.5},  # neither
+    ]
+    s = cr.deviation_summary(rows, threshold=1.0)
+    assert s == {
+        "states": 4, "mean_abs_error": 2.0, "mean_error": -1.0,
+        "improvable": 2, "seen": 1, "false": 1,
+    }  # fmt: skip

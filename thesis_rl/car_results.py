@@ -9,6 +9,8 @@ What lives here, in the order the chapter uses it:
 - the reproduction checks and the README table (case | exact optimum | thesis | this project);
 - the exact discounted return distribution of a deterministic policy, which is what the critic
   learns (γ < 1), and the critic's quantile function at the start state against it;
+- exact one-step deviations along a policy's trajectory, alone and beside a trained agent's critic
+  (does the critic see the better actions, and does the actor follow it?);
 - one plotting function per figure; each returns a matplotlib Figure and writes nothing.
 
 The algorithm's settings are not chosen here: every run uses the DDACVaR settings of
@@ -32,7 +34,9 @@ import numpy as np
 
 from ._io import atomic_write_json
 from .envs.car import (
+    BatchedCar,
     CarParams,
+    _reset_policy,
     car_params,
     exact_stats,
     optimal_plan,
@@ -512,13 +516,29 @@ def discounted_return_distribution(
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
     traj = trajectory(policy_fn, params)
-    T = traj["T"]
+    speeding = traj["v"][1:] > params.speed_limit + params.tol  # (T,) v' after each transition
+    return _discounted_law(
+        traj["T"], traj["reached"], speeding, params, gamma, max_exact, n_samples, seed
+    )
+
+
+def _discounted_law(
+    T: int,
+    reached: bool,
+    speeding: np.ndarray,
+    params: CarParams,
+    gamma: float,
+    max_exact: int = 16,
+    n_samples: int = 200_000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The law of :func:`discounted_return_distribution` from a trajectory's arrival ``T``,
+    ``reached`` and speeding flags per transition ``speeding`` (T,)."""
     discounts = gamma ** np.arange(T)  # (T,)
     base = params.step_reward * discounts.sum()
-    if traj["reached"]:
+    if reached:
         base += params.goal_reward * discounts[T - 1]
-    speeding = traj["v"][1:] > params.speed_limit + params.tol  # (T,) v' after each transition
-    fines = params.speed_penalty * discounts[speeding]  # (n,)
+    fines = params.speed_penalty * discounts[np.asarray(speeding, dtype=bool)]  # (n,)
     p = params.penalty_prob
     if p in (0.0, 1.0) or fines.size == 0:
         return np.array([base + p * fines.sum()]), np.array([1.0]), True
@@ -953,22 +973,52 @@ def frontier_table(points: Sequence[Mapping[str, float]]) -> str:
     return "\n".join(lines)
 
 
-class _FirstThen:
-    """Take ``action`` on the first step of an episode, then follow ``policy_fn``."""
+def _first_then_laws(
+    policy_fn: PolicyFn, params: CarParams, first: np.ndarray, gamma: float
+) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+    """The discounted return law from (x0, v0) of "action ``first[i]`` now, then ``policy_fn``" for
+    every i, from one batched noise-free rollout (the fines never move the car)."""
+    m = len(first)
+    env = BatchedCar(dataclasses.replace(params, penalty_prob=0.0), m, seed=0)
+    _reset_policy(policy_fn)
+    obs = env.reset()
+    speeding = np.zeros((params.max_steps, m), dtype=bool)  # (max_steps, m)
+    reached = np.zeros(m, dtype=bool)
+    t = 0
+    while not env.all_done:
+        act = first if t == 0 else np.asarray(policy_fn(obs), dtype=np.float64).reshape(m)
+        obs, _, terminated, _, info = env.step(act)
+        speeding[t] = info["speeding"]
+        reached |= terminated
+        t += 1
+    return [
+        _discounted_law(int(env.steps[i]), bool(reached[i]), speeding[: env.steps[i], i], params,
+                        gamma)
+        for i in range(m)
+    ]  # fmt: skip
 
-    def __init__(self, action: float, policy_fn: PolicyFn):
-        self.action, self.policy_fn, self.first = float(action), policy_fn, True
 
-    def reset(self) -> None:
-        self.first = True
-        if hasattr(self.policy_fn, "reset"):
-            self.policy_fn.reset()
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        if self.first:
-            self.first = False
-            return np.full(len(obs), self.action)
-        return self.policy_fn(obs)
+def _deviation_scores(
+    policy_fn: PolicyFn,
+    params: CarParams,
+    alpha: float,
+    gamma: float,
+    actions: Sequence[float],
+    max_states: int | None = None,
+):
+    """For each state (x_t, v_t) on the trajectory of ``policy_fn`` (the first ``max_states``): t,
+    x, v, the policy's action, the exact CVaR_α of the discounted return-to-go of that action then
+    the policy, and the same for each of ``actions`` (len(actions),)."""
+    traj = trajectory(policy_fn, params)
+    acts = np.asarray(actions, dtype=np.float64).reshape(-1)  # (m,)
+    n_states = traj["T"] if max_states is None else min(traj["T"], max_states)
+    for t in range(n_states):
+        x, v = float(traj["x"][t]), float(traj["v"][t])
+        start = dataclasses.replace(params, x0=x, v0=v, max_steps=params.max_steps - t)
+        own = float(traj["a"][t])
+        laws = _first_then_laws(policy_fn, start, np.concatenate([[own], acts]), gamma)
+        cvars = np.array([exact_stats(values, probs, alpha)[1] for values, probs, _ in laws])
+        yield t, x, v, own, float(cvars[0]), cvars[1:]
 
 
 def one_step_deviations(
@@ -986,25 +1036,82 @@ def one_step_deviations(
     policy's action and its CVaR, the best deviation and its CVaR; ``gain`` > 0 means a one-step
     deviation would improve the CVaR of the return-to-go at that state.
     """
-    traj = trajectory(policy_fn, params)
     rows = []
-    for t in range(traj["T"]):
-        x, v = float(traj["x"][t]), float(traj["v"][t])
-        start = dataclasses.replace(params, x0=x, v0=v, max_steps=params.max_steps - t)
-        own = float(traj["a"][t])
-
-        def cvar_of(a: float, start=start) -> float:
-            values, probs, _ = discounted_return_distribution(
-                _FirstThen(a, policy_fn), start, gamma
-            )
-            return float(exact_stats(values, probs, alpha)[1])
-
-        own_cvar = cvar_of(own)
-        scores = [cvar_of(a) for a in actions]
+    for t, x, v, own, own_cvar, scores in _deviation_scores(
+        policy_fn, params, alpha, gamma, actions
+    ):
         best = int(np.argmax(scores))
         rows.append(
             {"t": t, "x": x, "v": v, "action": own, "cvar": own_cvar,
-             "best_action": float(actions[best]), "best_cvar": scores[best],
-             "gain": scores[best] - own_cvar}
+             "best_action": float(actions[best]), "best_cvar": float(scores[best]),
+             "gain": float(scores[best]) - own_cvar}
         )  # fmt: skip
     return rows
+
+
+def critic_deviations(
+    agent,
+    params: CarParams,
+    alpha: float | None = None,
+    actions: Sequence[float] = tuple(np.linspace(-1.0, 1.0, 11)),
+    n_levels: int = 16,
+    max_states: int = 30,
+) -> list[dict[str, float]]:
+    """Does a trained agent's critic see what one-step deviations from its own policy are worth?
+
+    Along the agent's noise-free trajectory, at each state the critic's CVaR_α of "action a now,
+    then μ" (``n_levels`` midpoints of [0, α], return units) is set beside the exact CVaR_α of the
+    discounted return-to-go of the same, for the agent's own action and for each a in ``actions``.
+    ``alpha`` defaults to the agent's own (1 for the Mean agent: the mean); γ is the agent's. Only
+    the first ``max_states`` states are visited (a policy that never arrives has 400).
+    Rows: t, x, v, ``action`` = μ(x_t), ``cvar`` and ``critic_cvar`` of it, the exact best deviation
+    ``best_action`` and its ``gain`` over μ(x_t), and the critic's ``critic_best_action`` and
+    ``critic_gain``. A learner whose critic is right gets its gains from the critic; one whose
+    critic is right but whose policy does not follow it has an actor problem.
+    """
+    if not hasattr(agent, "action_quantiles"):
+        raise ValueError("critic_deviations needs a distributional agent (DDACVaR)")
+    alpha = float(agent.config.alpha if alpha is None else alpha)
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"alpha must lie in (0, 1], got {alpha}")
+    if n_levels < 1 or max_states < 1:
+        raise ValueError(f"n_levels and max_states must be positive, got {n_levels}, {max_states}")
+    gamma = float(agent.config.gamma)
+    levels = alpha * quantile_midpoints(n_levels)  # (n_levels,)
+    acts = np.asarray(actions, dtype=np.float64).reshape(-1)  # (m,)
+    rows = []
+    for t, x, v, own, own_cvar, scores in _deviation_scores(
+        agent.act, params, alpha, gamma, acts, max_states
+    ):
+        tried = np.concatenate([[own], acts])[:, None]  # (m + 1, 1)
+        obs = np.tile([x, v], (len(tried), 1))  # (m + 1, 2)
+        critic = agent.action_quantiles(obs, tried, levels).mean(axis=1)  # (m + 1,)
+        best, critic_best = int(np.argmax(scores)), int(np.argmax(critic[1:]))
+        rows.append(
+            {"t": t, "x": x, "v": v, "action": own, "cvar": own_cvar,
+             "critic_cvar": float(critic[0]), "best_action": float(acts[best]),
+             "gain": float(scores[best]) - own_cvar, "critic_best_action": float(acts[critic_best]),
+             "critic_gain": float(critic[1 + critic_best] - critic[0])}
+        )  # fmt: skip
+    return rows
+
+
+def deviation_summary(rows: Sequence[Mapping[str, float]], threshold: float = 1.0) -> dict:
+    """Counts over the rows of :func:`critic_deviations`: the states, the critic's mean absolute and
+    mean signed error at the policy's own action, the states where a one-step deviation gains more
+    than ``threshold`` exactly (``improvable``), those of them where the critic also shows a gain
+    above ``threshold`` (``seen``), and the states where the critic shows such a gain that is not
+    there (``false``)."""
+    if not rows:
+        raise ValueError("deviation_summary needs at least one row")
+    err = np.array([r["critic_cvar"] - r["cvar"] for r in rows])  # (n,)
+    gain = np.array([r["gain"] for r in rows]) > threshold  # (n,)
+    seen = np.array([r["critic_gain"] for r in rows]) > threshold  # (n,)
+    return {
+        "states": len(rows),
+        "mean_abs_error": float(np.abs(err).mean()),
+        "mean_error": float(err.mean()),
+        "improvable": int(gain.sum()),
+        "seen": int((gain & seen).sum()),
+        "false": int((~gain & seen).sum()),
+    }

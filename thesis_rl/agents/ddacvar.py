@@ -373,11 +373,24 @@ class DDACVaR:
     @torch.no_grad()
     def quantiles(self, obs: np.ndarray, taus: np.ndarray) -> np.ndarray:
         """The critic's Z(x, μ(x); τ) in return units (rewards unscaled): (n, obs_dim), (m,) → (n, m)."""
+        return self.action_quantiles(obs, None, taus)
+
+    @torch.no_grad()
+    def action_quantiles(
+        self, obs: np.ndarray, act: np.ndarray | None, taus: np.ndarray
+    ) -> np.ndarray:
+        """The critic's Z(x, a; τ) in return units for the given actions (None: a = μ(x)):
+        ``obs`` (n, obs_dim), ``act`` (n, act_dim), ``taus`` (m,) → (n, m)."""
         obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
         obs_t = obs_t.reshape(-1, obs_t.shape[-1])  # (n, obs_dim)
+        if act is None:
+            act_t = self.actor(obs_t)  # (n, act_dim)
+        else:
+            act_t = torch.as_tensor(np.asarray(act, np.float32), device=self.device)
+            act_t = act_t.reshape(obs_t.shape[0], -1)  # (n, act_dim)
         taus_t = torch.as_tensor(np.asarray(taus, np.float32), device=self.device)
         taus_t = taus_t.reshape(1, -1).expand(obs_t.shape[0], -1)  # (n, m)
-        z = self.critic(obs_t, self.actor(obs_t), taus_t)  # (n, m)
+        z = self.critic(obs_t, act_t, taus_t)  # (n, m)
         return z.cpu().numpy() / self.config.reward_scale
 
     def state_dict(self) -> dict:
