@@ -33,7 +33,9 @@
 #    targets, and repeat the risk case on the finished thesis's Car, `car-frontier-final` (new);
 # 7. explain why the CVaR agent needs more than the plain recipe;
 # 8. take the actor out of the loop and test the critic alone: `car-critic-evaluation` and
-#    `car-critic-cliff` (new).
+#    `car-critic-cliff` (new);
+# 9. put the trained agents' critics beside the exact value of every one-step deviation from
+#    their own policies, to tell a blind critic from an actor that does not follow a right one.
 #
 # Training, evaluation and the agents live in `thesis_rl.train`, `thesis_rl.evaluate` and
 # `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car_results`.
@@ -813,6 +815,135 @@ for g in (0.9, 0.95, 0.99):
         values, probs, _ = cr.discounted_return_distribution(policy_fn, RISK_CASE, g)
         cells.append(f"{label} {exact_stats(values, probs, 0.1)[1]:.1f}")
     print(f"γ = {g}: discounted CVaR_0.1 of " + ", of ".join(cells))
+
+# %% [markdown]
+# ## 10. Critic or actor? The trained agents against exact one-step deviations
+#
+# The studies of §9 train a critic on buffers we chose. The grid's own final agents can be put to
+# a sharper test, because on the Car everything an exact critic would say about a deterministic
+# policy can be computed. At every state $(x_t, v_t)$ on an agent's own trajectory we compare two
+# numbers for each first action $a$ in $\{-1, -0.8, \dots, 1\}$ and for the agent's own action
+# $\mu(x_t)$: the critic's risk measure of "$a$ now, then $\mu$" (its CVaR$_\alpha$ at the
+# agent's own $\alpha$, on 16 midpoint levels; the mean for the Mean agent), and the exact value of
+# the same thing, from the discounted law of the return-to-go of that plan. This separates three
+# ways to fail. The critic can be wrong about the policy it is evaluating (a large error at
+# $\mu(x_t)$). It can be right about the policy but blind to a better action (the exact values show
+# a one-step deviation that gains, the critic's do not). Or it can see the better action while the
+# actor does not take it.
+
+# %%
+show(cr.critic_deviations)
+
+# %%
+DEVIATION_CASES = [("draft", 1.0, "Mean"), ("draft", 1.0, "CVaR"), ("draft", 0.2, "CVaR")]
+table = [
+    "| case | seed | T | n | states | critic error at μ, mean abs (signed) "
+    "| states where a deviation gains > 1 | of them seen by the critic | false gains |",
+    "|---|---|---|---|---|---|---|---|---|",
+]
+for key in DEVIATION_CASES:
+    for run in GROUPS[key]:
+        agent = AGENTS[run.path.name]
+        final = run.summary()["final"]
+        states = final["T"] if final["reached"] else 20  # a stalled agent: its first 20 states
+        rows = cr.critic_deviations(agent, cr.run_params(run), max_states=states)
+        s = cr.deviation_summary(rows)
+        table.append(
+            f"| P = {key[1]:g}, {key[2]} | {run.config['seed']} | {final['T']} | "
+            f"{final['n_speeding']} | {s['states']} | {s['mean_abs_error']:.1f} "
+            f"({s['mean_error']:+.1f}) | {s['improvable']} | {s['seen']} | {s['false']} |"
+        )
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# **What the grid's agents show** (profile `quick`, seeds 0–4, the runs of §2; an agent that
+# never arrives is read on the first 20 states of its trajectory). The numbers below are those of
+# the table at the time of writing.
+#
+# - *At $P = 1$, a speeding agent can have a critic that is right.* The Mean agent of seed 0 and
+#   the CVaR agent of seed 2 both drive like full throttle ($T = 21$, eleven fines). Their critics
+#   are within about 12 to 20 of the exact value of their own policies along the way, and at 5 or
+#   6 of the 10 or 11 states where braking for one step would gain about 20 (exactly: one fine
+#   fewer) the critic shows that gain too. The actor keeps its action at about 0.99 all the same:
+#   a saturated tanh output and a gradient taken at $a \approx 1$, where the critic's slope is
+#   flat, leave the better action unseen by the policy. This is the trap of §8, and it is the
+#   actor's.
+# - *An agent that never arrives has a critic that does not know what that costs.* Never arriving
+#   is worth $-10 \sum_{t<400} 0.99^t \approx -982$ in discounted terms, and the critics of the
+#   four such agents at $P = 1$ put it about 800 higher, near $-190$, and flat in the action.
+#   With $\gamma = 0.99$ the cost of a 400-step stall is a sum that the soft targets assemble one
+#   bootstrap at a time; 9,000 updates at a rate of 0.005 build only the first couple of dozen
+#   terms. So standing still looks about as bad as speeding to the goal, and once the policy stops
+#   moving, no single action at $x_0$ looks better than another.
+# - *At $P = 0.2$ the CVaR agent's critic is blind.* In four of the five seeds a one-step
+#   deviation from the learned $T = 21$ plan would raise the exact CVaR$_{0.1}$ of the return-to-go
+#   (by about 5, at 11 of the 21 states). The critics show none of these gains. Read state by
+#   state (seeds 0 and 1), their CVaR$_{0.1}$ is too high by 30 to 50 along most of the trajectory
+#   (the lower tail is too thin to hold the fines to come, the expectile effect of §9) and too low
+#   at $x_0$, by 100 to 160.
+#
+# So the two failing cases fail in different places. At $P = 0.2$ it is the critic's lower tail,
+# as §9 found on fixed buffers; at $P = 1$, where the fine moves the whole law, the critic is often
+# good enough and the policy does not follow it, or the policy stalls because the cost of stalling
+# is not yet in the critic.
+#
+# Exploratory runs of this round (quick budget, draft preset, $P = 1$ unless stated, one to five
+# seeds each; not part of the grid) tried a fix for each of these:
+#
+# - *No target smoothing* (Mean agent, seeds 0–4): $T$ = 21, 38, 27, 28 and 22 with 11, 2, 1, 13
+#   and 10 fines; no run met the target.
+# - *A pessimistic critic.* The critic's output starts at the exact value of never arriving
+#   ($-10$ in scaled units) instead of 0. No agent stalled on the Mean side, but all of them
+#   locked into speeding: seeds 0–2 of both agents ended at $T = 21$ with 11 fines, except one
+#   CVaR run that never arrived. With the action search added, all six sped ($T$ = 21–25, 9–12
+#   fines).
+# - *The action search in the actor only* (the critic's target keeps the smoothed target action):
+#   Mean agent seeds 0 and 1 never arrived, seed 2 ended at $T = 28$ with no fine.
+# - *Temporally extended random actions* (εz-greedy: with probability 0.05 per step a uniform
+#   action is repeated for a zeta(2)-distributed number of steps, at most 40), with the action
+#   search, Mean agent, seeds 0 and 1, with and without exploring starts: no fines, but
+#   $T$ = 32, 32, 27 and 33. With exploring starts and a soft rate of 0.02, $T$ = 35 and 37 without
+#   fines; with 0.05, both sped ($T$ = 26 and 21 with 10 and 11 fines).
+# - *The search, a soft rate of 0.05, exploring starts and a 64–64 actor*: the Mean agent sped in
+#   three of three seeds ($T$ = 22–23, 10–11 fines), and so did the CVaR agent at $P = 0.2$.
+#
+# The slow runs with the search are instructive when read with the comparison above: their
+# critics were close to the exact values of their own slow policies near the goal, but the values
+# fell ever further below the exact ones towards $x_0$ (in one run by about 25 at $x = 1.2$, 100
+# at $x = 0.5$ and more than 100 at $x_0$, where the critic was flat in the action): the value of
+# the goal was still travelling back. Faster targets bring it back in time, but then the agents lock
+# into speeding before the penalty is learned. Between those two failures this round found no
+# setting that met the $P = 1$ target in the quick budget.
+#
+# Given three times the quick budget, though, the action search alone does meet it. With 33,000
+# steps (about 31,000 updates, some 320 s per run on one core) and the recipe otherwise, the Mean
+# agent at $P = 1$ ended at $T = 26$ without a fine (return 10) for seeds 0 and 1, and so did the
+# CVaR agent for seed 0. They got there slowly: the Mean agent's evaluations first reached
+# $T = 26$ after about 14,500 (seed 0) and 24,000 steps (seed 1), and all three runs went on moving
+# between $T = 26$ and 27 (and the CVaR run once back to two or three fines) until the end, so the
+# final policy sits on the edge of the target. Read as in the table above, their critics were
+# within 4 to 7 of the exact values of their final policies on average, and no one-step deviation
+# was left that gains. At $P = 0.2$ the same 33,000 steps did not move the CVaR agent (seed 0): it
+# drove the $T = 21$ plan with eleven fines from episode 70 to the end, and its critic was still
+# blind, too high by 26 on average, with none of the 11 improving deviations seen. More updates
+# close the gap that is about the speed of learning; they do not close the one about the lower
+# tail.
+#
+# With the Huber threshold lowered as well, the lower tail does come right, and that exposes the
+# last obstacle. The same 33,000-step CVaR run at $P = 0.2$ with $\kappa = 0.02$ (seed 0) also ended
+# at $T = 21$ with eleven fines, but its critic was accurate: within 6.3 on average of the exact
+# CVaR$_{0.1}$ of its own policy along the whole trajectory (from $-40$ against $-50$ at $x_0$ to
+# 57 against 51 at the limit). It still saw none of the nine improving deviations, because each
+# is worth only about 5 (delaying the speeding by a step at $v$ = 0.2 to 1 spares the tail a
+# part of one fine), and at those states no first action raised its CVaR$_{0.1}$ by more than
+# about 0.1 over its own. The plan that is much better, the safe cruise (CVaR$_{0.1}$ 20 against $-33$), differs
+# from the speeding one at every state from $v = 1$ on, and no single state's action can reach
+# it: for CVaR, which is not time-consistent, the state-wise actor of DDACVaR optimises each
+# state's return-to-go, and from inside the speeding plan the return-to-go barely rewards a
+# lone change. With $\kappa = 0.05$ the run sped as well, with a critic too low by 28 on average.
+# So a critic that is right about the policy is not enough at $P = 0.2$: the learner must not
+# settle into the speeding plan in the first place, or it must be given a way to change the plan
+# as a whole (the augmented state of Bäuerle and Ott, 2011, or a search over whole plans).
 
 # %%
 # NBVAL_CHECK_OUTPUT
