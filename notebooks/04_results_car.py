@@ -941,6 +941,11 @@ display(Markdown("\n".join(table)))
 # it: for CVaR, which is not time-consistent, the state-wise actor of DDACVaR optimises each
 # state's return-to-go, and from inside the speeding plan the return-to-go barely rewards a
 # lone change. With $\kappa = 0.05$ the run sped as well, with a critic too low by 28 on average.
+# A more risk-averse actor, in which each avoided speeding step weighs more, did not help either
+# (same 33,000 steps, search and $\kappa = 0.02$, seed 0): with $\alpha = 0.02$ the agent ended at
+# $T = 21$ with eleven fines (its critic's CVaR$_{0.02}$ 19 too high on average, 10 improving
+# deviations, none seen); with $\alpha = 0.01$ it was without fines at episode 70 and then drifted
+# into speeding, ending at $T = 24$ with ten (its critic 120 too low).
 # So a critic that is right about the policy is not enough at $P = 0.2$: the learner must not
 # settle into the speeding plan in the first place, or it must be given a way to change the plan
 # as a whole (the augmented state of Bäuerle and Ott, 2011, or a search over whole plans).
