@@ -936,9 +936,9 @@ display(Markdown("\n".join(table)))
 # 57 against 51 at the limit). It still saw none of the nine improving deviations, because each
 # is worth only about 5 (delaying the speeding by a step at $v$ = 0.2 to 1 spares the tail a
 # part of one fine), and at those states no first action raised its CVaR$_{0.1}$ by more than
-# about 0.1 over its own. The plan that is much better, the safe cruise (CVaR$_{0.1}$ 20 against $-33$), differs
-# from the speeding one at every state from $v = 1$ on, and no single state's action can reach
-# it: for CVaR, which is not time-consistent, the state-wise actor of DDACVaR optimises each
+# about 0.1 over its own. The plan that is much better, the safe cruise (CVaR$_{0.1}$ 20 against
+# $-33$), differs from the speeding one at every state from $v = 1$ on, and no single state's
+# action can reach it: for CVaR, which is not time-consistent, the state-wise actor of DDACVaR optimises each
 # state's return-to-go, and from inside the speeding plan the return-to-go barely rewards a
 # lone change. With $\kappa = 0.05$ the run sped as well, with a critic too low by 28 on average.
 # A more risk-averse actor, in which each avoided speeding step weighs more, did not help either
@@ -946,6 +946,28 @@ display(Markdown("\n".join(table)))
 # $T = 21$ with eleven fines (its critic's CVaR$_{0.02}$ 19 too high on average, 10 improving
 # deviations, none seen); with $\alpha = 0.01$ it was without fines at episode 70 and then drifted
 # into speeding, ending at $T = 24$ with ten (its critic 120 too low).
+#
+# Nor does it help to start on the safe side. With the actor first regressed onto the safe plan
+# before any critic update (seed 0's then arrived after 26 transitions with two fines, seed 1's
+# came out poorly and sped on twelve) and the same 33,000 steps, search and $\kappa = 0.02$, both seeds (0 and 1) were without fines
+# at the first evaluation (episode 10) and speeding by episode 70, and they ended at $T = 21$ with
+# eleven fines. This is the drift the draft reports, back from the safe plan to the risk-neutral
+# one. A likely reason: a policy that keeps below the limit produces no fines, so early on the
+# critic has almost no evidence of them near the safe trajectory, and the actor, following it,
+# speeds up into the plan that then holds it.
+#
+# One run supports that reading. With the same start on the safe side, but the actor held fixed
+# for the first 10,000 updates while the critic learned (its targets and the search as before),
+# seed 0 ended at $T = 26$ without a fine: mean return 10 and CVaR$_{0.1}$ 10, the first CVaR run
+# at $P = 0.2$ to meet the target, at three times the quick budget and with an answer-informed
+# start, so not a result of the recipe. Its actor had started at 26 transitions with two fines,
+# stayed there through the hold, and then moved (with excursions to five and ten fines) to the
+# cruise; its final critic was within 9.7 of the exact values along the way, with no improving
+# deviation left. Seed 1, whose regression onto the safe plan had come out poorly, ended at
+# $T = 21$ with eleven fines. Held the same way
+# but from its random initialisation (seeds 0 and 1), the actor ended at $T = 21$ with eleven fines
+# in both runs: the hold keeps a safe start safe; it does not find one.
+#
 # So a critic that is right about the policy is not enough at $P = 0.2$: the learner must not
 # settle into the speeding plan in the first place, or it must be given a way to change the plan
 # as a whole (the augmented state of Bäuerle and Ott, 2011, or a search over whole plans).
