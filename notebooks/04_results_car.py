@@ -956,17 +956,22 @@ display(Markdown("\n".join(table)))
 # critic has almost no evidence of them near the safe trajectory, and the actor, following it,
 # speeds up into the plan that then holds it.
 #
-# One run supports that reading. With the same start on the safe side, but the actor held fixed
-# for the first 10,000 updates while the critic learned (its targets and the search as before),
-# seed 0 ended at $T = 26$ without a fine: mean return 10 and CVaR$_{0.1}$ 10, the first CVaR run
+# One run supports that reading, and two more qualify it. With the same start on the safe side,
+# but the actor held fixed for the first 10,000 updates while the critic learned (its targets and
+# the search as before), seed 0 ended at $T = 26$ without a fine: mean return 10 and CVaR$_{0.1}$ 10, the first CVaR run
 # at $P = 0.2$ to meet the target, at three times the quick budget and with an answer-informed
 # start, so not a result of the recipe. Its actor had started at 26 transitions with two fines,
 # stayed there through the hold, and then moved (with excursions to five and ten fines) to the
 # cruise; its final critic was within 9.7 of the exact values along the way, with no improving
 # deviation left. Seed 1, whose regression onto the safe plan had come out poorly, ended at
-# $T = 21$ with eleven fines. Held the same way
-# but from its random initialisation (seeds 0 and 1), the actor ended at $T = 21$ with eleven fines
-# in both runs: the hold keeps a safe start safe; it does not find one.
+# $T = 21$ with eleven fines. With a regression onto a cruise at 0.98 instead, which gave seeds 1
+# and 2 a start at $T = 26$ without fines, both stayed safe through the hold but left the plan
+# within 50 to 150 episodes of its end, and then moved back and forth between eleven or twelve
+# fines and none until the end. They ended at $T = 22$ with twelve fines (seed 1) and at $T = 30$
+# without (seed 2, return $-30$). So the hold kept the safe plan in one seed of three: the
+# plan is a resting point of the exact state-wise CVaR actor, but not a stable one for this
+# learner. Held the same way but from its random initialisation (seeds 0 and 1), the actor ended
+# at $T = 21$ with eleven fines in both runs: the hold does not find a safe plan either.
 #
 # So a critic that is right about the policy is not enough at $P = 0.2$: the learner must not
 # settle into the speeding plan in the first place, or it must be given a way to change the plan
