@@ -515,6 +515,48 @@ for label, policy_fn, prob in (
     )
 
 # %% [markdown]
+# *The whole-plan objective has two basins as well.* Time inconsistency is not the only obstacle.
+# The next cell lists, for each arrival step $T$, the plan with the fewest speeding transitions
+# (`min_speeding`) and the exact mean and CVaR$_{0.1}$ of its return at $P = 0.2$.
+
+# %%
+from thesis_rl.envs.car import min_speeding
+
+DRAFT_RISK = cr.case_params("draft", 0.2)
+LEVELS = (0.2, 0.1, 0.05, 0.01)
+landscape = [
+    "| arrival T | fewest speeding transitions n | mean | "
+    + " | ".join(f"CVaR$_{{{a:g}}}$" for a in LEVELS)
+    + " |",
+    "|---" * (3 + len(LEVELS)) + "|",
+]
+for arrival, n_fast in sorted(min_speeding(DRAFT_RISK).items()):
+    if arrival > 27:
+        break
+    law = return_distribution(arrival, n_fast, DRAFT_RISK)
+    cells = [exact_stats(*law, 0.1)[0]] + [exact_stats(*law, a)[1] for a in LEVELS]
+    landscape.append(f"| {arrival} | {n_fast} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
+display(Markdown("\n".join(landscape)))
+
+# %% [markdown]
+# From full throttle ($T = 20$, ten speeding transitions, CVaR$_{0.1}$ $-18$), every plan that
+# arrives a little later with a little less speeding has a *lower* CVaR$_{0.1}$: $-21.7$, $-23.6$
+# and $-27.7$ at $T$ = 21, 22 and 23, and $-23.0$ at $T = 24$ with five. Only the plan without any
+# speeding jumps up, to 20 at $T = 25$. Written as $270 - 10T - 20\,\mathbb{E}[K \mid \text{tail}]$,
+# with $K$ the number of fines, the reason is visible: each speeding transition given up removes
+# only about 0.3 to 0.4 fines from the worst 10% of episodes (4.4 of them at $n = 10$, 3.4 at
+# $n = 7$), which is worth 6 to 8, while the extra transition costs 10. The tail only empties
+# when the last speeding transition goes. So even a learner that climbed the static CVaR of the
+# whole return from $x_0$, one small change of plan at a time, would find full throttle a local
+# optimum: the safe plan is reached only by giving up all the speeding at once. At $P = 1$ every
+# fine is certain, each speeding transition given up saves 20, and the same list rises steadily
+# to the safe plan. A more risk-averse level does not remove the dip: in the other columns, for
+# levels from 0.2 down to 0.01, the plan one transition slower than full throttle is always worse
+# than full throttle, and no plan between them comes near the safe one. The iterated CVaR of `DDACVaRConfig.target = "nested"` sees the Car at
+# $P = 0.2$ the same way, since the CVaR$_{0.1}$ of a single fine drawn with probability 0.2 is the
+# whole fine; its best plan is the safe one too.
+
+# %% [markdown]
 # *The same trap without risk.* At $P = 1$ the fine is certain, the return is deterministic and the
 # mean, the CVaR and every distortion agree, yet most final policies above still speed or never
 # reach the goal. So the
@@ -845,7 +887,9 @@ for key in DEVIATION_CASES:
     for run in GROUPS[key]:
         agent = AGENTS[run.path.name]
         final = run.summary()["final"]
-        states = final["T"] if final["reached"] else 20  # a stalled agent: its first 20 states
+        states = (
+            final["T"] if final["reached"] else 20
+        )  # an agent that never arrives: its first 20 states
         rows = cr.critic_deviations(agent, cr.run_params(run), max_states=states)
         s = cr.deviation_summary(rows)
         table.append(
@@ -854,6 +898,24 @@ for key in DEVIATION_CASES:
             f"({s['mean_error']:+.1f}) | {s['improvable']} | {s['seen']} | {s['false']} |"
         )
 display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# Where do the agents that never arrive go? The next cell rolls out each $P = 1$ agent's final
+# policy for the whole time limit and lists where the car is at the end, beside the number of
+# training episodes its run completed.
+
+# %%
+where = ["| agent | seed | arrives after | position after the time limit | training episodes |"]
+where.append("|---|---|---|---|---|")
+for name in ("Mean", "CVaR"):
+    for run in GROUPS[("draft", 1.0, name)]:
+        path = trajectory(AGENTS[run.path.name].act, cr.run_params(run))
+        final = run.summary()["final"]
+        arrives = f"{final['T']} transitions" if final["reached"] else "never"
+        end = "at the goal" if final["reached"] else f"x = {path['x'][-1]:.1f}"
+        episodes = run.metrics()[-1]["episode"]
+        where.append(f"| {name} | {run.config['seed']} | {arrives} | {end} | {episodes} |")
+display(Markdown("\n".join(where)))
 
 # %% [markdown]
 # **What the grid's agents show** (profile `quick`, seeds 0–4, the runs of §2; an agent that
@@ -868,13 +930,17 @@ display(Markdown("\n".join(table)))
 #   a saturated tanh output and a gradient taken at $a \approx 1$, where the critic's slope is
 #   flat, leave the better action unseen by the policy. This is the trap of §8, and it is the
 #   actor's.
-# - *An agent that never arrives has a critic that does not know what that costs.* Never arriving
+# - *An agent that never arrives has a critic that does not know what that costs.* These agents
+#   do not stand still: they drive backwards, where no speed is ever fined, and are between
+#   $x \approx -11$ and $x \approx -742$ when the time limit ends (second table). Each of their
+#   training episodes runs the full 400 transitions, so their runs complete only 30 to 50
+#   episodes, against 100 to 280 for five of the six agents that arrive. Never arriving
 #   is worth $-10 \sum_{t<400} 0.99^t \approx -982$ in discounted terms, and the critics of the
 #   four such agents at $P = 1$ put it about 800 higher, near $-190$, and flat in the action.
-#   With $\gamma = 0.99$ the cost of a 400-step stall is a sum that the soft targets assemble one
+#   With $\gamma = 0.99$ the cost of 400 transitions away from the goal is a sum that the soft targets assemble one
 #   bootstrap at a time; 9,000 updates at a rate of 0.005 build only the first couple of dozen
-#   terms. So standing still looks about as bad as speeding to the goal, and once the policy stops
-#   moving, no single action at $x_0$ looks better than another.
+#   terms. So driving away looks about as bad as speeding to the goal, and once the policy drives
+#   away, no single action at $x_0$ looks better than another: what follows it is the same retreat.
 # - *At $P = 0.2$ the CVaR agent's critic is blind.* In four of the five seeds a one-step
 #   deviation from the learned $T = 21$ plan would raise the exact CVaR$_{0.1}$ of the return-to-go
 #   (by about 5, at 11 of the 21 states). The critics show none of these gains. Read state by
@@ -884,8 +950,8 @@ display(Markdown("\n".join(table)))
 #
 # So the two failing cases fail in different places. At $P = 0.2$ it is the critic's lower tail,
 # as §9 found on fixed buffers; at $P = 1$, where the fine moves the whole law, the critic is often
-# good enough and the policy does not follow it, or the policy stalls because the cost of stalling
-# is not yet in the critic.
+# good enough and the policy does not follow it, or the policy drives away from the goal because
+# the cost of never arriving is not yet in the critic.
 #
 # Exploratory runs of this round (quick budget, draft preset, $P = 1$ unless stated, one to five
 # seeds each; not part of the grid) tried a fix for each of these:
@@ -893,7 +959,7 @@ display(Markdown("\n".join(table)))
 # - *No target smoothing* (Mean agent, seeds 0–4): $T$ = 21, 38, 27, 28 and 22 with 11, 2, 1, 13
 #   and 10 fines; no run met the target.
 # - *A pessimistic critic.* The critic's output starts at the exact value of never arriving
-#   ($-10$ in scaled units) instead of 0. No agent stalled on the Mean side, but all of them
+#   ($-10$ in scaled units) instead of 0. No Mean agent failed to arrive, but all of them
 #   locked into speeding: seeds 0–2 of both agents ended at $T = 21$ with 11 fines, except one
 #   CVaR run that never arrived. With the action search added, all six sped ($T$ = 21–25, 9–12
 #   fines).
@@ -976,6 +1042,43 @@ display(Markdown("\n".join(table)))
 # So a critic that is right about the policy is not enough at $P = 0.2$: the learner must not
 # settle into the speeding plan in the first place, or it must be given a way to change the plan
 # as a whole (the augmented state of Bäuerle and Ott, 2011, or a search over whole plans).
+#
+# The list of plans in §8 explains why a change of plan as a whole is needed: from full throttle,
+# every plan that speeds a little less has a lower CVaR$_{0.1}$ until the speeding is gone. The
+# iterated CVaR target (`target="nested"`) sees every fine as certain at this level, so its
+# list rises all the way to the safe plan, as at $P = 1$. In exploratory runs (three times the
+# quick budget, the action search, draft preset, $P = 0.2$, CVaR agent) it did not help. With
+# $\kappa = 1$, seeds 0 and 1 sped from episode 70 and 130 to the end ($T = 21$ with eleven fines,
+# $T = 23$ with thirteen). With $\kappa = 0.02$, seed 0 sped from episode 70 on ($T = 21$, eleven
+# fines), and seed 1 stopped arriving at about episode 200 (its final policy halts near
+# $x = 0.3$) and never arrived again. Read at
+# $x = 0.5$, $v = 1$, the first of these critics ranks $a = 1$ above $a = 0$ and $a = -1$ at every
+# level from 0.02 to 0.9, by about 7 at the 0.1 level. Yet $a = 0$ is never fined there, while
+# every $a > 0$ is. Late in training the replay holds hardly any braking at such states, so the
+# critic extrapolates from full throttle there, and the search, which ranks actions by that
+# critic, cannot find what the data do not show. Adding ε-uniform exploration (ε = 0.1) at the quick budget did not
+# help either: seed 0 drove backwards and never arrived, and seed 1 ended at $T = 28$ with ten fines.
+#
+# Three more exploratory runs bear on the budget and on the exploration.
+#
+# - *Updates, not data.* One update every three steps over 33,000 steps gives the quick budget's
+#   updates with three times its data. With the search at $P = 1$ (seed 0), the Mean agent ended
+#   at $T = 28$ with two fines, and the CVaR agent at $T = 28$ without. The three-times result
+#   above needs the updates.
+# - *Shorter training episodes.* Training episodes capped at 100 transitions (a bootstrapped
+#   truncation; evaluation keeps the limit of 400) give a backward-driving agent four times as
+#   many starts. With the recipe at $P = 1$, seeds 0–4, the Mean agent ended at $T$ = 34, 24, 26,
+#   25 and 22 with 0, 10, 0, 10 and 11 fines (one pass). Two CVaR runs never arrived, and the others
+#   ended at $T$ = 57 and 31 without fines and at $T = 26$ with eleven (no pass).
+# - *Five-step targets with the search* at $P = 1$ (quick, seeds 0–2 of both agents). Five of the
+#   six runs ended without a fine and one with a single fine, but all of them late: $T$ = 28, 36
+#   and 29 (Mean), and 30, 32 and 30 (CVaR). Faster propagation removes the speeding, not the
+#   slowness near the limit of §9.
+#
+# A safe start does not survive more exploration either. With the actor regressed onto a cruise
+# at 0.98 (seeds 1 and 2), three times the budget, the search and $\kappa = 0.02$, and a floor of
+# 0.1 under the decaying scale of the OU noise instead of the hold, both runs were speeding by
+# episode 70 and ended at $T = 21$ with eleven fines. The drift is faster with the noise floor, not slower.
 
 # %%
 # NBVAL_CHECK_OUTPUT
