@@ -49,6 +49,7 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
+import dataclasses
 import inspect
 
 import numpy as np
@@ -1058,6 +1059,9 @@ display(Markdown("\n".join(where)))
 # critic extrapolates from full throttle there, and the search, which ranks actions by that
 # critic, cannot find what the data do not show. Adding ε-uniform exploration (ε = 0.1) at the quick budget did not
 # help either: seed 0 drove backwards and never arrived, and seed 1 ended at $T = 28$ with ten fines.
+# At three times the budget, with ε = 0.1 and exploring starts (a share of 0.3), seeds 0 and 1
+# ended at $T = 21$ with eleven fines. The critic of seed 0 read about $-330$ at $x = 0.5$,
+# $v = 1$, where those of the runs without the extra exploration read $-30$ to $-90$.
 #
 # Three more exploratory runs bear on the budget and on the exploration.
 #
@@ -1074,6 +1078,35 @@ display(Markdown("\n".join(where)))
 #   six runs ended without a fine and one with a single fine, but all of them late: $T$ = 28, 36
 #   and 29 (Mean), and 30, 32 and 30 (CVaR). Faster propagation removes the speeding, not the
 #   slowness near the limit of §9.
+#
+# Why do slow cruises stay slow, when arriving one transition earlier is worth 10? The next cell
+# applies the exact check of §8 to the cruise rule $a = \mathrm{clip}((c - v)/\Delta t, -1, 1)$ at
+# set speeds $c$ below the limit, at $P = 1$.
+
+# %%
+CERTAIN = cr.case_params("draft", 1.0)
+cruises = ["| cruise speed | T | largest one-step gain | states where a deviation gains > 1 |"]
+cruises.append("|---|---|---|---|")
+for speed in (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0):
+    rule = safe_policy(dataclasses.replace(CERTAIN, speed_limit=speed))
+    rows = cr.one_step_deviations(rule, CERTAIN)
+    gains = [r["gain"] for r in rows]
+    cruises.append(f"| {speed:g} | {len(rows)} | {max(gains):.1f} | {sum(g > 1 for g in gains)} |")
+display(Markdown("\n".join(cruises)))
+
+# %% [markdown]
+# For every set speed but one, no one-step deviation gains anything, even judged by the exact
+# return law. After any single action the rule brings the speed back to its set point, so one
+# faster step moves the car on by about 0.01. That is too little to save a whole transition, and
+# on the Car nothing short of a whole transition changes the return. The exception, 0.7
+# ($T = 33$), is a cruise whose arrival lies just past a transition boundary, where one faster
+# step does save a transition. So at $P = 1$, a state-wise improvement with an exact critic would
+# stop at a cruise of 0.8, 0.9 or 0.95 as readily as at the limit. What moves an agent from one
+# such cruise to a faster one is the smoothness of its critic, which interpolates between arrival
+# counts, and noise. This fits the three-times-budget runs that crept between $T$ = 27 and 26,
+# and the late arrivals of the runs above. Read as in the table of this section, the Mean agent
+# of seed 2 with five-step targets had a critic within 1.8 on average of the exact values along its
+# $T = 29$ cruise, and no one-step deviation that gains.
 #
 # A safe start does not survive more exploration either. With the actor regressed onto a cruise
 # at 0.98 (seeds 1 and 2), three times the budget, the search and $\kappa = 0.02$, and a floor of
