@@ -1063,7 +1063,7 @@ display(Markdown("\n".join(where)))
 # ended at $T = 21$ with eleven fines. The critic of seed 0 read about $-330$ at $x = 0.5$,
 # $v = 1$, where those of the runs without the extra exploration read $-30$ to $-90$.
 #
-# Three more exploratory runs bear on the budget and on the exploration.
+# Four more sets of exploratory runs bear on the budget, the exploration and the actor.
 #
 # - *Updates, not data.* One update every three steps over 33,000 steps gives the quick budget's
 #   updates with three times its data. With the search at $P = 1$ (seed 0), the Mean agent ended
@@ -1078,6 +1078,9 @@ display(Markdown("\n".join(where)))
 #   six runs ended without a fine and one with a single fine, but all of them late: $T$ = 28, 36
 #   and 29 (Mean), and 30, 32 and 30 (CVaR). Faster propagation removes the speeding, not the
 #   slowness near the limit of §9.
+# - *A faster actor.* The search with a 64–64 actor and an actor learning rate of $10^{-3}$
+#   ($P = 1$, quick, seeds 0–2 of both agents): two runs never arrived, three arrived late
+#   without fines ($T$ = 27, 36 and 32), and one sped ($T = 21$, eleven fines).
 #
 # Why do slow cruises stay slow, when arriving one transition earlier is worth 10? The next cell
 # applies the exact check of §8 to the cruise rule $a = \mathrm{clip}((c - v)/\Delta t, -1, 1)$ at
