@@ -1063,7 +1063,7 @@ display(Markdown("\n".join(where)))
 # ended at $T = 21$ with eleven fines. The critic of seed 0 read about $-330$ at $x = 0.5$,
 # $v = 1$, where those of the runs without the extra exploration read $-30$ to $-90$.
 #
-# Four more sets of exploratory runs bear on the budget, the exploration and the actor.
+# Five more sets of exploratory runs bear on the budget, the exploration and the actor.
 #
 # - *Updates, not data.* One update every three steps over 33,000 steps gives the quick budget's
 #   updates with three times its data. With the search at $P = 1$ (seed 0), the Mean agent ended
@@ -1081,6 +1081,12 @@ display(Markdown("\n".join(where)))
 # - *A faster actor.* The search with a 64–64 actor and an actor learning rate of $10^{-3}$
 #   ($P = 1$, quick, seeds 0–2 of both agents): two runs never arrived, three arrived late
 #   without fines ($T$ = 27, 36 and 32), and one sped ($T = 21$, eleven fines).
+# - *Parameter-space exploration* (Plappert et al., 2018) instead of OU noise, with the search
+#   ($P = 1$, quick, seeds 0–2 of both agents). Each training episode acts with a copy of the actor
+#   whose weights carry Gaussian noise, scaled so that its actions differ from the actor's by
+#   about 0.2 (decaying like the OU scale, to 0.05). Perturbing the weights changes the plan for a
+#   whole episode rather than step by step. One run never arrived, two were late without fines
+#   ($T$ = 37 and 32), and three sped ($T$ = 25, 27 and 27, with 10 to 12 fines).
 #
 # Why do slow cruises stay slow, when arriving one transition earlier is worth 10? The next cell
 # applies the exact check of §8 to the cruise rule $a = \mathrm{clip}((c - v)/\Delta t, -1, 1)$ at
