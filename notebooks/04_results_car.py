@@ -990,7 +990,11 @@ display(Markdown("\n".join(where)))
 # between $T = 26$ and 27 (and the CVaR run once back to two or three fines) until the end, so the
 # final policy sits on the edge of the target. Read as in the table above, their critics were
 # within 4 to 7 of the exact values of their final policies on average, and no one-step deviation
-# was left that gains. At $P = 0.2$ the same 33,000 steps did not move the CVaR agent (seed 0): it
+# was left that gains. Run for all five seeds in a later exploratory round, this setting met the
+# $P = 1$ target for the Mean agent in four of five seeds ($T$ = 26, 26, 27, 26, 26). It met it for
+# the CVaR agent in one ($T$ = 26, 27, 27, 35, 29). None of the ten final policies was fined. So at
+# three times the quick budget, with the search, the $P = 1$ check would pass for the Mean agent
+# and still fail for the CVaR agent. At $P = 0.2$ the same 33,000 steps did not move the CVaR agent (seed 0): it
 # drove the $T = 21$ plan with eleven fines from episode 70 to the end, and its critic was still
 # blind, too high by 26 on average, with none of the 11 improving deviations seen. More updates
 # close the gap that is about the speed of learning; they do not close the one about the lower
