@@ -553,8 +553,9 @@ display(Markdown("\n".join(landscape)))
 # fine is certain, each speeding transition given up saves 20, and the same list rises steadily
 # to the safe plan. A more risk-averse level does not remove the dip: in the other columns, for
 # levels from 0.2 down to 0.01, the plan one transition slower than full throttle is always worse
-# than full throttle, and no plan between them comes near the safe one. The iterated CVaR of `DDACVaRConfig.target = "nested"` sees the Car at
-# $P = 0.2$ the same way, since the CVaR$_{0.1}$ of a single fine drawn with probability 0.2 is the
+# than full throttle, and no plan between them comes near the safe one. The iterated CVaR of
+# `DDACVaRConfig.target = "nested"` sees the Car at $P = 0.2$ the same way, since the
+# CVaR$_{0.1}$ of a single fine drawn with probability 0.2 is the
 # whole fine; its best plan is the safe one too.
 
 # %% [markdown]
@@ -888,9 +889,8 @@ for key in DEVIATION_CASES:
     for run in GROUPS[key]:
         agent = AGENTS[run.path.name]
         final = run.summary()["final"]
-        states = (
-            final["T"] if final["reached"] else 20
-        )  # an agent that never arrives: its first 20 states
+        # an agent that never arrives is read on its first 20 states
+        states = final["T"] if final["reached"] else 20
         rows = cr.critic_deviations(agent, cr.run_params(run), max_states=states)
         s = cr.deviation_summary(rows)
         table.append(
@@ -938,7 +938,8 @@ display(Markdown("\n".join(where)))
 #   episodes, against 100 to 280 for five of the six agents that arrive. Never arriving
 #   is worth $-10 \sum_{t<400} 0.99^t \approx -982$ in discounted terms, and the critics of the
 #   four such agents at $P = 1$ put it about 800 higher, near $-190$, and flat in the action.
-#   With $\gamma = 0.99$ the cost of 400 transitions away from the goal is a sum that the soft targets assemble one
+#   With $\gamma = 0.99$ the cost of 400 transitions away from the goal is a sum that the soft
+#   targets assemble one
 #   bootstrap at a time; 9,000 updates at a rate of 0.005 build only the first couple of dozen
 #   terms. So driving away looks about as bad as speeding to the goal, and once the policy drives
 #   away, no single action at $x_0$ looks better than another: what follows it is the same retreat.
@@ -994,8 +995,9 @@ display(Markdown("\n".join(where)))
 # $P = 1$ target for the Mean agent in four of five seeds ($T$ = 26, 26, 27, 26, 26). It met it for
 # the CVaR agent in one ($T$ = 26, 27, 27, 35, 29). None of the ten final policies was fined. So at
 # three times the quick budget, with the search, the $P = 1$ check would pass for the Mean agent
-# and still fail for the CVaR agent. At $P = 0.2$ the same 33,000 steps did not move the CVaR agent (seed 0): it
-# drove the $T = 21$ plan with eleven fines from episode 70 to the end, and its critic was still
+# and still fail for the CVaR agent. At $P = 0.2$ the same 33,000 steps did not move the CVaR
+# agent (seed 0): it drove the $T = 21$ plan with eleven fines from episode 70 to the end, and
+# its critic was still
 # blind, too high by 26 on average, with none of the 11 improving deviations seen. More updates
 # close the gap that is about the speed of learning; they do not close the one about the lower
 # tail.
@@ -1061,8 +1063,9 @@ display(Markdown("\n".join(where)))
 # level from 0.02 to 0.9, by about 7 at the 0.1 level. Yet $a = 0$ is never fined there, while
 # every $a > 0$ is. Late in training the replay holds hardly any braking at such states, so the
 # critic extrapolates from full throttle there, and the search, which ranks actions by that
-# critic, cannot find what the data do not show. Adding ε-uniform exploration (ε = 0.1) at the quick budget did not
-# help either: seed 0 drove backwards and never arrived, and seed 1 ended at $T = 28$ with ten fines.
+# critic, cannot find what the data do not show. Adding ε-uniform exploration (ε = 0.1) at the
+# quick budget did not help either: seed 0 drove backwards and never arrived, and seed 1 ended at
+# $T = 28$ with ten fines.
 # At three times the budget, with ε = 0.1 and exploring starts (a share of 0.3), seeds 0 and 1
 # ended at $T = 21$ with eleven fines. The critic of seed 0 read about $-330$ at $x = 0.5$,
 # $v = 1$, where those of the runs without the extra exploration read $-30$ to $-90$.
@@ -1114,8 +1117,9 @@ display(Markdown("\n".join(cruises)))
 # on the Car nothing short of a whole transition changes the return. The exception, 0.7
 # ($T = 33$), is a cruise whose arrival lies just past a transition boundary, where one faster
 # step does save a transition. So at $P = 1$, a state-wise improvement with an exact critic would
-# stop at a cruise of 0.8, 0.9 or 0.95 as readily as at the limit. What moves an agent from one
-# such cruise to a faster one is the smoothness of its critic, which interpolates between arrival
+# stop at a cruise of 0.8, 0.9 or 0.95 as readily as at the limit. What can move an agent from
+# one such cruise to a faster one is the smoothness of its critic, which interpolates between
+# arrival
 # counts, and noise. This fits the three-times-budget runs that crept between $T$ = 27 and 26,
 # and the late arrivals of the runs above. Read as in the table of this section, the Mean agent
 # of seed 2 with five-step targets had a critic within 1.8 on average of the exact values along its
@@ -1124,7 +1128,8 @@ display(Markdown("\n".join(cruises)))
 # A safe start does not survive more exploration either. With the actor regressed onto a cruise
 # at 0.98 (seeds 1 and 2), three times the budget, the search and $\kappa = 0.02$, and a floor of
 # 0.1 under the decaying scale of the OU noise instead of the hold, both runs were speeding by
-# episode 70 and ended at $T = 21$ with eleven fines. The drift is faster with the noise floor, not slower.
+# episode 70 and ended at $T = 21$ with eleven fines. The floor did not slow the drift: the safe
+# starts without it above were speeding by episode 70 as well.
 
 # %%
 # NBVAL_CHECK_OUTPUT
