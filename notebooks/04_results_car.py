@@ -1130,6 +1130,50 @@ display(Markdown("\n".join(cruises)))
 # 0.1 under the decaying scale of the OU noise instead of the hold, both runs were speeding by
 # episode 70 and ended at $T = 21$ with eleven fines. The floor did not slow the drift: the safe
 # starts without it above were speeding by episode 70 as well.
+#
+# A last set of exploratory runs (quick budget, draft preset, $P = 1$ unless stated; not part of
+# the grid) asked which part of the learner keeps the cruise slow once the speeding is gone.
+#
+# - *Shaping by progress.* A potential $\Phi(x) = -100\,(x_F - x)$, zero at the goal, adds
+#   $\gamma\Phi(x') - \Phi(x)$ to every stored reward. Along an episode that ends at the goal the
+#   added terms telescope to $-\Phi(x_0)$. So the law of the return from each state moves by that
+#   state's constant $-\Phi(x)$, no distorted expectation ranks the actions differently, and
+#   progress is paid for at once. With the recipe (seeds 0–2 of both agents) every run arrived,
+#   where four of the ten grid agents at $P = 1$ never do, but five of the six sped ($T = 21$,
+#   eleven fines; the sixth ended at $T = 28$ without a fine). With the search as well (twelve
+#   runs, potential scales 100 and 30) all arrived, ten without a fine but late ($T$ = 26 to 40;
+#   one within 26). At $P = 0.2$ the CVaR agent sped in all three seeds.
+# - *Where the slow cruise comes from.* In the three of those search runs that spend more than
+#   three states between $v = 0.9$ and 1, the critic rates the action that takes the car to
+#   exactly $v' = 1$ 6 to 18 below the actor's own action at every such state (in CVaR$_{0.1}$
+#   for the CVaR agent, in the mean for the Mean agent). From $v' = 1$ the optimal continuation
+#   is never fined and arrives no later. No action on a grid of 81 is rated more than 4.2 above
+#   the actor's. So the actor does follow its critic. It is the critic whose step at the limit is
+#   smeared over the last few hundredths of speed below it.
+# - *A wider joint feature.* With $\psi(x, a)$ of 64 units instead of 16, and the search, all ten
+#   runs at $P = 1$ (seeds 0–4 of both agents) arrived without a fine, but late: $T$ = 26, 27,
+#   29, 26 and 30 for the Mean agent (two meet the target) and 28, 33, 27, 38 and 31 for the CVaR
+#   agent (none). Over the states between $v = 0.9$ and 1 of these runs the same gap at
+#   $v' = 1$ is 1.4 to 20 (median 6.9). An update costs about 1.5 times as much. At $P = 0.2$
+#   (seeds 0–2) the CVaR agent sped in all three runs with the distribution target ($T = 21$,
+#   eleven fines) and in two of three with the iterated one ($T = 22$ with eleven fines, $T = 45$
+#   with nine); the third never arrived. At twice the quick budget (22,000 steps, about five
+#   times the time of a quick run) the same setting met the $P = 1$ target for the CVaR agent in
+#   three of five seeds ($T$ = 26, 27, 26, 26 and 27) and for the Mean agent in one of three
+#   ($T$ = 26, 27 and 28), all eight without a fine. At $P = 0.2$ the CVaR agent still sped at
+#   that budget (seeds 0 and 1): $T = 21$ with eleven fines with the distribution target, and
+#   $T = 22$ and 21 with eleven with the iterated one.
+# - *Sharper inputs, more exploration.* Each of these was run with the search, two to six runs
+#   apiece: velocity or state inputs scaled by ten (in the critic, or in the critic and the
+#   actor), a critic learning rate of $3 \cdot 10^{-3}$, a floor of 0.2 under the OU scale, and a
+#   warm-up of 20-transition episodes from uniformly drawn states. None met the target in any
+#   run. The scaled inputs, the larger learning rate and the uniform warm-up left agents that
+#   speed or never arrive. The OU floor gave $T$ = 29, 29 and 29 (Mean), and 24 with nine fines,
+#   39 and 29 (CVaR).
+#
+# So at $P = 1$, once the search has removed the fines, what keeps the agents from the target at
+# this budget is the critic's precision at the limit. The wider joint layer narrowed that gap,
+# but not enough.
 
 # %%
 # NBVAL_CHECK_OUTPUT

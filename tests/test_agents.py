@@ -422,6 +422,22 @@ def test_ddacvar_update_with_the_action_search():
     assert "search_loss" not in plain.update(batch) | plain.update(batch)
 
 
+def test_the_searched_target_action_is_not_smoothed():
+    """With the search the critic's target action is the searched one, so TD3's target smoothing
+    settings leave the updates exactly as they are (and without it they do not)."""
+    batch = _batch(32)
+
+    def losses(search: int, noise: float) -> list[dict]:
+        cfg = DDACVaRConfig(
+            alpha=0.1, search_candidates=search, target_noise=noise, critic_hidden=32, **SMALL
+        )
+        agent = DDACVaR(2, 1, cfg, seed=5)
+        return [agent.update(batch) for _ in range(4)]
+
+    assert losses(8, 0.0) == losses(8, 0.3)
+    assert losses(0, 0.0) != losses(0, 0.3)
+
+
 def test_search_config_validation():
     with pytest.raises(ValueError, match="search_candidates"):
         DDACVaRConfig(search_candidates=-1)

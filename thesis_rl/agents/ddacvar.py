@@ -79,9 +79,10 @@ class DDACVaRConfig:
     policy_delay: int = 2
     """Critic updates per actor and target update (TD3, used by the thesis)."""
     target_noise: float = 0.2
-    """Std of the target policy smoothing noise; 0 switches it off (TD3, used by the thesis)."""
+    """Std of the target policy smoothing noise; 0 switches it off (TD3, used by the thesis). Not
+    used with ``search_candidates > 0``: the searched action replaces the smoothed one."""
     target_noise_clip: float = 0.5
-    """Clip of the target policy smoothing noise (TD3, used by the thesis)."""
+    """Clip of the target policy smoothing noise (TD3, used by the thesis); unused with the search."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this inside the critic's target (1 = thesis; the Car runs use 0.01)."""
     target: str = "distribution"
