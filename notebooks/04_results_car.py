@@ -1174,6 +1174,15 @@ display(Markdown("\n".join(cruises)))
 # So at $P = 1$, once the search has removed the fines, what keeps the agents from the target at
 # this budget is the critic's precision at the limit. The wider joint layer narrowed that gap,
 # but not enough.
+#
+# The runs of this section whose settings are fields of `DDACVaRConfig` or `CarRunConfig` can be
+# repeated from a terminal with `thesis-rl car`, which trains the chosen cases, agents and seeds
+# with the settings changed and scores them against the targets of §6. For example
+# `thesis-rl car --case draft:1 --seeds 0-4 --set search_candidates=16 critic_features=64`
+# retrains the wider joint feature with the search at $P = 1$. Run that way (about 12 minutes
+# for the ten runs on two cores), it gave the same arrival steps as listed above, with no fine in
+# any run. Shaping, scaled inputs and the probes of the critic were one-off patches of the code,
+# and the command cannot repeat them.
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -24,6 +24,38 @@ def _figures(args: argparse.Namespace) -> int:
         return 2
 
 
+def _car(args: argparse.Namespace) -> int:
+    from . import car_variants as cv
+    from .agents.ddacvar import DDACVaRConfig
+    from .train import CarRunConfig
+
+    try:
+        cases = [cv.parse_case(c) for c in args.case]
+        seeds = None if args.seeds is None else cv.parse_seeds(args.seeds)
+        agent_over = cv.parse_overrides(args.set, DDACVaRConfig)
+        run_over = cv.parse_overrides(args.run_set, CarRunConfig)
+        variant = cv.Variant(
+            args.profile, tuple(cases), tuple(args.agent), None if seeds is None else tuple(seeds),
+            agent_over, run_over, args.steps,
+        )  # fmt: skip
+        configs = variant.configs()  # bad settings fail here, before anything trains
+        if args.workers < 1:
+            raise ValueError(f"--workers must be a positive integer, got {args.workers}")
+    except ValueError as exc:
+        print(f"thesis-rl car: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"{len(configs)} runs at profile {args.profile}, {configs[0].total_steps} steps each "
+        "(finished runs are reused)",
+        file=sys.stderr,
+    )
+    results = cv.run_variant(variant, workers=args.workers, root=args.runs, out=args.out)
+    print(cv.variant_report(results))
+    if args.out is not None:
+        print(f"results written to {args.out}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests)."""
     parser = argparse.ArgumentParser(prog="thesis-rl", description=__doc__)
@@ -45,6 +77,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fig.add_argument("--list", action="store_true", help="print every figure slug, one per line")
     fig.set_defaults(func=_figures)
+    car = sub.add_parser(
+        "car",
+        help="train a variant of the Car recipe over seeds and score it against chapter 04's targets",
+        description="Train the chapter's Car runs for some cases and agents with settings changed "
+        "(--set for the agent's DDACVaRConfig, --run-set for the run's CarRunConfig), reuse "
+        "finished runs, and print each final policy and the reproduction targets. Example: "
+        "thesis-rl car --case draft:1 --set search_candidates=16 critic_features=64",
+    )
+    car.add_argument(
+        "--profile", choices=PROFILES, default="quick", help="run budget (default quick)"
+    )
+    car.add_argument(
+        "--case", nargs="+", default=["draft:0.2"], metavar="PRESET:P",
+        help="cases, e.g. draft:1 draft:0.2 final:0.2 (default draft:0.2)",
+    )  # fmt: skip
+    car.add_argument(
+        "--agent", nargs="+", choices=("Mean", "CVaR"), default=["Mean", "CVaR"],
+        help="agents (default both)",
+    )  # fmt: skip
+    car.add_argument("--seeds", default=None, help="e.g. 0-4 or 0,2 (default: the profile's)")
+    car.add_argument(
+        "--set", nargs="*", default=[], metavar="KEY=VALUE", help="DDACVaRConfig fields"
+    )
+    car.add_argument(
+        "--run-set", nargs="*", default=[], metavar="KEY=VALUE", help="CarRunConfig fields"
+    )
+    car.add_argument(
+        "--steps", type=int, default=None,
+        help="environment steps per run, warm-up included (default: the profile's)",
+    )  # fmt: skip
+    car.add_argument("--workers", type=int, default=2, help="runs trained side by side")
+    car.add_argument(
+        "--runs", default=None, help="run cache folder (default: the chapter's, runs/)"
+    )
+    car.add_argument("--out", default=None, help="also write the results as JSON here")
+    car.set_defaults(func=_car)
     return parser
 
 

@@ -423,25 +423,35 @@ def _train_in_worker(args: tuple[CarRunConfig, str | None]) -> str:
 
 
 def run_car_grid(
-    configs: list[CarRunConfig], workers: int = 2, root: str | Path | None = None
+    configs: list[CarRunConfig],
+    workers: int = 2,
+    root: str | Path | None = None,
+    progress: bool = False,
 ) -> list[Run]:
     """Run independent configs in ``workers`` processes (each single-threaded); returns their runs in
     the order given. Finished runs are reused; results do not depend on the number of workers.
+    ``progress``: a bar that counts finished runs.
 
     Workers are started with "spawn" (safe with torch's threads); a script that calls this needs the
     usual ``if __name__ == "__main__":`` guard (notebooks do not).
     """
     if workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers}")
+    from tqdm.auto import tqdm
+
     root_s = None if root is None else str(root)
     todo = [c for c in configs if find_run(c.kind, c, root) is None]
-    if todo and workers == 1:
-        for c in todo:
-            train_car(c, progress=False, root=root)
-    elif todo:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            list(pool.map(_train_in_worker, [(c, root_s) for c in todo]))
+    bar = tqdm(total=len(todo), disable=not progress or not todo, desc="runs", unit="run")
+    with bar:
+        if todo and workers == 1:
+            for c in todo:
+                train_car(c, progress=False, root=root)
+                bar.update(1)
+        elif todo:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                for _ in pool.map(_train_in_worker, [(c, root_s) for c in todo]):
+                    bar.update(1)
     runs = [find_run(c.kind, c, root) for c in configs]
     assert all(r is not None for r in runs)
     return runs
