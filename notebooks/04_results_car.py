@@ -1182,7 +1182,11 @@ display(Markdown("\n".join(cruises)))
 # retrains the wider joint feature with the search at $P = 1$. Run that way (about 12 minutes
 # for the ten runs on two cores), it gave the same arrival steps as listed above, with no fine in
 # any run. Shaping, scaled inputs and the probes of the critic were one-off patches of the code,
-# and the command cannot repeat them.
+# and the command cannot repeat them. One more run made with it: the wider joint feature with the
+# search and exploring starts (a third of the training episodes from a random state), at twice the
+# quick budget, `thesis-rl car --case draft:0.2 --agent CVaR --seeds 0-3 --set
+# search_candidates=16 critic_features=64 --run-set random_start_prob=0.3 --steps 22000`. All four
+# CVaR agents at $P = 0.2$ ended at full speed, $T = 21$ with eleven speeding transitions.
 
 # %%
 # NBVAL_CHECK_OUTPUT
