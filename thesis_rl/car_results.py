@@ -65,6 +65,9 @@ ALPHAS: tuple[float, ...] = (1.0, ALPHA)
 #: the grid's own fields excluded).
 RUN_RECIPE: dict[str, Any] = {}
 
+#: CarRunConfig fields the grid sets per run (a recipe or a variant may not).
+GRID_FIELDS = frozenset({"preset", "penalty_prob", "alpha", "seed", "agent", "agent_config"})
+
 #: Numbers the thesis reports for each (preset, P, agent): text for the table, (mean, CVaR_0.1)
 #: where both are given (draft §6.1; finished thesis §5.1, its 500-episode evaluation).
 THESIS_REPORTED: dict[tuple[str, float, str], dict[str, Any]] = {
@@ -156,12 +159,14 @@ def car_grid(
     alphas: Sequence[float] = ALPHAS,
     agent_config=None,
     run_recipe: Mapping[str, Any] | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> list:
     """Every run of the chapter: cases × agents × seeds ``seed, seed + 1, ...`` at ``profile``.
 
     ``agent_config`` (a DDACVaRConfig; its alpha is replaced per run) defaults to
     ``train.CAR_AGENT_CONFIG``; ``run_recipe`` (default :data:`RUN_RECIPE`) sets further
-    CarRunConfig fields shared by every run.
+    CarRunConfig fields shared by every run. ``seeds``, when given, replaces the profile's
+    ``n_seeds`` seeds counted up from ``seed``.
     """
     from .agents.ddacvar import DDACVaRConfig
     from .train import CAR_AGENT_CONFIG, CarRunConfig
@@ -171,8 +176,7 @@ def car_grid(
     if not isinstance(base, DDACVaRConfig):
         raise ValueError(f"agent_config must be a DDACVaRConfig, got {type(base).__name__}")
     run_recipe = dict(RUN_RECIPE if run_recipe is None else run_recipe)
-    grid_fields = {"preset", "penalty_prob", "alpha", "seed", "agent", "agent_config"}
-    clash = sorted(set(run_recipe) & grid_fields)
+    clash = sorted(set(run_recipe) & GRID_FIELDS)
     if clash:
         raise ValueError(f"the recipe may not set {clash}: the grid sets cases, agents and seeds")
     budget_fields = sorted(set(run_recipe) & {*vars(b), "eval_alpha"})
@@ -186,7 +190,7 @@ def car_grid(
     configs = []
     for preset, prob in cases:
         for alpha in alphas:
-            for s in range(seed, seed + b.n_seeds):
+            for s in range(seed, seed + b.n_seeds) if seeds is None else seeds:
                 configs.append(
                     CarRunConfig(
                         preset=preset,

@@ -27,6 +27,7 @@ from typing import Any
 
 from .car_results import (
     ALPHA,
+    GRID_FIELDS,
     agent_name,
     budget,
     car_grid,
@@ -39,11 +40,9 @@ from .car_results import (
 
 #: The agents by name, as the chapter calls them: their actor's CVaR level.
 AGENT_ALPHAS: dict[str, float] = {"Mean": 1.0, "CVaR": ALPHA}
-#: Fields a variant may not set through overrides: the grid sets them per run, or (the budget) the
-#: profile does; ``--steps`` changes the number of environment steps.
-_GRID_FIELDS = frozenset(
-    {"preset", "penalty_prob", "alpha", "seed", "agent", "agent_config", "distortion"}
-)
+#: Fields a variant may not set through overrides: the grid's, and the distortion (the agents are
+#: Mean and CVaR). The budget's fields below are the profile's; ``--steps`` changes the step count.
+_GRID_FIELDS = GRID_FIELDS | {"distortion"}
 _BUDGET_FIELDS = frozenset(
     {"total_steps", "warmup_steps", "max_steps", "eval_every", "eval_episodes",
      "final_eval_episodes", "eval_alpha"}
@@ -192,10 +191,9 @@ class Variant:
             )
         agent_cfg = dataclasses.replace(CAR_AGENT_CONFIG, **dict(self.agent_overrides))
         alphas = tuple(AGENT_ALPHAS[a] for a in self.agents)
-        out = []
-        for seed in seeds:
-            grid = car_grid(self.profile, seed, cases, alphas, agent_cfg, dict(self.run_overrides))
-            out += [c for c in grid if c.seed == seed]  # car_grid counts n_seeds up from seed
+        out = car_grid(
+            self.profile, 0, cases, alphas, agent_cfg, dict(self.run_overrides), seeds=seeds
+        )
         if steps is not None:
             out = [dataclasses.replace(c, total_steps=steps) for c in out]
         order = {s: i for i, s in enumerate(seeds)}
