@@ -14,15 +14,18 @@ Three views of one deterministic policy μ on the Car:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
 
 from .envs.car import (
     CarParams,
+    ThresholdPolicy,
     exact_stats,
     policy_return_distribution,
     rollout_policy,
+    threshold_return_distribution,
     trajectory,
 )
 from .quantile import quantile_function, quantile_midpoints
@@ -59,7 +62,11 @@ def evaluate_policy(
     """Noise-free rollouts of ``policy_fn``: mean return, CVaR_α, speeding steps, transitions."""
     if n_episodes < 1:
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes}")
-    out = rollout_policy(_distinct_rows(policy_fn), params, n_episodes, seed)
+    if isinstance(policy_fn, ThresholdPolicy):  # rows differ by their thresholds, not per episode
+        distinct = dataclasses.replace(policy_fn, act_fn=_distinct_rows(policy_fn.act_fn))
+    else:
+        distinct = _distinct_rows(policy_fn)
+    out = rollout_policy(distinct, params, n_episodes, seed)
     returns = np.asarray(out["returns"], dtype=float)  # (n_episodes,)
     return {
         "mean": float(returns.mean()),
@@ -71,9 +78,20 @@ def evaluate_policy(
     }
 
 
-def exact_policy_stats(policy_fn: PolicyFn, params: CarParams, alpha: float = 0.1) -> dict:
-    """The exact mean and CVaR_α of the deterministic policy's return (binomial penalty count)."""
-    values, probs = policy_return_distribution(policy_fn, params)
+def exact_policy_stats(
+    policy_fn: PolicyFn, params: CarParams, alpha: float = 0.1, max_branches: int = 1 << 14
+) -> dict:
+    """The exact mean and CVaR_α of the deterministic policy's return (binomial penalty count).
+
+    A :class:`~thesis_rl.envs.car.ThresholdPolicy` gets its law from its tree of fines; where
+    that needs more than ``max_branches`` branches, mean and CVaR are None."""
+    if isinstance(policy_fn, ThresholdPolicy):
+        law = threshold_return_distribution(policy_fn, params, max_branches)
+        if law is None:
+            return {"mean": None, "cvar": None}
+        values, probs = law
+    else:
+        values, probs = policy_return_distribution(policy_fn, params)
     mean, tail = exact_stats(values, probs, alpha)
     return {"mean": mean, "cvar": tail}
 
@@ -136,9 +154,9 @@ def evaluate_agent(
     ``detailed`` adds what the final evaluation keeps for figures: the return histogram and atoms,
     the noise-free trajectory, and the critic's quantile function at x0 next to the exact one.
     """
-    policy_fn = agent.act
+    policy_fn = agent.evaluation_policy() if hasattr(agent, "evaluation_policy") else agent.act
     sampled = evaluate_policy(policy_fn, params, n_episodes, seed, alpha)
-    exact = exact_policy_stats(policy_fn, params, alpha)
+    exact = exact_policy_stats(policy_fn, params, alpha, (1 << 14) if detailed else (1 << 10))
     row = {
         "eval_mean": sampled["mean"],
         "eval_cvar": sampled["cvar"],
@@ -149,7 +167,7 @@ def evaluate_agent(
         "exact_cvar": exact["cvar"],
         "critic_cvar": critic_cvar_at_start(agent, params, alpha),
     }
-    if hasattr(agent, "quantiles"):
+    if hasattr(agent, "quantiles") and not isinstance(policy_fn, ThresholdPolicy):
         row["critic_w1"] = critic_w1_at_start(agent, policy_fn, params)
     if detailed:
         row["histogram"] = return_histogram(sampled["returns"])
@@ -157,7 +175,7 @@ def evaluate_agent(
         traj = trajectory(policy_fn, params)
         row["trajectory"] = {k: np.asarray(traj[k]).tolist() for k in ("x", "v", "a")}
         row["T"], row["n_speeding"], row["reached"] = traj["T"], traj["n"], traj["reached"]
-        if hasattr(agent, "quantiles"):
+        if hasattr(agent, "quantiles") and not isinstance(policy_fn, ThresholdPolicy):
             taus = quantile_midpoints(100)  # (100,)
             values, probs = policy_return_distribution(policy_fn, params)
             row["critic_quantiles"] = {

@@ -53,6 +53,9 @@ __all__ = [
     "plan_policy",
     "safe_policy",
     "full_throttle",
+    "ThresholdPolicy",
+    "threshold_return_distribution",
+    "static_cvar_optimum",
 ]
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -365,15 +368,23 @@ def rollout_policy(
     _reset_policy(policy_fn)
     obs = env.reset()
     n = env.n_envs
+    threshold = policy_fn.start(n) if isinstance(policy_fn, ThresholdPolicy) else None  # (n,)
     returns = np.zeros(n)
     speeding_steps = np.zeros(n, dtype=np.int64)
     penalised_steps = np.zeros(n, dtype=np.int64)
     reached_goal = np.zeros(n, dtype=bool)
     xs, vs, acts = [float(env.x[0])], [float(env.v[0])], []
     while not env.all_done:
-        act = np.asarray(policy_fn(obs), dtype=np.float64)
+        if threshold is None:
+            act = np.asarray(policy_fn(obs), dtype=np.float64)
+        else:
+            act = np.asarray(policy_fn.act_fn(policy_fn.augment(obs, threshold)), np.float64)
         first_running = not env.done[0]
         obs, rew, terminated, _, info = env.step(act)
+        if threshold is not None:
+            threshold = np.where(
+                info["active"], policy_fn.next_threshold(threshold, rew), threshold
+            )
         returns += rew
         speeding_steps += info["speeding"]
         penalised_steps += info["penalised"]
@@ -441,7 +452,15 @@ def return_distribution(
 def policy_return_distribution(
     policy_fn: PolicyFn, params: CarParams
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The exact return distribution of a deterministic policy: :func:`trajectory` + binomial fines."""
+    """The exact return distribution of a deterministic policy: :func:`trajectory` + binomial fines.
+
+    A :class:`ThresholdPolicy` reacts to the fines it has drawn, so its law comes from
+    :func:`threshold_return_distribution` instead (ValueError if that needs too many branches)."""
+    if isinstance(policy_fn, ThresholdPolicy):
+        law = threshold_return_distribution(policy_fn, params)
+        if law is None:
+            raise ValueError("the threshold policy's fine tree has too many branches to enumerate")
+        return law
     traj = trajectory(policy_fn, params)
     return return_distribution(traj["T"], traj["n"], params, reached=traj["reached"])
 
@@ -710,3 +729,231 @@ def full_throttle(obs: np.ndarray) -> np.ndarray:
     """a = 1 always: the fastest way to the goal (draft §6.1.1)."""
     obs = np.atleast_2d(np.asarray(obs))  # (n, 2)
     return np.ones(obs.shape[0])  # (n,)
+
+
+# --------------------------------------------------------------------------------------------------
+# The static CVaR: the state augmented with the remaining threshold (Bäuerle & Ott 2011)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ThresholdPolicy:
+    """A policy of the Car state augmented with the remaining threshold c (Bäuerle & Ott 2011).
+
+    CVaR_α(G) = max_b {b − E[(b − G)^+]/α} (Rockafellar & Uryasev 2000), and for a fixed b the
+    shortfall E[(b − G)^+] is the cost of an ordinary MDP on the state augmented with what is still
+    to be earned. ``act_fn`` maps augmented observations [x, v, c] (n, 3) to actions (n,); the
+    threshold starts at ``threshold`` (b) and after each reward r becomes c' = (c − r)/γ. At step t
+    this is c_t = (b − Σ_{k<t} γ^k r_k)/γ^t, and (b − G)^+ = γ^t (c_t − G_t)^+ with G_t the
+    discounted return-to-go, so the policy can act on c_t alone. Roll it out with
+    :func:`rollout_policy` (which tracks c) and get its exact law from
+    :func:`threshold_return_distribution`.
+    """
+
+    act_fn: Callable[[np.ndarray], np.ndarray]
+    """Actions for augmented observations [x, v, c], (n, 3) → (n,) or (n, 1)."""
+    threshold: float
+    """b, the threshold at the start of an episode, in return units."""
+    gamma: float = 1.0
+    """Discount of the threshold's update c' = (c − r)/γ (the agent's γ)."""
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(float(self.threshold)):
+            raise ValueError(f"ThresholdPolicy.threshold must be finite, got {self.threshold!r}")
+        if not 0.0 < float(self.gamma) <= 1.0:
+            raise ValueError(f"ThresholdPolicy.gamma must lie in (0, 1], got {self.gamma!r}")
+
+    def start(self, n: int) -> np.ndarray:
+        """The thresholds of ``n`` new episodes, (n,)."""
+        return np.full(n, float(self.threshold))
+
+    def augment(self, obs: np.ndarray, threshold: np.ndarray) -> np.ndarray:
+        """[x, v] (n, 2) and c (n,) → the augmented observations [x, v, c], float32 (n, 3)."""
+        obs = np.asarray(obs, dtype=np.float64).reshape(len(threshold), -1)  # (n, 2)
+        return np.column_stack([obs[:, :2], threshold]).astype(np.float32)  # (n, 3)
+
+    def next_threshold(self, threshold: np.ndarray, rew: np.ndarray) -> np.ndarray:
+        """c' = (c − r)/γ, elementwise."""
+        return (np.asarray(threshold, np.float64) - np.asarray(rew, np.float64)) / self.gamma
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        raise TypeError(
+            "a ThresholdPolicy acts on [x, v, c]: roll it out with rollout_policy, which tracks c"
+        )
+
+
+def threshold_return_distribution(
+    policy: ThresholdPolicy, params: CarParams, max_branches: int = 1 << 16, gamma: float = 1.0
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The exact law of the return Σ_t γ^t r_t (default γ = 1) of a :class:`ThresholdPolicy`.
+
+    Such a policy may react to the fines it has drawn, so every speeding transition splits each
+    running episode into a fined branch (probability P) and an unfined one; branches that meet
+    again in the same (x, v, c, return so far) are merged. Returns (values, probs) sorted by value,
+    or None when more than ``max_branches`` branches would run at once.
+    """
+    if not isinstance(policy, ThresholdPolicy):
+        raise ValueError(f"threshold_return_distribution needs a ThresholdPolicy, got {policy!r}")
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+    p, prob = params, params.penalty_prob
+    x, v = np.array([p.x0]), np.array([p.v0])  # (m,) each, m running branches
+    c, g, w = policy.start(1), np.zeros(1), np.ones(1)  # threshold, return so far, probability
+    ended_g, ended_w = [], []
+    for t in range(p.max_steps):
+        act = policy.act_fn(policy.augment(np.column_stack([x, v]), c))
+        a = _clean_actions(act, len(x), "threshold_return_distribution")  # (m,)
+        x, v = car_step(x, v, a, p.dt)
+        speeding = v > p.speed_limit + p.tol  # (m,)
+        fined = np.zeros(len(x), dtype=bool)
+        if prob >= 1.0:
+            fined = speeding
+        elif prob > 0.0 and speeding.any():
+            idx = np.nonzero(speeding)[0]  # the fined copies of the speeding branches
+            x, v, c, g = (np.concatenate([arr, arr[idx]]) for arr in (x, v, c, g))
+            w = np.concatenate([np.where(speeding, w * (1.0 - prob), w), w[idx] * prob])
+            fined = np.concatenate([fined, np.ones(len(idx), dtype=bool)])  # (m',)
+        reached = x >= p.x_goal - p.tol
+        rew = p.step_reward + p.goal_reward * reached + p.speed_penalty * fined  # (m',)
+        g = g + gamma**t * rew
+        c = policy.next_threshold(c, rew)
+        ended = reached | (t + 1 >= p.max_steps)
+        ended_g.append(g[ended])
+        ended_w.append(w[ended])
+        keep = ~ended
+        if not keep.any():
+            break
+        rows = np.round(np.column_stack([x[keep], v[keep], c[keep], g[keep]]), 9)  # (m, 4)
+        rows, inverse = np.unique(rows, axis=0, return_inverse=True)
+        w = np.bincount(inverse.reshape(-1), weights=w[keep])
+        x, v, c, g = rows.T
+        if len(x) > max_branches:
+            return None
+    values, inverse = np.unique(np.round(np.concatenate(ended_g), 9), return_inverse=True)
+    probs = np.bincount(inverse.reshape(-1), weights=np.concatenate(ended_w))
+    return values, probs / probs.sum()
+
+
+def _integer_rewards(params: CarParams) -> tuple[int, int, int, int]:
+    """|R_ts|, |R_v|, R_F and their lattice step gcd(|R_ts|, |R_v|); ValueError if not integers."""
+    values = (-params.step_reward, -params.speed_penalty, params.goal_reward)
+    if any(abs(r - round(r)) > 1e-9 for r in values) or values[0] <= 0:
+        raise ValueError(
+            "the exact static-CVaR optimum needs integer rewards and step_reward < 0, got "
+            f"step_reward={params.step_reward}, speed_penalty={params.speed_penalty}, "
+            f"goal_reward={params.goal_reward}"
+        )
+    cost, fine, goal_reward = (int(round(r)) for r in values)
+    return cost, fine, goal_reward, math.gcd(cost, fine)
+
+
+def _shortfall_tables(params: CarParams, levels: int):
+    """The grid of :func:`static_cvar_optimum`: units, the moves, and W(X, U), the least expected
+    cost Σ(|R_ts| + |R_v|·fine) still to pay until arrival (the risk-neutral problem)."""
+    cost, fine, _, _ = _integer_rewards(params)
+    u0, ulim, goal = _grid_units(params, levels)
+    if u0 < 0:
+        raise ValueError("the exact static-CVaR optimum needs v0 ≥ 0")
+    # Any move into a velocity above u_cap arrives: X' ≥ 2U' − levels ≥ goal.
+    u_cap = max(u0, (goal + levels + 1) // 2)
+    us = np.arange(u_cap + 1)  # (U,)
+    moves = []  # per action j: new velocity, whether it speeds, and validity, over U
+    for j in range(-levels, levels + 1):
+        new_u = us + j  # (U,)
+        moves.append((new_u, new_u > ulim, new_u >= 0))
+    prob = params.penalty_prob
+    big = np.inf
+    W = np.full((goal, u_cap + 1), big)  # (X, U)
+    for X in range(goal - 1, -1, -1):
+        best = np.full(u_cap + 1, big)
+        for j, (new_u, speeds, valid) in zip(range(-levels, levels + 1), moves, strict=True):
+            new_x = X + us + new_u  # (U,)
+            arrives = (new_x >= goal) | (new_u > u_cap)
+            step_cost = cost + fine * prob * speeds
+            later = np.where(arrives, 0.0, W[np.minimum(new_x, goal - 1), np.clip(new_u, 0, u_cap)])
+            total = np.where(valid & ~((us == 0) & (j == 0)), step_cost + later, big)
+            best = np.minimum(best, total)
+        W[X] = best
+    return u0, ulim, goal, u_cap, us, moves, W
+
+
+def _min_shortfall(params: CarParams, b: float, tables) -> float:
+    """min over history-dependent policies (grid actions) of E[(b − G)^+] from the start state.
+
+    The augmented state is (X, U, s) with s = b − (reward so far, R_F excluded) on the lattice
+    b + step·k; s only grows, by |R_ts| per transition and |R_v| per fine, so the levels are
+    solved from the top down. Once s ≥ R_F every outcome falls short, the shortfall is linear,
+    E[(b − G)^+] = s − R_F + W(X, U), and the recursion closes exactly.
+    """
+    u0, ulim, goal, u_cap, _, _, W = tables
+    cost, fine, goal_reward, step = _integer_rewards(params)
+    levels = (len(tables[5]) - 1) // 2
+    prob = params.penalty_prob
+    k_lin = max(0, math.ceil((goal_reward - b) / step - 1e-9))  # first level with s ≥ R_F
+    # Below k_lin at most k_lin·step/|R_ts| transitions have run, which bounds the velocity.
+    n_u = min(u_cap, u0 + levels * (k_lin * step // cost + 1)) + 1
+    xs, us = np.arange(goal)[:, None], np.arange(n_u)  # (X, 1), (U,)
+    V: dict[int, np.ndarray] = {}
+
+    def level(k: int, ix: np.ndarray, iu: np.ndarray) -> np.ndarray:
+        if k >= k_lin:
+            return b + step * k - goal_reward + W[ix, iu]
+        return V[k][ix, np.minimum(iu, n_u - 1)]
+
+    for k in range(k_lin - 1, -1, -1):
+        s = b + step * k
+        best = np.full((goal, n_u), np.inf)
+        for j in range(-levels, levels + 1):
+            new_u = us + j  # (U,)
+            speeds, valid = new_u > ulim, new_u >= 0
+            new_x = xs + us + new_u  # (X, U)
+            arrives = (new_x >= goal) | (new_u > u_cap)[None, :]
+            ix = np.minimum(new_x, goal - 1)
+            iu = np.broadcast_to(np.clip(new_u, 0, u_cap), new_x.shape)
+            total = np.zeros((goal, n_u))
+            for fined in (False, True):
+                spd = speeds[None, :] & fined  # only a speeding transition can be fined
+                arrive_cost = np.maximum(s + cost + fine * spd - goal_reward, 0.0)  # (X, U)
+                later = np.where(
+                    spd, level(k + (cost + fine) // step, ix, iu), level(k + cost // step, ix, iu)
+                )
+                # the unfined outcome of a speeding move has weight 1 − P, of any other move 1
+                weight = np.where(speeds, prob, 0.0) if fined else np.where(speeds, 1 - prob, 1.0)
+                total = total + weight[None, :] * np.where(arrives, arrive_cost, later)
+            best = np.minimum(best, np.where(valid[None, :], total, np.inf))
+        V[k] = best
+    return float(level(0, np.array(0), np.array(u0)))
+
+
+def static_cvar_optimum(params: CarParams, alpha: float = 0.1, levels: int = 1) -> dict[str, Any]:
+    """The static CVaR_α of the (undiscounted) return, maximised over history-dependent policies.
+
+    CVaR_α(G) = max_b {b − min_π E[(b − G)^+]/α} (Rockafellar & Uryasev 2000; Bäuerle & Ott 2011):
+    for each threshold b the inner minimum is an MDP on the state augmented with the reward so far,
+    solved exactly by dynamic programming over (position, velocity, shortfall level) with actions
+    on the grid {j/levels}. For a fixed policy the outer maximum sits at an atom of its return,
+    and atoms of arriving returns lie on R_F − step·m (step = gcd(|R_ts|, |R_v|)), so b runs over
+    that lattice from the largest arriving return down until b falls below the best value found
+    (the objective never exceeds b); returns without arriving (−|R_ts|·max_steps and below) lie
+    far beneath any arriving plan's and are not candidates. Returns dict(cvar, threshold, table) with ``table`` the rows
+    (b, min shortfall, b − shortfall/α), and ``open_loop``, the best open-loop plan's CVaR_α
+    (:func:`optimal_plan`) for comparison.
+    """
+    if not (isinstance(alpha, (int, float)) and 0.0 < float(alpha) <= 1.0):
+        raise ValueError(f"static_cvar_optimum: alpha must lie in (0, 1], got {alpha!r}")
+    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 1:
+        raise ValueError(f"static_cvar_optimum: levels must be an integer ≥ 1, got {levels!r}")
+    cost, _, goal_reward, step = _integer_rewards(params)
+    tables = _shortfall_tables(params, int(levels))
+    table, best, best_b = [], -math.inf, None
+    fastest = arrival_frontier(params, int(levels))[0]["T"]
+    b = float(goal_reward - cost * fastest)  # the fastest arrival unfined: the largest return
+    while b > best:
+        shortfall = _min_shortfall(params, b, tables)
+        value = b - shortfall / alpha
+        table.append({"b": b, "shortfall": shortfall, "ru": value})
+        if value > best + 1e-9:
+            best, best_b = value, b
+        b -= step
+    open_loop = optimal_plan(params, "cvar", alpha)["cvar"]
+    return {"cvar": best, "threshold": best_b, "table": table, "open_loop": open_loop}
