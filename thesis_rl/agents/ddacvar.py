@@ -46,6 +46,7 @@ from .common import (
 
 DISTORTIONS = ("cvar", "wang", "cpw", "power")
 TARGETS = ("distribution", "nested")
+OBJECTIVES = ("thesis", "static")
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,21 @@ class DDACVaRConfig:
     """Size of ψ(x, a) and of the cosine embedding φ(τ) (O-RAAC code)."""
     actor_hidden: tuple[int, ...] = (400, 300)
     """Hidden sizes of the tanh actor (O-RAAC code)."""
+    objective: str = "thesis"
+    """What the actor optimises: "thesis" = the distorted expectation of Z at each state (thesis
+    eq. 3.13); "static" = the static CVaR_α of the whole return, on the state augmented with the
+    remaining threshold (Bäuerle & Ott 2011; this project, see :func:`shortfall_actor_loss`)."""
+    threshold_low: float = -100.0
+    """Static objective: lower end of the thresholds c drawn for each replayed transition, in
+    return units (this project: below every Car plan that arrives within about 35 transitions)."""
+    threshold_high: float = 300.0
+    """Static objective: upper end of the drawn thresholds, in return units; the networks see c
+    clipped to [threshold_low, threshold_high] (this project: above the Car's goal rewards)."""
+    threshold_init: float = 0.0
+    """Static objective: the start threshold b before the critic's first estimate (this project)."""
+    threshold_update: bool = True
+    """Static objective: re-estimate b before each evaluation (Bäuerle & Ott 2011's outer step);
+    False holds b at threshold_init, which isolates the inner problem (this project)."""
 
     def __post_init__(self):
         if not 0.0 < self.alpha <= 1.0:
@@ -132,6 +148,19 @@ class DDACVaRConfig:
             )
         if self.target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if self.objective == "static":
+            if self.distortion != "cvar" or self.target != "distribution":
+                raise ValueError(
+                    "objective='static' optimises CVaR_alpha with the distribution target: "
+                    "leave distortion='cvar' and target='distribution'"
+                )
+            if not self.threshold_low < self.threshold_high:
+                raise ValueError(
+                    f"threshold_low ({self.threshold_low}) must lie below threshold_high "
+                    f"({self.threshold_high})"
+                )
         if self.distortion == "cvar" and self.eta is not None:
             raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
         object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
@@ -293,6 +322,73 @@ def search_actor_loss(
     return 0.5 * (mu - best).pow(2).sum(dim=-1).mean()
 
 
+# --- the static CVaR on the augmented state (this project) ---------------------------------------
+
+
+def augment_obs(obs: torch.Tensor, threshold: torch.Tensor, low: float, high: float, scale: float):
+    """[x, v] (B, 2) and thresholds c (B,) in return units → the networks' input [x, v, s·clip(c)]
+    (B, 3), with c clipped to [low, high] and scaled like the rewards (s = reward_scale)."""
+    c = threshold.clamp(low, high).unsqueeze(-1) * scale  # (B, 1)
+    return torch.cat([obs, c], dim=-1)  # (B, 3)
+
+
+def draw_thresholds(
+    batch_size: int, low: float, high: float, generator: torch.Generator | None = None, device=None
+) -> torch.Tensor:
+    """Thresholds c ~ U[low, high] for a minibatch (B,), in return units.
+
+    c evolves deterministically, c' = (c − r)/γ, so every stored transition is a valid transition
+    of the augmented state for every c; drawing c afresh for each replayed transition teaches the
+    critic and the actor all thresholds from the same data (threshold relabelling, this project)."""
+    u = torch.rand(batch_size, generator=generator, device=device)  # (B,)
+    return low + (high - low) * u
+
+
+def shortfall_actor_loss(
+    actor: Actor, critic: IQNCritic, obs: torch.Tensor, threshold: torch.Tensor, taus: torch.Tensor
+) -> torch.Tensor:
+    """E[(c − Z(s, μ(s)))^+] = mean_i (c − Z(s, μ(s); τ_i))^+, τ_i ~ U[0, 1], at augmented states
+    ``obs`` (B, 3) with thresholds ``threshold`` (B,) in the critic's units: the expected shortfall
+    of the return-to-go below c, which the actor minimises (Bäuerle & Ott 2011, §3; Lim & Malik 2022,
+    eq. 9, with a deterministic actor)."""
+    z = critic(obs, actor(obs), taus)  # (B, N)
+    return torch.relu(threshold.unsqueeze(-1) - z).mean()
+
+
+@torch.no_grad()
+def search_shortfall_actions(
+    critic: IQNCritic,
+    obs: torch.Tensor,
+    center: torch.Tensor,
+    candidates: torch.Tensor,
+    levels: torch.Tensor,
+    threshold: torch.Tensor,
+) -> torch.Tensor:
+    """The action search of the static objective: the best of ``center`` (B, A) and the shared
+    ``candidates`` (M, A) at augmented states ``obs`` (B, 3) by the smallest shortfall
+    mean_k (c − Z(s, a; β_k))^+ below each state's threshold ``threshold`` (B,), ``levels``
+    (1, K) spread over [0, 1] → (B, A). Ties keep ``center``. Choosing the next action this way is
+    the greedy step of the augmented MDP, as in Lim & Malik (2022, Algorithm 1), over sampled
+    actions instead of a finite action set."""
+    b = len(obs)
+    thr = threshold.reshape(b, 1)  # (B, 1)
+    own = torch.relu(thr - critic(obs, center, levels.expand(b, -1))).mean(dim=1)  # (B,)
+    others = critic.candidate_values(obs, candidates, levels)  # (B, M, K)
+    short = torch.relu(thr.unsqueeze(-1) - others).mean(dim=2)  # (B, M)
+    best_other, idx = short.min(dim=1)  # (B,), (B,)
+    better = (best_other < own).unsqueeze(-1)  # (B, 1)
+    return torch.where(better, candidates[idx], center)  # (B, A)
+
+
+def var_threshold(agent: DDACVaR, start_obs: np.ndarray) -> float:
+    """VaR_α of the critic's law at the start state under the current threshold b:
+    Z(x0, b, μ(x0, b); α) in return units. With b set to it, b − E[(b − G)^+]/α is the
+    Rockafellar–Uryasev bound at its maximiser for the current policy's law (Bäuerle & Ott 2011,
+    the outer step of their alternating optimisation)."""
+    q = agent.quantiles(np.asarray(start_obs, np.float32), np.array([agent.config.alpha]))
+    return float(q.reshape(-1)[0])
+
+
 # --- the agent -----------------------------------------------------------------------------------
 
 
@@ -308,9 +404,11 @@ class DDACVaR:
         self.risk = config.risk
         self.device = torch.device(device) if device is not None else default_device()
         torch.manual_seed(seed)  # network initialisation
-        self.actor = Actor(obs_dim, act_dim, config.actor_hidden).to(self.device)
+        self.static = config.objective == "static"
+        net_obs = obs_dim + 1 if self.static else obs_dim  # the static objective adds c
+        self.actor = Actor(net_obs, act_dim, config.actor_hidden).to(self.device)
         self.critic = IQNCritic(
-            obs_dim, act_dim, hidden=config.critic_hidden, feature_dim=config.critic_features
+            net_obs, act_dim, hidden=config.critic_hidden, feature_dim=config.critic_features
         ).to(self.device)
         self.actor_targ = make_target(self.actor)
         self.critic_targ = make_target(self.critic)
@@ -320,9 +418,14 @@ class DDACVaR:
         self.generator.manual_seed(seed + 1)
         self.levels = risk_levels(self.risk, config.n_actor_taus, self.device)  # (1, K)
         self.n_updates = 0
+        self.threshold = float(config.threshold_init)  # b: the static objective's start threshold
+        if self.static:  # the search's levels for the shortfall: midpoints of [0, 1]
+            self.shortfall_levels = risk_levels("neutral", 4 * config.n_actor_taus, self.device)
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One critic step; every ``policy_delay`` steps also one actor step and the soft updates."""
+        if self.static:
+            return self._update_static(batch)
         c, g, b = self.config, self.generator, len(batch)
         taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
         nested = c.target == "nested"
@@ -366,9 +469,101 @@ class DDACVaR:
             out["actor_loss"] = actor_loss.item()
         return out
 
+    def _update_static(self, batch: Batch) -> dict[str, float]:
+        """The update of the static objective: the same critic step on the augmented state
+        (x, v, c) with a fresh threshold c ~ U[threshold_low, threshold_high] per transition and
+        c' = (c − r)/γ, and an actor step on the shortfall E[(c − Z)^+] (this project)."""
+        c, g, b = self.config, self.generator, len(batch)
+        lo, hi, scale = c.threshold_low, c.threshold_high, c.reward_scale
+        thr = draw_thresholds(b, lo, hi, g, self.device)  # (B,) return units
+        next_thr = (thr - batch.rew) / c.gamma  # (B,)
+        aug = Batch(
+            augment_obs(batch.obs, thr, lo, hi, scale), batch.act, batch.rew,
+            augment_obs(batch.next_obs, next_thr, lo, hi, scale), batch.done,
+        )  # fmt: skip
+        taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
+        tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
+        next_act = None
+        if c.search_candidates > 0:  # a' = the candidate with the least shortfall below c'
+            center = self.actor_targ(aug.next_obs)  # (B, A)
+            cands = candidate_actions(c.search_candidates, center.shape[1], g, self.device)
+            next_c = next_thr.clamp(lo, hi) * scale  # (B,) as the networks see it
+            next_act = search_shortfall_actions(
+                self.critic, aug.next_obs, center, cands, self.shortfall_levels, next_c
+            )
+        target = iqn_td_target(
+            self.critic_targ, self.actor_targ, aug, tau_primes, c.gamma,
+            c.target_noise, c.target_noise_clip, scale, g, next_act=next_act,
+        )  # fmt: skip  # (B, N')
+        critic_loss = iqn_critic_loss(self.critic, aug, taus, target, c.kappa)
+        gradient_step(self.critic_opt, critic_loss)
+        self.n_updates += 1
+        out = {"critic_loss": critic_loss.item()}
+        if self.n_updates % c.policy_delay == 0:
+            with frozen(self.critic):
+                actor_loss = self._static_actor_loss(aug.obs, thr * scale, out)
+                gradient_step(self.actor_opt, actor_loss)
+            for net, targ in ((self.critic, self.critic_targ), (self.actor, self.actor_targ)):
+                soft_update(net, targ, c.polyak)
+            out["actor_loss"] = actor_loss.item()
+        return out
+
+    def _static_actor_loss(self, obs: torch.Tensor, thr: torch.Tensor, out: dict) -> torch.Tensor:
+        """The static actor's loss at augmented states ``obs`` (B, 3) with scaled thresholds
+        ``thr`` (B,): the shortfall, plus the pull toward the searched action when searching."""
+        c, g, b = self.config, self.generator, len(obs)
+        levels = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
+        loss = shortfall_actor_loss(self.actor, self.critic, obs, thr, levels)
+        if c.search_candidates > 0 and c.search_weight > 0:
+            with torch.no_grad():
+                center = self.actor(obs)  # (B, A)
+            cands = candidate_actions(c.search_candidates, center.shape[1], g, self.device)
+            best = search_shortfall_actions(
+                self.critic, obs, center, cands, self.shortfall_levels, thr
+            )
+            pull = search_actor_loss(self.actor, obs, best)
+            out["search_loss"] = pull.item()
+            loss = loss + c.search_weight * pull
+        return loss
+
+    def _net_obs(self, obs: np.ndarray) -> torch.Tensor:
+        """Observations as the networks' input (n, ·): the static objective takes [x, v, c] (n, 3),
+        or [x, v] (n, 2) with c = the current threshold b."""
+        obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
+        if not self.static:
+            return obs_t.reshape(-1, obs_t.shape[-1])
+        obs_t = obs_t.reshape(-1, obs_t.shape[-1])  # (n, 2) or (n, 3)
+        if obs_t.shape[1] == 2:
+            thr = torch.full((obs_t.shape[0],), self.threshold, device=self.device)
+        else:
+            thr, obs_t = obs_t[:, 2], obs_t[:, :2]
+        c = self.config
+        return augment_obs(obs_t, thr, c.threshold_low, c.threshold_high, c.reward_scale)
+
+    def evaluation_policy(self):
+        """The noise-free policy to evaluate: :meth:`act` for the thesis's objective; for the
+        static one a :class:`~thesis_rl.envs.car.ThresholdPolicy` that starts at b and tracks c."""
+        if not self.static:
+            return self.act
+        from ..envs.car import ThresholdPolicy
+
+        return ThresholdPolicy(self.act, self.threshold, self.config.gamma)
+
+    def update_threshold(self, start_obs: np.ndarray) -> float:
+        """Static objective: b ← VaR_α of the critic's law at the start state (:func:`var_threshold`),
+        clipped to [threshold_low, threshold_high] (unless ``threshold_update`` is False); returns
+        the new b."""
+        c = self.config
+        if c.threshold_update:
+            self.threshold = float(np.clip(var_threshold(self, start_obs), c.threshold_low,
+                                           c.threshold_high))  # fmt: skip
+        return self.threshold
+
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(x) for a batch of observations (n, obs_dim) → actions (n, act_dim), noise-free."""
+        if self.static:
+            return self.actor(self._net_obs(obs)).cpu().numpy()
         return noise_free_action(self.actor, obs, self.device)
 
     @torch.no_grad()
@@ -384,6 +579,8 @@ class DDACVaR:
         ``obs`` (n, obs_dim), ``act`` (n, act_dim), ``taus`` (m,) → (n, m)."""
         obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
         obs_t = obs_t.reshape(-1, obs_t.shape[-1])  # (n, obs_dim)
+        if self.static:
+            obs_t = self._net_obs(obs)  # (n, 3)
         if act is None:
             act_t = self.actor(obs_t)  # (n, act_dim)
         else:
@@ -406,6 +603,7 @@ class DDACVaR:
             "critic_opt": self.critic_opt.state_dict(),
             "generator": self.generator.get_state(),
             "n_updates": self.n_updates,
+            "threshold": self.threshold,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -415,3 +613,4 @@ class DDACVaR:
             module.load_state_dict(state[name])
         self.generator.set_state(state["generator"])
         self.n_updates = int(state["n_updates"])
+        self.threshold = float(state.get("threshold", self.config.threshold_init))
