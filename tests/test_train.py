@@ -164,3 +164,79 @@ def test_epsilon_uniform_exploration_replaces_the_noisy_action():
     np.testing.assert_allclose(plain.select_action(), np.clip(noisy, -1, 1), rtol=1e-6)
     with pytest.raises(ValueError, match="explore_random_prob"):
         _config(explore_random_prob=-0.1)
+
+
+def test_the_thesis_selection_keeps_the_best_windowed_checkpoint(tmp_path):
+    cfg = _config(select_metric="eval_cvar", select_window=2)
+    run = train_car(cfg, progress=False, root=tmp_path)
+    rows, best = run.metrics(), run.summary()["best"]
+    scores = [r["eval_cvar"] for r in rows]
+    windows = [np.mean(scores[i - 1 : i + 1]) for i in range(1, len(scores))]
+    k = int(np.argmax(windows)) + 1  # the first window with the best score; its last evaluation
+    assert best["score"] == pytest.approx(max(windows))
+    assert (best["episode"], best["step"]) == (rows[k]["episode"], rows[k]["step"])
+    assert sum(best["histogram"]["counts"]) == 50  # re-evaluated on the final evaluation's size
+    selected, final = load_agent(run, selection="best"), load_agent(run)
+    assert selected.n_updates == rows[k]["updates"] and final.n_updates == 420 - 100
+    # the same run without the selection trains the same way
+    plain = train_car(_config(), progress=False, root=tmp_path / "plain")
+    assert plain.metrics() == rows and plain.summary()["final"] == run.summary()["final"]
+    assert "best" not in plain.summary()
+    with pytest.raises(FileNotFoundError, match="select_metric"):
+        load_agent(plain, selection="best")
+
+
+def test_selection_patience_stops_looking_and_survives_a_resume(tmp_path):
+    cfg = _config(select_metric="eval_mean", select_patience=2)
+    reference = train_car(cfg, progress=False, root=tmp_path / "ref")
+    rows, best = reference.metrics(), reference.summary()["best"]
+    # the selection is that of early stopping: the best row before the first gap of > 2 episodes
+    chosen, value = rows[0], rows[0]["eval_mean"]
+    for r in rows[1:]:
+        if r["episode"] - chosen["episode"] > 2:
+            break
+        if r["eval_mean"] > value:
+            chosen, value = r, r["eval_mean"]
+    assert (best["episode"], best["score"]) == (chosen["episode"], value)
+    with pytest.raises(TrainingInterrupted):
+        train_car(
+            cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3, interrupt_after=7
+        )
+    resumed = train_car(cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3)
+    assert resumed.summary()["best"] == best
+    with pytest.raises(ValueError, match="select_metric"):
+        _config(select_metric="eval_speeding")
+
+
+def test_the_curriculum_fines_every_speeding_step_first():
+    loop = train._Loop(_config(penalty_prob=0.0, curriculum_steps=150, warmup_steps=300), "cpu")
+    fined = []
+    while loop.step < 300:
+        before = loop.step
+        loop.obs = np.array([0.0, 1.5], dtype=np.float32)  # always speeding: v' > 1 for any a
+        loop.env._v = 1.5
+        loop.env_step()
+        fined.append((before, loop.buffer.rew[len(loop.buffer) - 1]))
+    early = [r for t, r in fined if t < 150]
+    late = [r for t, r in fined if t >= 150]
+    # −10 and the certain fine, +270 on arrival; afterwards P = 0: never fined
+    assert set(np.round(early)) == {-30.0, 240.0} and set(np.round(late)) == {-10.0, 260.0}
+    assert loop.params.penalty_prob == 0.0 and loop.env.params.penalty_prob == 0.0
+
+
+def test_a_static_agent_run_tracks_its_threshold(tmp_path):
+    agent_cfg = DDACVaRConfig(
+        batch_size=32, critic_hidden=32, actor_hidden=(32, 32), objective="static"
+    )
+    run = train_car(_config(agent_config=agent_cfg), progress=False, root=tmp_path)
+    rows = run.metrics()
+    assert all("threshold" in r for r in rows)
+    agent = load_agent(run)
+    assert agent.threshold == rows[-1]["threshold"]
+    final = run.summary()["final"]
+    assert final["exact_mean"] is None or math.isfinite(final["exact_mean"])
+    loop = train._Loop(_config(agent_config=agent_cfg, warmup_steps=0), "cpu")
+    c0 = loop.threshold
+    loop.env_step()
+    rew = float(loop.buffer.rew[0])
+    assert loop.threshold == pytest.approx((c0 - rew) / agent_cfg.gamma)

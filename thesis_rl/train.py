@@ -19,6 +19,7 @@ every generator.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import multiprocessing
@@ -37,11 +38,15 @@ from .agents.ddacvar import DDACVaR, DDACVaRConfig
 from .agents.ddpg import DDPG, DDPGConfig
 from .data.replay import ReplayBuffer
 from .envs.car import CarEnv, car_params
-from .evaluate import evaluate_agent
+from .evaluate import evaluate_agent, start_obs
 from .runs import Run, find_run, get_run
 
 AGENTS = {"ddacvar": (DDACVaR, DDACVaRConfig), "ddpg": (DDPG, DDPGConfig)}
 CHECKPOINT = "checkpoint.pt"
+#: The selected checkpoint of a run with ``select_metric`` (the agent's state, as ``agent.pt``).
+BEST = "best.pt"
+#: Metrics the thesis's model selection may score (None: no selection).
+SELECT_METRICS = (None, "eval_mean", "eval_cvar")
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -103,6 +108,24 @@ class CarRunConfig:
     """Upper end of the random start velocity (this project)."""
     agent_config: DDACVaRConfig | DDPGConfig | None = field(default=None)
     """The agent's hyperparameters; None = the agent's defaults with this run's alpha/distortion."""
+    select_metric: str | None = None
+    """The thesis's model selection: also keep the checkpoint whose evaluations score best on this
+    metric, "eval_mean" (P = 1) or "eval_cvar" (P = 0.2), and re-evaluate it on fresh episodes at
+    the end (draft §6.1.2–6.1.3); None = the final policy only."""
+    select_window: int = 1
+    """Evaluations averaged into the selection score, the checkpoint being the window's last one
+    (thesis: a window of 10 at P = 0.2, the single evaluation at P = 1)."""
+    select_patience: int | None = None
+    """Episodes without a better score after which the selection stops looking, as early stopping
+    would (thesis, P = 1: 100); None = the whole run. Training itself runs on to total_steps."""
+    train_max_steps: int | None = None
+    """Time limit of a training episode in transitions, a bootstrapped truncation like the task's
+    own; evaluations keep max_steps (None = max_steps, the thesis; this project: an agent that
+    drives away from the goal then wastes fewer steps per episode)."""
+    curriculum_steps: int = 0
+    """Environment steps at the start of the run during which every speeding transition is fined
+    (P = 1) before the run's penalty_prob applies; evaluations always use penalty_prob (0 = thesis;
+    this project)."""
 
     def __post_init__(self):
         if self.agent not in AGENTS:
@@ -128,6 +151,23 @@ class CarRunConfig:
             raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be ≥ 0, got {self.warmup_steps}")
+        if self.select_metric not in SELECT_METRICS:
+            raise ValueError(
+                f"select_metric must be one of {SELECT_METRICS}, got {self.select_metric!r}"
+            )
+        if self.select_window < 1 or (
+            self.select_patience is not None and self.select_patience < 1
+        ):
+            raise ValueError(
+                f"select_window and select_patience must be positive, got {self.select_window}, "
+                f"{self.select_patience}"
+            )
+        if self.train_max_steps is not None and self.train_max_steps < 1:
+            raise ValueError(
+                f"train_max_steps must be a positive integer, got {self.train_max_steps}"
+            )
+        if self.curriculum_steps < 0:
+            raise ValueError(f"curriculum_steps must be ≥ 0, got {self.curriculum_steps}")
         cls = AGENTS[self.agent][1]
         cfg = self.agent_config
         if cfg is None:
@@ -181,6 +221,11 @@ class _Loop:
         self.config = c
         self.params = car_params(c.preset, penalty_prob=c.penalty_prob, max_steps=c.max_steps)
         self.env = CarEnv.from_params(self.params)
+        if c.train_max_steps is not None:  # training episodes end sooner; evaluations do not
+            self.env.params = dataclasses.replace(self.params, max_steps=c.train_max_steps)
+        self.train_params = self.env.params
+        if c.curriculum_steps > 0:  # the fine is certain first (the env's draws do not depend on P)
+            self.env.params = dataclasses.replace(self.train_params, penalty_prob=1.0)
         self.agent = make_agent(c, device=device)
         self.buffer = ReplayBuffer(2, 1, c.replay_capacity, seed=c.seed + 2)
         self.noise = OUNoise(
@@ -196,6 +241,9 @@ class _Loop:
         self.ep_return = 0.0
         self.last_losses: dict[str, float | None] = {"critic_loss": None, "actor_loss": None}
         self.train_returns: list[float] = []
+        # the static objective's remaining threshold c of the running episode (None otherwise)
+        self.threshold = self.agent.threshold if getattr(self.agent, "static", False) else None
+        self.selection = {"scores": [], "best": None, "episode": None, "step": None, "state": None}
 
     def state_dict(self) -> dict:
         """The whole loop: agent, buffer, noise, env (pickled), counters and every generator."""
@@ -219,6 +267,8 @@ class _Loop:
             },
             "last_losses": dict(self.last_losses),
             "train_returns": list(self.train_returns),
+            "threshold": self.threshold,
+            "selection": dict(self.selection),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -237,6 +287,8 @@ class _Loop:
             setattr(self, name, value)
         self.last_losses = dict(state["last_losses"])
         self.train_returns = list(state["train_returns"])
+        self.threshold = state.get("threshold", self.threshold)
+        self.selection = dict(state.get("selection", self.selection))
 
     def select_action(self) -> np.ndarray:
         """Uniform random in the warm-up, else clip(μ(x) + OU noise, −1, 1)."""
@@ -245,7 +297,8 @@ class _Loop:
             return self.warmup_rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
         if c.explore_random_prob > 0.0 and self.warmup_rng.random() < c.explore_random_prob:
             return self.warmup_rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
-        act = self.agent.act(self.obs[None])[0] + self.noise.sample()  # (1,)
+        obs = self.obs if self.threshold is None else np.append(self.obs, self.threshold)
+        act = self.agent.act(obs[None])[0] + self.noise.sample()  # (1,)
         return np.clip(act, -1.0, 1.0).astype(np.float32)
 
     def start_state(self) -> dict | None:
@@ -261,8 +314,12 @@ class _Loop:
     def env_step(self) -> bool:
         """One environment step and (after the warm-up) one update; True when an episode ended."""
         c = self.config
+        if c.curriculum_steps > 0 and self.step == c.curriculum_steps:
+            self.env.params = self.train_params  # the curriculum ends: the run's own P from here on
         act = self.select_action()
         next_obs, rew, terminated, truncated, _ = self.env.step(act)
+        if self.threshold is not None:
+            self.threshold = (self.threshold - float(rew)) / c.agent_config.gamma
         self.buffer.add(self.obs, act, rew, next_obs, float(terminated))
         self.ep_return += float(rew)
         self.obs = next_obs
@@ -284,6 +341,8 @@ class _Loop:
             self.ep_return = 0.0
             self.obs, _ = self.env.reset(options=self.start_state())
             self.noise.reset()
+            if self.threshold is not None:
+                self.threshold = self.agent.threshold
             return True
         return False
 
@@ -297,8 +356,30 @@ class _Loop:
         self.n_evals += 1
         return row
 
+    def select(self, row: dict) -> bool:
+        """The thesis's model selection after an evaluation ``row``: score the last
+        ``select_window`` evaluations of ``select_metric``; True (and the agent's state kept) when
+        the score beats the best so far, within ``select_patience`` episodes of that best."""
+        c, sel = self.config, self.selection
+        if c.select_metric is None:
+            return False
+        sel["scores"] = [*sel["scores"], float(row[c.select_metric])]
+        if len(sel["scores"]) < c.select_window:
+            return False
+        if sel["best"] is not None and c.select_patience is not None:
+            if self.episode - sel["episode"] > c.select_patience:
+                return False  # early stopping would have ended the run by now
+        score = float(np.mean(sel["scores"][-c.select_window :]))
+        if sel["best"] is not None and score <= sel["best"]:
+            return False
+        sel.update(best=score, episode=self.episode, step=self.step)
+        sel["state"] = copy.deepcopy(self.agent.state_dict())
+        return True
+
     def metrics_row(self) -> dict:
         """A metrics row: counters, the last losses, recent training returns and an evaluation."""
+        if self.threshold is not None:  # the static objective: b ← VaR_α of the critic at x0
+            self.agent.update_threshold(start_obs(self.params))
         row = {
             "step": self.step,
             "episode": self.episode,
@@ -308,6 +389,8 @@ class _Loop:
         }
         row.update(self.last_losses)  # None until learning starts
         row.update(self.evaluate(self.config.eval_episodes))
+        if self.threshold is not None:
+            row["threshold"] = self.agent.threshold
         return row
 
 
@@ -374,6 +457,7 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
             episodes_here += 1
             if loop.episode % config.eval_every == 0:
                 row = loop.metrics_row()
+                loop.select(row)
                 run.log(row)
                 loop.n_rows += 1
                 bar.set_postfix(ret=f"{row['eval_mean']:.1f}", cvar=f"{row['eval_cvar']:.1f}")
@@ -386,10 +470,12 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
     seconds = time.perf_counter() - start
     final = loop.evaluate(config.final_eval_episodes, detailed=True)
     torch.save(loop.agent.state_dict(), run.file("agent.pt"))
+    best = _evaluate_selected(loop, run)
     updates_here = loop.agent.n_updates - max(0, resumed_at - config.warmup_steps)
     run.finish(
         {
             "final": final,
+            **({} if best is None else {"best": best}),
             "steps": loop.step,
             "episodes": loop.episode,
             "updates": loop.agent.n_updates,
@@ -401,11 +487,34 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
     return run
 
 
-def load_agent(run: Run, device=None):
-    """The final agent of a finished run (networks restored from ``agent.pt``)."""
+def _evaluate_selected(loop: _Loop, run: Run) -> dict | None:
+    """The selected checkpoint (if any) saved as ``best.pt`` and evaluated on
+    ``final_eval_episodes`` fresh episodes, seeded apart from every evaluation that selected it;
+    its evaluation row plus the episode, step and score it was selected at."""
+    sel, c = loop.selection, loop.config
+    if sel["state"] is None:
+        return None
+    agent = make_agent(c, device=loop.agent.device)
+    agent.load_state_dict(sel["state"])
+    torch.save(sel["state"], run.file(BEST))
+    seed = int(np.random.SeedSequence([c.seed, 13]).generate_state(1)[0])
+    row = evaluate_agent(agent, loop.params, c.final_eval_episodes, seed, c.eval_alpha, True)
+    return {**row, "episode": sel["episode"], "step": sel["step"], "score": sel["best"]}
+
+
+def load_agent(run: Run, device=None, selection: str = "final"):
+    """The final agent of a finished run (networks restored from ``agent.pt``), or with
+    ``selection="best"`` its selected checkpoint (``best.pt``; runs with ``select_metric``)."""
+    if selection not in ("final", "best"):
+        raise ValueError(f"selection must be 'final' or 'best', got {selection!r}")
     config = run_config(run)
     agent = make_agent(config, device=device)
-    agent.load_state_dict(run.load_torch("agent.pt"))
+    name = "agent.pt" if selection == "final" else BEST
+    if not run.file(name).exists():
+        raise FileNotFoundError(
+            f"run {run.path.name} has no {name}: only runs with select_metric keep a selection"
+        )
+    agent.load_state_dict(run.load_torch(name))
     return agent
 
 
