@@ -106,6 +106,9 @@ def _final(mean, cvar, speeding, transitions, reached=1.0):
 
 
 def _fake_run(root, preset="draft", prob=0.2, alpha=0.1, seed=0, final=None, rows=(), **kw):
+    from thesis_rl.train import CAR_AGENT_CONFIG
+
+    kw.setdefault("agent_config", CAR_AGENT_CONFIG)  # the recipe's settings
     cfg = CarRunConfig(preset=preset, penalty_prob=prob, alpha=alpha, seed=seed, **kw)
     run = get_run(cfg.kind, cfg, root)
     run.write_metrics(list(rows))
@@ -130,13 +133,38 @@ def test_records_and_the_results_file_round_trip(tmp_path):
         -18.0,
     )
     assert (rec["speeding_steps"], rec["transitions"]) == (10.0, 20.0)
+    assert (rec["objective"], rec["selection"]) == ("thesis", "final")
+    assert "train_seconds" not in rec  # timings stay out of the results file
     assert results["records"][1]["agent"] == "CVaR"
+    assert cr.training_seconds(runs) == [1.5, 1.5]
     path = cr.write_results(results, tmp_path / "out" / "car.json")
     assert json.loads(path.read_text()) == results
     assert cr.load_results(path) == results
     assert not list((tmp_path / "out").glob(".*tmp"))  # atomic: no temporary left behind
     with pytest.raises(FileNotFoundError, match="04_results_car"):
         cr.load_results(tmp_path / "missing.json")
+
+
+def test_a_run_with_a_selected_checkpoint_gives_two_records(tmp_path):
+    from thesis_rl.agents import DDACVaRConfig
+
+    cfg = CarRunConfig(
+        penalty_prob=1.0, select_metric="eval_mean",
+        agent_config=DDACVaRConfig(objective="static"),
+    )  # fmt: skip
+    run = get_run(cfg.kind, cfg, tmp_path)
+    best = {**_final(10.0, 10.0, 0.0, 26.0), "episode": 40, "step": 3000, "score": 10.0}
+    run.finish({"final": _final(-160.0, -160.0, 11.0, 21.0), "best": best})
+    records = cr.results_from_runs([run], "quick")["records"]
+    assert [(r["selection"], r["mean"]) for r in records] == [("final", -160.0), ("best", 10.0)]
+    assert {r["objective"] for r in records} == {"static"}
+    assert cr.select(records, selection="best")[0]["transitions"] == 26.0
+    with pytest.raises(ValueError, match="no 'best'"):
+        cr.run_record(_fake_run(tmp_path), "best")
+    with pytest.raises(ValueError, match="selection must be"):
+        cr.run_record(run, "last")
+    nested = {"agent_config": {"target": "nested"}}
+    assert cr.run_objective(nested) == "nested" and cr.run_objective({}) == "thesis"
 
 
 def test_a_run_reporting_another_cvar_level_is_refused(tmp_path):
@@ -164,8 +192,8 @@ def test_group_runs_by_case_and_agent(tmp_path):
 # --- checks and the table ------------------------------------------------------------------------
 
 
-def _rec(prob, agent, seed, mean, cvar, speeding, transitions):
-    return {
+def _rec(prob, agent, seed, mean, cvar, speeding, transitions, **kw):
+    rec = {
         "preset": "draft",
         "P": prob,
         "agent": agent,
@@ -176,7 +204,9 @@ def _rec(prob, agent, seed, mean, cvar, speeding, transitions):
         "cvar_0.1": cvar,
         "speeding_steps": speeding,
         "transitions": transitions,
+        "reached": 1.0,
     }
+    return {**rec, **kw}
 
 
 def _records():
@@ -185,18 +215,23 @@ def _records():
         # P = 0: seeds 0-3 full throttle-ish (T 20 or 21), seed 4 too slow (T 23).
         t0 = [20, 21, 20, 20, 23][s]
         recs += [_rec(0.0, a, s, 270 - 10 * t0, 270 - 10 * t0, 10, t0) for a in ("Mean", "CVaR")]
-        # P = 1: Mean agent 3/5 never speeds, CVaR agent 5/5 (one of them slow: T 26).
+        # P = 1, selected checkpoints: Mean agent 3/5 never speeds, CVaR agent 5/5 (one slow).
         recs.append(
-            _rec(1.0, "Mean", s, 20 if s < 3 else -80, 20 if s < 3 else -80, 0 if s < 3 else 5, 25)
-        )
+            _rec(1.0, "Mean", s, 20 if s < 3 else -80, 20 if s < 3 else -80, 0 if s < 3 else 5, 25,
+                 selection="best")
+        )  # fmt: skip
         t1 = 26 if s == 0 else 25
-        recs.append(_rec(1.0, "CVaR", s, 270 - 10 * t1, 270 - 10 * t1, 0, t1))
-        # P = 0.2: Mean agent full throttle in every seed; CVaR agent safe in 4/5 seeds.
+        recs.append(_rec(1.0, "CVaR", s, 270 - 10 * t1, 270 - 10 * t1, 0, t1, selection="best"))
+        recs.append(_rec(1.0, "CVaR", s, -160, -160, 11, 21))  # their final policies speed
+        # P = 0.2: Mean agent full throttle in every seed; the thesis's CVaR agent too; the
+        # static agent safe in 4/5 seeds.
         recs.append(_rec(0.2, "Mean", s, 30.0, -18.0, 10.0, 20))
+        recs.append(_rec(0.2, "CVaR", s, 30.0, -18.0, 10.0, 20))
         safe = s != 2
         recs.append(
-            _rec(0.2, "CVaR", s, 20 if safe else 30, 20 if safe else -18, 0 if safe else 10, 25)
-        )
+            _rec(0.2, "CVaR", s, 20 if safe else 30, 20 if safe else -18, 0 if safe else 10, 25,
+                 objective="static")
+        )  # fmt: skip
     return {"profile": "quick", "records": recs}
 
 
@@ -205,10 +240,13 @@ def test_reproduction_checks_count_seeds_and_need_four_of_five():
     assert list(checks) == [
         "draft, P = 0, Mean",
         "draft, P = 0, CVaR",
-        "draft, P = 1, Mean",
-        "draft, P = 1, CVaR",
+        "draft, P = 1, Mean (selected checkpoint)",
+        "draft, P = 1, CVaR (selected checkpoint)",
+        "draft, P = 1, Mean (cruise option, selected checkpoint)",
+        "draft, P = 1, CVaR (cruise option, selected checkpoint)",
         "draft, P = 0.2, Mean",
         "draft, P = 0.2, CVaR",
+        "draft, P = 0.2, CVaR (static)",
     ]
     p0 = checks["draft, P = 0, Mean"]
     assert (p0["seeds"], p0["passed"], p0["extra"]) == (
@@ -216,22 +254,30 @@ def test_reproduction_checks_count_seeds_and_need_four_of_five():
         True,
         "3/5: return 70 (T = 20)",
     )
-    assert checks["draft, P = 1, Mean"]["seeds"] == "3/5 seeds"
-    assert not checks["draft, P = 1, Mean"]["passed"]
-    p1 = checks["draft, P = 1, CVaR"]
+    p1m = checks["draft, P = 1, Mean (selected checkpoint)"]
+    assert p1m["seeds"] == "3/5 seeds" and not p1m["passed"]
+    p1 = checks["draft, P = 1, CVaR (selected checkpoint)"]
     assert (p1["seeds"], p1["passed"], p1["extra"][:3]) == ("5/5 seeds", True, "4/5")
     assert checks["draft, P = 0.2, Mean"]["seeds"] == "5/5 seeds"
-    cv = checks["draft, P = 0.2, CVaR"]
+    thesis = checks["draft, P = 0.2, CVaR"]
+    assert thesis["passed"] is None and thesis["seeds"] == "0/5 seeds"  # reported, not scored
+    cv = checks["draft, P = 0.2, CVaR (static)"]
     assert (cv["seeds"], cv["passed"], cv["extra"][:3]) == ("4/5 seeds", True, "4/5")
     strict = {c["case"]: c for c in cr.reproduction_checks(_records(), min_fraction=1.0)}
-    assert not strict["draft, P = 0.2, CVaR"]["passed"]
+    assert not strict["draft, P = 0.2, CVaR (static)"]["passed"]
     table = cr.checks_table(cr.reproduction_checks(_records()))
-    assert table.count("\n") == 7 and "| FAIL |" in table and "| pass |" in table
+    assert checks["draft, P = 1, CVaR (cruise option, selected checkpoint)"]["seeds"] == "0/0 seeds"
+    assert table.count("\n") == 10 and "| FAIL |" in table and "| pass |" in table
+    assert "| reported |" in table
+    every = cr.reproduction_checks(_records(), preset=None)
+    assert [c["case"] for c in every][-3:] == [
+        "final, P = 0.2, Mean", "final, P = 0.2, CVaR", "final, P = 0.2, CVaR (static)"
+    ]  # fmt: skip
 
 
 def test_checks_without_records_fail_with_zero_of_zero():
     checks = cr.reproduction_checks({"profile": "quick", "records": []})
-    assert all(not c["passed"] and c["seeds"] == "0/0 seeds" for c in checks)
+    assert all(c["passed"] in (False, None) and c["seeds"] == "0/0 seeds" for c in checks)
 
 
 def test_results_table_puts_exact_optimum_thesis_and_ours_side_by_side(tmp_path):
@@ -244,8 +290,8 @@ def test_results_table_puts_exact_optimum_thesis_and_ours_side_by_side(tmp_path)
     assert "μ 30.0, CVaR -18.0 (T 20, n 10)" in row and "μ 20.11, CVaR −27.12" in row
     assert "μ 30.0 ± 0.0, CVaR -18.0 ± 0.0, speeding 10.0 ± 0.0 (5 seeds)" in row
     row = next(line for line in lines if line.startswith("| draft, P = 0.2, CVaR"))
-    # ours: four seeds at 20 and one at 30 → mean 22, std 4; CVaR 4×20 and −18 → 12.4 ± 15.2
-    assert "μ 20.0, CVaR 20.0 (T 25, n 0)" in row and "μ 22.0 ± 4.0, CVaR 12.4 ± 15.2" in row
+    # the thesis's CVaR agent only (the static agent's records are left out): full throttle
+    assert "μ 20.0, CVaR 20.0 (T 25, n 0)" in row and "μ 30.0 ± 0.0, CVaR -18.0 ± 0.0" in row
     row = next(line for line in lines if line.startswith("| final, P = 0.2, CVaR"))
     assert "μ 70.0, CVaR 70.0 (T 30, n 0)" in row and row.endswith("| not run |")
 
@@ -535,3 +581,33 @@ def test_deviation_summary_counts_seen_missed_and_false_gains():
         "states": 4, "mean_abs_error": 2.0, "mean_error": -1.0,
         "improvable": 2, "seen": 1, "false": 1,
     }  # fmt: skip
+
+
+def test_summary_table_has_one_row_per_target():
+    table = cr.summary_table(_records())
+    lines = table.splitlines()
+    assert lines[0] == "| case | exact optimum | thesis | this project | target met |"
+    assert len(lines) == 2 + len(cr.TARGETS)
+    row = next(line for line in lines if line.startswith("| draft, P = 0.2, CVaR (static)"))
+    assert "μ 20, CVaR 20.0 (T 25, n 0)" in row and row.endswith(
+        "yes: 4/5 seeds, speeds < 0.5 steps/episode, CVaR_0.1 ≥ 0 |"
+    )
+    thesis = next(line for line in lines if line.startswith("| draft, P = 0.2, CVaR |"))
+    assert "μ 0, CVaR 0" in thesis and thesis.endswith("| reported as measured |")
+    assert "not run" in next(line for line in lines if line.startswith("| final, P = 0.2, Mean"))
+
+
+def test_runs_are_labelled_by_objective_and_recipe():
+    from thesis_rl.runs import canonical_config
+
+    def labels(configs):
+        return {(cr.run_objective(c), cr.run_recipe(c)) for c in map(canonical_config, configs)}
+
+    assert labels(cr.car_grid("smoke")) == {("thesis", "thesis")}
+    assert labels(cr.static_grid("smoke")) == {("static", "thesis")}
+    assert labels(cr.nested_grid("smoke")) == {("nested", "thesis")}
+    assert labels(cr.cruise_grid("smoke")) == {("thesis", "cruise")}
+    other = [dataclasses.replace(c, ou_sigma_min=0.1) for c in cr.car_grid("smoke")[:1]]
+    assert labels(other) == {("thesis", "variant")}
+    assert all(c.select_metric for c in cr.car_grid("smoke"))
+    assert not any(c.select_metric for c in cr.car_grid("smoke", selection=False))

@@ -94,13 +94,17 @@ def test_car_command_trains_reports_and_writes_the_results(tmp_path, capsys):
     results = json.loads(out.read_text())
     assert results["profile"] == "smoke"
     assert results["variant"] == {
+        "objective": "thesis",
         "agent": {"search_candidates": 4},
         "run": {},
         "total_steps": budget("smoke").total_steps,
     }
-    (rec,) = results["records"]
-    assert (rec["preset"], rec["P"], rec["agent"], rec["seed"]) == ("draft", 1.0, "CVaR", 0)
-    assert "| draft, P = 1 | CVaR | 0 |" in printed
+    final, best = results["records"]  # the final policy and the thesis's selected checkpoint
+    assert (final["preset"], final["P"], final["agent"], final["seed"]) == ("draft", 1.0, "CVaR", 0)
+    assert (final["selection"], best["selection"]) == ("final", "best")
+    assert final["recipe"] == "variant" and final["objective"] == "thesis"
+    assert "| draft, P = 1 | CVaR | thesis | final | 0 |" in printed
+    assert "| draft, P = 1 | CVaR | thesis | best | 0 |" in printed
     assert "never speeds, return ≥ 10" in printed and "/1 seeds" in printed
     # a second call reuses the finished run and reports the same numbers
     assert main(argv) == 0
@@ -115,3 +119,21 @@ def test_car_command_rejects_bad_settings_before_training(tmp_path, capsys):
     assert main(["car", "--workers", "0", "--runs", str(runs)]) == 2
     assert "--workers" in capsys.readouterr().err
     assert not runs.exists()
+
+
+def test_car_command_trains_the_static_agent_and_lists_one_selection(tmp_path, capsys):
+    argv = [
+        "car", "--profile", "smoke", "--case", "draft:0.2", "--seeds", "0", "--objective",
+        "static", "--selection", "final", "--workers", "1", "--runs", str(tmp_path / "runs"),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| draft, P = 0.2 | CVaR | static | final | 0 |" in printed
+    assert "| best |" not in printed.split("\n\n")[0]  # only the final policies are listed
+    assert "draft, P = 0.2, CVaR (static)" in printed  # scored against the static target
+    configs = cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), objective="static").configs()
+    assert all(c.agent_config.objective == "static" for c in configs)
+    with pytest.raises(ValueError, match="CVaR agent"):
+        cv.Variant("smoke", (("draft", 0.2),), objective="static").configs()
+    with pytest.raises(ValueError, match="objective"):
+        cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), objective="dynamic").configs()

@@ -66,7 +66,40 @@ ALPHAS: tuple[float, ...] = (1.0, ALPHA)
 RUN_RECIPE: dict[str, Any] = {}
 
 #: CarRunConfig fields the grid sets per run (a recipe or a variant may not).
-GRID_FIELDS = frozenset({"preset", "penalty_prob", "alpha", "seed", "agent", "agent_config"})
+GRID_FIELDS = frozenset(
+    {"preset", "penalty_prob", "alpha", "seed", "agent", "agent_config", "select_metric",
+     "select_window", "select_patience"}
+)  # fmt: skip
+
+
+def thesis_selection(prob: float) -> dict[str, Any]:
+    """The thesis's model selection for a case (draft §6.1.2–6.1.3), as CarRunConfig fields: with
+    the fine certain or absent, the best evaluation return with early stopping after 100 episodes
+    without improvement; in the risk case, the best evaluation CVaR_0.1 over 10 evaluations."""
+    if 0.0 < prob < 1.0:
+        return {"select_metric": "eval_cvar", "select_window": 10, "select_patience": None}
+    return {"select_metric": "eval_mean", "select_window": 1, "select_patience": 100}
+
+
+#: The static-CVaR agent (this project): the DDACVaR settings of the grid with
+#: ``objective="static"`` (the actor minimises the shortfall below the remaining threshold on the
+#: augmented state, with thresholds relabelled per transition and b re-estimated before each
+#: evaluation), trained on the risk cases of both presets.
+STATIC_AGENT: dict[str, Any] = {"objective": "static"}
+#: CarRunConfig fields of the static agent's runs beyond the grid's.
+STATIC_RUN: dict[str, Any] = {}
+#: The cases the static agent is trained on.
+STATIC_CASES: tuple[tuple[str, float], ...] = (("draft", 0.2), ("final", 0.2))
+#: The iterated-CVaR target (``target="nested"``), beside the other two objectives at P = 0.2.
+NESTED_AGENT: dict[str, Any] = {"target": "nested"}
+#: The safe cruise at P = 1 (this project): DDACVaR settings changed from the thesis's recipe,
+#: the action search with 16 candidates and a joint feature ψ(x, a) of 64 units (chapter 04 §10),
+#: trained beside the recipe for both agents.
+CRUISE_AGENT: dict[str, Any] = {"search_candidates": 16, "critic_features": 64}
+#: CarRunConfig fields of the cruise's runs beyond the grid's.
+CRUISE_RUN: dict[str, Any] = {}
+#: The records' ``recipe``: the thesis's settings, or the cruise option (anything else: a variant).
+RECIPES = ("thesis", "cruise", "variant")
 
 #: Numbers the thesis reports for each (preset, P, agent): text for the table, (mean, CVaR_0.1)
 #: where both are given (draft §6.1; finished thesis §5.1, its 500-episode evaluation).
@@ -81,7 +114,12 @@ THESIS_REPORTED: dict[tuple[str, float, str], dict[str, Any]] = {
     ("final", 0.2, "CVaR"): {"text": "μ 60, CVaR 60", "point": (60.0, 60.0)},
 }
 
-AGENT_COLORS = {"Mean": COLORS["risk_neutral"], "CVaR": COLORS["risk_averse"]}
+AGENT_COLORS = {
+    "Mean": COLORS["risk_neutral"],
+    "CVaR": COLORS["risk_averse"],
+    "static": COLORS["learned"],
+    "nested": COLORS["var"],
+}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -160,13 +198,15 @@ def car_grid(
     agent_config=None,
     run_recipe: Mapping[str, Any] | None = None,
     seeds: Sequence[int] | None = None,
+    selection: bool = True,
 ) -> list:
     """Every run of the chapter: cases × agents × seeds ``seed, seed + 1, ...`` at ``profile``.
 
     ``agent_config`` (a DDACVaRConfig; its alpha is replaced per run) defaults to
     ``train.CAR_AGENT_CONFIG``; ``run_recipe`` (default :data:`RUN_RECIPE`) sets further
     CarRunConfig fields shared by every run. ``seeds``, when given, replaces the profile's
-    ``n_seeds`` seeds counted up from ``seed``.
+    ``n_seeds`` seeds counted up from ``seed``. ``selection``: each run also keeps the thesis's
+    selected checkpoint (:func:`thesis_selection`; training is the same either way).
     """
     from .agents.ddacvar import DDACVaRConfig
     from .train import CAR_AGENT_CONFIG, CarRunConfig
@@ -207,9 +247,36 @@ def car_grid(
                         eval_alpha=ALPHA,
                         agent_config=dataclasses.replace(base, alpha=alpha),
                         **run_recipe,
+                        **(thesis_selection(prob) if selection else {}),
                     )
                 )
     return configs
+
+
+def nested_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
+    """The iterated-CVaR target's runs: the CVaR agent on the draft Car at P = 0.2 × seeds."""
+    from .train import CAR_AGENT_CONFIG
+
+    agent = dataclasses.replace(CAR_AGENT_CONFIG, **NESTED_AGENT)
+    return car_grid(profile, seed, (("draft", 0.2),), (ALPHA,), agent, None, seeds)
+
+
+def cruise_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
+    """The cruise option's runs: both agents on the draft Car at P = 1 × seeds, with
+    :data:`CRUISE_AGENT` and :data:`CRUISE_RUN`."""
+    from .train import CAR_AGENT_CONFIG
+
+    agent = dataclasses.replace(CAR_AGENT_CONFIG, **CRUISE_AGENT)
+    return car_grid(profile, seed, (("draft", 1.0),), ALPHAS, agent, CRUISE_RUN, seeds)
+
+
+def static_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
+    """The static-CVaR agent's runs: :data:`STATIC_CASES` × α = 0.1 × seeds, with the grid's
+    budget and the settings :data:`STATIC_AGENT` and :data:`STATIC_RUN`."""
+    from .train import CAR_AGENT_CONFIG
+
+    agent = dataclasses.replace(CAR_AGENT_CONFIG, **STATIC_AGENT)
+    return car_grid(profile, seed, STATIC_CASES, (ALPHA,), agent, STATIC_RUN, seeds)
 
 
 def runs_root(profile: str) -> Path | None:
@@ -235,21 +302,71 @@ def run_params(run) -> CarParams:
     return car_params(cfg["preset"], penalty_prob=cfg["penalty_prob"], max_steps=cfg["max_steps"])
 
 
-def run_record(run) -> dict:
-    """One record of the results file: a finished run's final evaluation and its exact stats."""
+def run_objective(config: Mapping[str, Any]) -> str:
+    """What a run's actor optimised: "static" (the static CVaR on the augmented state), "nested"
+    (the iterated-CVaR target) or "thesis" (the state-wise distorted expectation)."""
+    agent_cfg = config.get("agent_config") or {}
+    if agent_cfg.get("objective") == "static":
+        return "static"
+    return "nested" if agent_cfg.get("target") == "nested" else "thesis"
+
+
+def run_recipe(config: Mapping[str, Any]) -> str:
+    """Which settings a run used besides its objective: "thesis" (``train.CAR_AGENT_CONFIG`` and
+    the grid's run fields), "cruise" (the P = 1 option, :data:`CRUISE_AGENT`), else "variant"."""
+    from .train import CAR_AGENT_CONFIG, CarRunConfig
+
+    agent_cfg = dict(config.get("agent_config") or {})
+    for name in ("alpha", "objective", "target"):  # the objective has its own field
+        agent_cfg.pop(name, None)
+    base = dataclasses.asdict(CAR_AGENT_CONFIG)
+    run_defaults = {f.name: f.default for f in dataclasses.fields(CarRunConfig)}
+    own = set(GRID_FIELDS) | set(vars(BUDGETS["quick"])) | {"eval_alpha", "seed", "max_steps"}
+    run_fields = {k: v for k, v in config.items() if k not in own and k in run_defaults}
+    changed_run = {k: v for k, v in run_fields.items() if v != run_defaults[k]}
+    changed = {k: v for k, v in agent_cfg.items() if k in base and _differs(v, base[k])}
+    own_run = STATIC_RUN if run_objective(config) == "static" else RUN_RECIPE
+    if not changed and changed_run == own_run:
+        return "thesis"
+    if changed == CRUISE_AGENT and changed_run == CRUISE_RUN:
+        return "cruise"
+    return "variant"
+
+
+def _differs(a: Any, b: Any) -> bool:
+    """Config values compared as stored (tuples come back from JSON as lists)."""
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return list(a) != list(b)
+    return a != b
+
+
+#: How a record's policy was chosen: the run's last policy, or the thesis's selected checkpoint.
+SELECTIONS = ("final", "best")
+
+
+def run_record(run, selection: str = "final") -> dict:
+    """One record of the results file: a finished run's final evaluation (or, with
+    ``selection="best"``, its selected checkpoint's re-evaluation) and its exact stats."""
     cfg = run.config
     if cfg.get("eval_alpha") != ALPHA:
         raise ValueError(
             f"run {run.path.name} reports CVaR at level {cfg.get('eval_alpha')}, the results file "
             f"needs {ALPHA}: train it with eval_alpha={ALPHA}"
         )
+    if selection not in SELECTIONS:
+        raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     summary = run.summary()
-    final = summary["final"]
+    if selection not in summary:
+        raise ValueError(f"run {run.path.name} has no {selection!r} evaluation (no select_metric)")
+    final = summary[selection]
     return {
         "preset": cfg["preset"],
         "P": cfg["penalty_prob"],
         "agent": agent_name(cfg["alpha"]),
         "alpha": cfg["alpha"],
+        "objective": run_objective(cfg),
+        "recipe": run_recipe(cfg),
+        "selection": selection,
         "seed": cfg["seed"],
         "episodes": cfg["final_eval_episodes"],
         "mean": final["eval_mean"],
@@ -260,14 +377,26 @@ def run_record(run) -> dict:
         "exact_mean": final["exact_mean"],
         "exact_cvar_0.1": final["exact_cvar"],
         "total_steps": cfg["total_steps"],
-        "train_seconds": summary.get("train_seconds"),
         "run": run.path.name,
     }
 
 
 def results_from_runs(runs: Iterable, profile: str) -> dict:
-    """The results file's content: ``{"profile", "records": [one record per run]}``."""
-    return {"profile": check_profile(profile), "records": [run_record(r) for r in runs]}
+    """The results file's content: ``{"profile", "records"}``, one record per run for its final
+    policy, followed by one for its selected checkpoint where the run kept one. Timings are left
+    out, so that retraining the same runs writes the same file."""
+    records = []
+    for run in runs:
+        records.append(run_record(run))
+        if "best" in run.summary():
+            records.append(run_record(run, "best"))
+    return {"profile": check_profile(profile), "records": records}
+
+
+def training_seconds(runs: Iterable) -> list[float]:
+    """The training time of each run in seconds, as its summary recorded it (not in the results
+    file: timings change from one machine and one regeneration to the next)."""
+    return [float(r.summary()["train_seconds"]) for r in runs if "train_seconds" in r.summary()]
 
 
 def results_path(profile: str) -> Path:
@@ -306,13 +435,18 @@ def _as_results(results: Mapping[str, Any] | str | Path) -> Mapping[str, Any]:
     return results
 
 
+#: Fields that records written before they existed lack, with the value those records had.
+RECORD_DEFAULTS = {"objective": "thesis", "selection": "final", "recipe": "thesis"}
+
+
 def select(records: Iterable[Mapping], **match: Any) -> list[dict]:
-    """The records whose fields equal every ``match`` (floats compared to 1e-9), sorted by seed."""
+    """The records whose fields equal every ``match`` (floats compared to 1e-9), sorted by seed;
+    a record without ``objective`` or ``selection`` counts as the thesis's final policy."""
     out = []
     for rec in records:
         ok = True
         for key, want in match.items():
-            have = rec.get(key)
+            have = rec.get(key, RECORD_DEFAULTS.get(key))
             if isinstance(want, float) and isinstance(have, (int, float)):
                 ok &= abs(have - want) < 1e-9
             else:
@@ -323,16 +457,37 @@ def select(records: Iterable[Mapping], **match: Any) -> list[dict]:
 
 
 def agent_points(
-    results: Mapping[str, Any], preset: str, prob: float, exact: bool = True
+    results: Mapping[str, Any],
+    preset: str,
+    prob: float,
+    exact: bool = True,
+    objective: str = "thesis",
+    selection: str = "final",
+    recipe: str = "thesis",
 ) -> dict[str, list[tuple[float, float]]]:
     """Per agent, the (mean, CVaR_0.1) of every seed's final policy in one case: exact (from the
-    policy's (T, n)) or, with ``exact=False``, the sampled evaluation's."""
+    policy's (T, n)) or, with ``exact=False``, the sampled evaluation's; ``objective`` and
+    ``selection`` pick the records (a record without exact stats uses the sampled ones)."""
     keys = ("exact_mean", "exact_cvar_0.1") if exact else ("mean", "cvar_0.1")
+
+    def point(r):
+        if r[keys[0]] is None or r[keys[1]] is None:
+            return float(r["mean"]), float(r["cvar_0.1"])
+        return float(r[keys[0]]), float(r[keys[1]])
+
     return {
         agent: [
-            (float(r[keys[0]]), float(r[keys[1]]))
-            for r in select(results["records"], preset=preset, P=prob, agent=agent)
-        ]
+            point(r)
+            for r in select(
+                results["records"],
+                preset=preset,
+                P=prob,
+                agent=agent,
+                objective=objective,
+                selection=selection,
+                recipe=recipe,
+            )
+        ]  # fmt: skip
         for agent in ("Mean", "CVaR")
     }
 
@@ -362,12 +517,22 @@ class Target:
     passes: Callable[[Mapping], bool]
     extra_text: str
     extra: Callable[[Mapping], bool]
+    preset: str = "draft"
+    """The Car preset of the records it reads."""
+    objective: str = "thesis"
+    """The records' objective (:func:`run_objective`)."""
+    selection: str = "final"
+    """The records' selection: the final policy, or the thesis's selected checkpoint."""
+    scored: bool = True
+    """False for a case reported as measured, with no pass or fail."""
+    recipe: str = "thesis"
+    """The records' recipe (:func:`run_recipe`): the thesis's, or the cruise option."""
 
 
 _EPS = 1e-6
 
 
-#: The targets on the draft preset (this project's reading of the thesis's claims, see chapter 04).
+#: The targets (this project's reading of the thesis's claims, see chapter 04).
 def _reaches_fast(r: Mapping) -> bool:
     return r["transitions"] <= 21 + _EPS and r["mean"] >= 60 - _EPS
 
@@ -378,6 +543,10 @@ def _cruises(r: Mapping) -> bool:
 
 def _cruises_optimally(r: Mapping) -> bool:
     return r["speeding_steps"] <= _EPS and r["mean"] >= 20 - _EPS
+
+
+def _safe(cvar: float) -> Callable[[Mapping], bool]:
+    return lambda r: r["speeding_steps"] < 0.5 and r["cvar_0.1"] >= cvar - _EPS
 
 
 TARGETS: tuple[Target, ...] = (
@@ -391,11 +560,19 @@ TARGETS: tuple[Target, ...] = (
     ),
     Target(
         1.0, "Mean", "never speeds, return ≥ 10", _cruises,
-        "return 20 (T = 25)", _cruises_optimally,
+        "return 20 (T = 25)", _cruises_optimally, selection="best",
     ),
     Target(
         1.0, "CVaR", "never speeds, return ≥ 10", _cruises,
-        "return 20 (T = 25)", _cruises_optimally,
+        "return 20 (T = 25)", _cruises_optimally, selection="best",
+    ),
+    Target(
+        1.0, "Mean", "never speeds, return ≥ 10", _cruises,
+        "return 20 (T = 25)", _cruises_optimally, selection="best", recipe="cruise",
+    ),
+    Target(
+        1.0, "CVaR", "never speeds, return ≥ 10", _cruises,
+        "return 20 (T = 25)", _cruises_optimally, selection="best", recipe="cruise",
     ),
     Target(
         0.2, "Mean", "speeds ≥ 8 steps/episode, mean ≥ 15",
@@ -403,35 +580,68 @@ TARGETS: tuple[Target, ...] = (
         "full throttle (T = 20)", lambda r: r["transitions"] <= 20 + _EPS,
     ),
     Target(
-        0.2, "CVaR", "speeds < 0.5 steps/episode, CVaR_0.1 ≥ 10",
-        lambda r: r["speeding_steps"] < 0.5 and r["cvar_0.1"] >= 10 - _EPS,
-        "CVaR_0.1 = 20 (the optimum)", lambda r: r["cvar_0.1"] >= 20 - _EPS,
+        0.2, "CVaR", "reported as measured (thesis: μ 0, CVaR_0.1 0)", _safe(10.0),
+        "CVaR_0.1 = 20 (the optimum)", lambda r: r["cvar_0.1"] >= 20 - _EPS, scored=False,
+    ),
+    Target(
+        0.2, "CVaR", "speeds < 0.5 steps/episode, CVaR_0.1 ≥ 0", _safe(0.0),
+        "CVaR_0.1 = 20 (the optimum)", lambda r: r["cvar_0.1"] >= 20 - _EPS, objective="static",
+    ),
+    Target(
+        0.2, "Mean", "arrives in every evaluation episode, mean ≥ 60",
+        lambda r: r["reached"] >= 1.0 - _EPS and r["mean"] >= 60 - _EPS,
+        "full throttle (T = 23)", lambda r: r["transitions"] <= 23 + _EPS, preset="final",
+    ),
+    Target(
+        0.2, "CVaR", "reported as measured (thesis: μ 60, CVaR_0.1 60)", _safe(50.0),
+        "CVaR_0.1 = 70 (the optimum)", lambda r: r["cvar_0.1"] >= 70 - _EPS, preset="final",
+        scored=False,
+    ),
+    Target(
+        0.2, "CVaR", "no speeding, CVaR_0.1 ≥ 50", _safe(50.0),
+        "CVaR_0.1 = 70 (the optimum)", lambda r: r["cvar_0.1"] >= 70 - _EPS, preset="final",
+        objective="static",
     ),
 )  # fmt: skip
 
 
+def target_case(t: Target) -> str:
+    """A target's case as the tables name it, e.g. "draft, P = 0.2, CVaR (static)"."""
+    tags = [t.objective] if t.objective != "thesis" else []
+    tags += ["cruise option"] if t.recipe == "cruise" else []
+    tags += ["selected checkpoint"] if t.selection == "best" else []
+    suffix = f" ({', '.join(tags)})" if tags else ""
+    return f"{t.preset}, P = {t.P:g}, {t.agent}{suffix}"
+
+
 def reproduction_checks(
-    results: Mapping[str, Any] | str | Path, preset: str = "draft", min_fraction: float = 0.8
+    results: Mapping[str, Any] | str | Path,
+    preset: str | None = "draft",
+    min_fraction: float = 0.8,
 ) -> list[dict]:
-    """Pass/fail of every target with "k/n seeds"; a case passes if ≥ ⌈min_fraction·n⌉ seeds do."""
+    """Pass/fail of every target of ``preset`` (None: all) with "k/n seeds"; a case passes if
+    ≥ ⌈min_fraction·n⌉ seeds do. A target reported as measured has ``passed`` None."""
     if not 0.0 < min_fraction <= 1.0:
         raise ValueError(f"min_fraction must lie in (0, 1], got {min_fraction}")
     results = _as_results(results)
     out = []
     for t in TARGETS:
-        recs = select(results["records"], preset=preset, P=t.P, agent=t.agent)
+        if preset is not None and t.preset != preset:
+            continue
+        recs = select(results["records"], preset=t.preset, P=t.P, agent=t.agent,
+                      objective=t.objective, selection=t.selection, recipe=t.recipe)  # fmt: skip
         n = len(recs)
         k = sum(bool(t.passes(r)) for r in recs)
         extra = sum(bool(t.extra(r)) for r in recs)
         need = math.ceil(min_fraction * n - 1e-9)
         out.append(
             {
-                "case": f"{preset}, P = {t.P:g}, {t.agent}",
+                "case": target_case(t),
                 "target": t.text,
                 "seeds": f"{k}/{n} seeds",
                 "passing": k,
                 "n": n,
-                "passed": n > 0 and k >= need,
+                "passed": (n > 0 and k >= need) if t.scored else None,
                 "extra": f"{extra}/{n}: {t.extra_text}",
             }
         )
@@ -442,7 +652,7 @@ def checks_table(checks: Sequence[Mapping]) -> str:
     """The checks as a markdown table: case | target | seeds passing | also | result."""
     lines = ["| case | target | seeds passing | also | result |", "|---|---|---|---|---|"]
     for c in checks:
-        verdict = "pass" if c["passed"] else "FAIL"
+        verdict = {True: "pass", False: "FAIL", None: "reported"}[c["passed"]]
         lines.append(f"| {c['case']} | {c['target']} | {c['seeds']} | {c['extra']} | {verdict} |")
     return "\n".join(lines)
 
@@ -482,7 +692,8 @@ def results_table(
             opt = exact_optimum(preset, prob, agent)
             best = f"μ {opt['mean']:.1f}, CVaR {opt['cvar']:.1f} (T {opt['T']}, n {opt['n']})"
             thesis = THESIS_REPORTED.get((preset, prob, agent), {}).get("text", "–")
-            recs = select(results["records"], preset=preset, P=prob, agent=agent)
+            recs = select(results["records"], preset=preset, P=prob, agent=agent,
+                          objective="thesis", selection="final", recipe="thesis")  # fmt: skip
             if recs:
                 ours = (
                     f"μ {_mean_std([r['mean'] for r in recs])}, "
@@ -493,6 +704,42 @@ def results_table(
             else:
                 ours = "not run"
             lines.append(f"| {preset}, P = {prob:g}, {agent} | {best} | {thesis} | {ours} |")
+    return "\n".join(lines)
+
+
+def summary_table(results: Mapping[str, Any] | str | Path, min_fraction: float = 0.8) -> str:
+    """One row per target (:data:`TARGETS`): case | exact optimum | thesis | this project |
+    target met, the README's results table. The exact optimum is the plan the agent's objective
+    prefers (the CVaR-optimal plan for both CVaR agents: the static optimum over history-dependent
+    policies is the same plan, :func:`thesis_rl.envs.car.static_cvar_optimum`); this project is
+    the mean ± std over seeds of the records the target reads."""
+    results = _as_results(results)
+    checks = reproduction_checks(results, preset=None, min_fraction=min_fraction)
+    lines = [
+        "| case | exact optimum | thesis | this project | target met |",
+        "|---|---|---|---|---|",
+    ]
+    for t, c in zip([t for t in TARGETS], checks, strict=True):
+        opt = exact_optimum(t.preset, t.P, t.agent)
+        best = f"μ {opt['mean']:.0f}, CVaR {opt['cvar']:.1f} (T {opt['T']}, n {opt['n']})"
+        thesis = THESIS_REPORTED.get((t.preset, t.P, t.agent), {}).get("text", "–")
+        if t.objective != "thesis":
+            thesis = "–"
+        recs = select(results["records"], preset=t.preset, P=t.P, agent=t.agent,
+                      objective=t.objective, selection=t.selection, recipe=t.recipe)  # fmt: skip
+        if recs:
+            ours = (
+                f"μ {_mean_std([r['mean'] for r in recs])}, "
+                f"CVaR {_mean_std([r['cvar_0.1'] for r in recs])}, "
+                f"speeding {_mean_std([r['speeding_steps'] for r in recs])}"
+            )
+        else:
+            ours = "not run"
+        if c["passed"] is None:
+            met = "reported as measured"
+        else:
+            met = f"{'yes' if c['passed'] else 'no'}: {c['passing']}/{c['n']} seeds, {t.text}"
+        lines.append(f"| {c['case']} | {best} | {thesis} | {ours} | {met} |")
     return "\n".join(lines)
 
 
@@ -666,6 +913,9 @@ def mean_std_over_seeds(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def _color(label: str) -> str:
+    for name in ("static", "nested"):  # "CVaR (static)" is the static agent's colour
+        if name in label:
+            return AGENT_COLORS[name]
     for name, color in AGENT_COLORS.items():
         if label.startswith(name):
             return color
@@ -845,10 +1095,11 @@ def plot_frontier(
     thesis: Mapping[str, tuple[float, float]] | None = None,
     alpha: float = ALPHA,
     title: str = "",
+    hlines: Sequence[tuple[float, str]] = (),
 ) -> plt.Figure:
     """The exact risk–return frontier (mean vs CVaR_α of every optimal arrival (T, n)) with each
     trained agent's final point; points far off the frontier are drawn hollow in the lower-left
-    corner."""
+    corner. ``hlines``: reference levels of CVaR_α ``(value, label)``, drawn dotted."""
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
     fm = np.array([p["mean"] for p in points], dtype=float)
     fc = np.array([p["cvar"] for p in points], dtype=float)
@@ -916,6 +1167,8 @@ def plot_frontier(
                 zorder=3,
                 label=f"{label} agents ({seeds}): {far} off the axes, drawn at the corner",
             )
+    for i, (value, text) in enumerate(hlines):
+        ax.axhline(value, color="0.45", lw=0.8, ls=(0, (1, 2 + i)), label=text, zorder=1)
     for label, (m, c) in (thesis or {}).items():
         ax.scatter(
             [m],

@@ -28,6 +28,8 @@ from typing import Any
 from .car_results import (
     ALPHA,
     GRID_FIELDS,
+    STATIC_AGENT,
+    STATIC_RUN,
     agent_name,
     budget,
     car_grid,
@@ -57,9 +59,9 @@ def _coerce(name: str, text: str, default: Any) -> Any:
         value = ast.literal_eval(text)
     except (ValueError, SyntaxError):
         value = text
-    if default is None:  # optional numbers (eta): a number or None
+    if default is None:  # optional numbers (eta, train_max_steps): a number or None
         if value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)):
-            return None if value is None else float(value)
+            return value
     elif isinstance(default, bool):
         if isinstance(value, bool):
             return value
@@ -168,6 +170,9 @@ class Variant:
     """CarRunConfig fields changed from their defaults."""
     total_steps: int | None = None
     """Environment steps per run, warm-up included; None = the profile's."""
+    objective: str = "thesis"
+    """"thesis" (the grid's recipe) or "static" (the static-CVaR agent of
+    :data:`thesis_rl.car_results.STATIC_AGENT`, its settings applied before the overrides)."""
 
     def configs(self) -> list:
         """The runs: the chapter's grid for these cases × agents × seeds, changed as asked."""
@@ -189,11 +194,16 @@ class Variant:
                 f"--steps {steps} must exceed the {b.warmup_steps} warm-up steps of profile "
                 f"{self.profile}"
             )
-        agent_cfg = dataclasses.replace(CAR_AGENT_CONFIG, **dict(self.agent_overrides))
+        if self.objective not in ("thesis", "static"):
+            raise ValueError(f"objective must be 'thesis' or 'static', got {self.objective!r}")
+        if self.objective == "static" and "Mean" in self.agents:
+            raise ValueError("the static objective is the CVaR agent's: choose --agent CVaR")
+        agent_over, run_over = dict(self.agent_overrides), dict(self.run_overrides)
+        if self.objective == "static":
+            agent_over, run_over = {**STATIC_AGENT, **agent_over}, {**STATIC_RUN, **run_over}
+        agent_cfg = dataclasses.replace(CAR_AGENT_CONFIG, **agent_over)
         alphas = tuple(AGENT_ALPHAS[a] for a in self.agents)
-        out = car_grid(
-            self.profile, 0, cases, alphas, agent_cfg, dict(self.run_overrides), seeds=seeds
-        )
+        out = car_grid(self.profile, 0, cases, alphas, agent_cfg, run_over, seeds=seeds)
         if steps is not None:
             out = [dataclasses.replace(c, total_steps=steps) for c in out]
         order = {s: i for i, s in enumerate(seeds)}
@@ -218,6 +228,7 @@ def run_variant(
     runs = run_car_grid(configs, workers=workers, root=root, progress=progress)
     results = results_from_runs(runs, variant.profile)
     results["variant"] = {
+        "objective": variant.objective,
         "agent": dict(variant.agent_overrides),
         "run": dict(variant.run_overrides),
         "total_steps": configs[0].total_steps,
@@ -227,19 +238,27 @@ def run_variant(
     return results
 
 
-def variant_report(results: Mapping[str, Any]) -> str:
-    """The runs one per line, then the chapter's targets for the draft cases that were run."""
+def variant_report(results: Mapping[str, Any], selection: str | None = None) -> str:
+    """The runs one per line (only the records of ``selection``, "final" or "best", if given),
+    then the chapter's targets that have records among them (each target reads the records of its
+    own objective and selection; a variant's records count as those of the recipe it changes)."""
     lines = [
-        "| case | agent | seed | T | speeding steps | mean | CVaR_0.1 |",
-        "|---|---|---|---|---|---|---|",
+        "| case | agent | objective | selection | seed | T | speeding steps | mean | CVaR_0.1 |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results["records"]:
+        if selection is not None and r.get("selection", "final") != selection:
+            continue
         arrival = f"{r['transitions']:.0f}" if r["reached"] >= 1.0 else "not reached"
         lines.append(
-            f"| {r['preset']}, P = {r['P']:g} | {agent_name(r['alpha'])} | {r['seed']} | "
+            f"| {r['preset']}, P = {r['P']:g} | {agent_name(r['alpha'])} | "
+            f"{r.get('objective', 'thesis')} | {r.get('selection', 'final')} | {r['seed']} | "
             f"{arrival} | {r['speeding_steps']:.2f} | {r['mean']:.1f} | {r['cvar_0.1']:.1f} |"
         )
-    checks = [c for c in reproduction_checks(results, preset="draft") if c["n"] > 0]
+    # a variant is scored against the targets of the recipe it changes
+    scored = [{**r, "recipe": "thesis"} if r.get("recipe") == "variant" else r
+              for r in results["records"]]  # fmt: skip
+    checks = [c for c in reproduction_checks({"records": scored}, preset=None) if c["n"] > 0]
     if checks:
         lines += ["", checks_table(checks)]
     return "\n".join(lines)

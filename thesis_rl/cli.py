@@ -34,9 +34,12 @@ def _car(args: argparse.Namespace) -> int:
         seeds = None if args.seeds is None else cv.parse_seeds(args.seeds)
         agent_over = cv.parse_overrides(args.set, DDACVaRConfig)
         run_over = cv.parse_overrides(args.run_set, CarRunConfig)
+        agents = args.agent
+        if agents is None:  # the static objective is the CVaR agent's
+            agents = ["CVaR"] if args.objective == "static" else ["Mean", "CVaR"]
         variant = cv.Variant(
-            args.profile, tuple(cases), tuple(args.agent), None if seeds is None else tuple(seeds),
-            agent_over, run_over, args.steps,
+            args.profile, tuple(cases), tuple(agents), None if seeds is None else tuple(seeds),
+            agent_over, run_over, args.steps, args.objective,
         )  # fmt: skip
         configs = variant.configs()  # bad settings fail here, before anything trains
         if args.workers < 1:
@@ -50,7 +53,7 @@ def _car(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     results = cv.run_variant(variant, workers=args.workers, root=args.runs, out=args.out)
-    print(cv.variant_report(results))
+    print(cv.variant_report(results, None if args.selection == "both" else args.selection))
     if args.out is not None:
         print(f"results written to {args.out}", file=sys.stderr)
     return 0
@@ -93,8 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="cases, e.g. draft:1 draft:0.2 final:0.2 (default draft:0.2)",
     )  # fmt: skip
     car.add_argument(
-        "--agent", nargs="+", choices=("Mean", "CVaR"), default=["Mean", "CVaR"],
-        help="agents (default both)",
+        "--agent", nargs="+", choices=("Mean", "CVaR"), default=None,
+        help="agents (default both; the CVaR agent with --objective static)",
     )  # fmt: skip
     car.add_argument("--seeds", default=None, help="e.g. 0-4 or 0,2 (default: the profile's)")
     car.add_argument(
@@ -106,6 +109,14 @@ def build_parser() -> argparse.ArgumentParser:
     car.add_argument(
         "--steps", type=int, default=None,
         help="environment steps per run, warm-up included (default: the profile's)",
+    )  # fmt: skip
+    car.add_argument(
+        "--objective", choices=("thesis", "static"), default="thesis",
+        help="the thesis's state-wise CVaR actor, or the static-CVaR agent on the augmented state",
+    )  # fmt: skip
+    car.add_argument(
+        "--selection", choices=("final", "best", "both"), default="both",
+        help="which policies to list: the final ones, the thesis's selected checkpoints, or both",
     )  # fmt: skip
     car.add_argument("--workers", type=int, default=2, help="runs trained side by side")
     car.add_argument(
