@@ -13,10 +13,14 @@ What lives here, in the order the chapter uses it:
   (does the critic see the better actions, and does the actor follow it?);
 - one plotting function per figure; each returns a matplotlib Figure and writes nothing.
 
-The algorithm's settings are not chosen here: every run uses the DDACVaR settings of
+The thesis's recipe is not chosen here: its runs use the DDACVaR settings of
 :data:`thesis_rl.train.CAR_AGENT_CONFIG` (alpha set per run) and the CarRunConfig fields in
-:data:`RUN_RECIPE`; the budgets of profiles quick and full are those of
-:data:`thesis_rl.train.CAR_BUDGETS`. Profiles change only :class:`CarBudget`.
+:data:`RUN_RECIPE`; beside them this project trains the static-CVaR agent (:data:`STATIC_AGENT`),
+the iterated target (:data:`NESTED_AGENT`) and a cruise option for P = 1 (:data:`CRUISE_AGENT`),
+each a documented change of those settings. Every run also keeps the thesis's selected checkpoint
+(:func:`thesis_selection`), and each record says its ``objective``, ``recipe`` and ``selection``.
+The budgets of profiles quick and full are those of :data:`thesis_rl.train.CAR_BUDGETS`.
+Profiles change only :class:`CarBudget`.
 """
 
 from __future__ import annotations
@@ -1098,8 +1102,9 @@ def plot_frontier(
     hlines: Sequence[tuple[float, str]] = (),
 ) -> plt.Figure:
     """The exact risk–return frontier (mean vs CVaR_α of every optimal arrival (T, n)) with each
-    trained agent's final point; points far off the frontier are drawn hollow in the lower-left
-    corner. ``hlines``: reference levels of CVaR_α ``(value, label)``, drawn dotted."""
+    trained agent's final point (agents at the same point side by side, shifted a little in the
+    mean); points far off the frontier are drawn hollow in the lower-left corner. ``hlines``:
+    reference levels of CVaR_α ``(value, label)``, drawn dotted."""
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
     fm = np.array([p["mean"] for p in points], dtype=float)
     fc = np.array([p["cvar"] for p in points], dtype=float)
@@ -1133,6 +1138,8 @@ def plot_frontier(
         if inside.any():
             # Seeds that found the same policy share a point: one marker, labelled with the count.
             where, counts = np.unique(np.round(arr[inside], 6), axis=0, return_counts=True)
+            # agents that found the same policy are set side by side, a little apart in the mean
+            where = where + [0.015 * span * (j - (len(agents) - 1) / 2), 0.0]
             ax.scatter(
                 where[:, 0],
                 where[:, 1],

@@ -17,7 +17,10 @@ Options beyond the thesis, each a :class:`DDACVaRConfig` field whose default is 
 choice: ``reward_scale`` (rewards scaled inside the critic; 0.01 is what lets the Car runs reach
 the goal at all), and two options under study that have not been shown to fix the Car's risk case:
 ``target="nested"`` (an iterated-CVaR critic target) and ``actor_gradient="straight_through"``
-(a saturated tanh actor keeps a gradient).
+(a saturated tanh actor keeps a gradient). ``objective="static"`` optimises the static CVaR of the
+whole return instead (Bäuerle & Ott 2011): actor and critic see the state augmented with the
+remaining threshold c, and the actor minimises the shortfall E[(c − Z)^+] (see
+:func:`shortfall_actor_loss` and :meth:`DDACVaR._update_static`).
 """
 
 from __future__ import annotations
