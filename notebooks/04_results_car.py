@@ -12,30 +12,28 @@
 # # Results on the Car
 #
 # This chapter runs the online experiments of the thesis (draft §6.1, finished thesis §5.1) and sets
-# every result beside the exact answer. The Car is small enough to be solved exactly, so each
+# every result beside the exact answer: the Car is small enough to be solved exactly, so each
 # trained policy can be compared with the best policy there is, not only with the thesis's numbers.
-# We
+# Section 1 states the results; the sections after it show where they come from and explain them.
 #
-# 1. recall the task and compute its exact answers: the return law of any deterministic policy and
-#    the risk–return frontier of the optimal arrivals;
-# 2. train the grid: three penalty cases P = 0, 1, 0.2 on the draft's Car and the risk case on the
-#    finished thesis's Car, each for the risk-neutral **Mean** agent (α = 1) and the **CVaR** agent
-#    (α = 0.1), over several seeds; the final policies' evaluations go to `results/car.json`;
-# 3. look at the final policies' trajectories: `car-trajectory-p0` (thesis 6.1 [5.1]),
-#    `car-trajectory-p1` (6.2, 6.3 [5.2]) and `car-trajectory-p02` (6.4, 6.5 [5.6]);
-# 4. follow training in the risk case: `car-training-return` ([5.3]), `car-training-cvar` ([5.4])
-#    and `car-training-speeding` ([5.5]), and the return histogram of the final policies,
-#    `car-return-histogram` (6.6 [5.7]);
-# 5. look inside the critic: its own CVaR estimate at the start state during training,
-#    `car-critic-tail` (6.7), and its whole quantile function against the exact return law of its
-#    policy, `car-critic-quantiles` (new);
-# 6. place every trained agent on the exact frontier, `car-frontier` (new), check the reproduction
-#    targets, and repeat the risk case on the finished thesis's Car, `car-frontier-final` (new);
-# 7. explain why the CVaR agent needs more than the plain recipe;
-# 8. take the actor out of the loop and test the critic alone: `car-critic-evaluation` and
-#    `car-critic-cliff` (new);
-# 9. put the trained agents' critics beside the exact value of every one-step deviation from
-#    their own policies, to tell a blind critic from an actor that does not follow a right one.
+# 1. **The results**: one table of every case against its exact optimum and the thesis.
+# 2. The task and its exact answers, including the optimum of the static CVaR over policies that
+#    may react to the fines they draw.
+# 3. The runs: the thesis's recipe, the static-CVaR agent, the iterated-CVaR target and the
+#    safe-cruise option, each evaluated as a final policy and as the thesis's selected checkpoint.
+# 4.–7. The thesis's figures: trajectories (`car-trajectory-p0`, `car-trajectory-p1`,
+#    `car-trajectory-p02`), training curves (`car-training-return`, `car-training-cvar`,
+#    `car-training-speeding`), the return histogram (`car-return-histogram`), the critic's tail
+#    estimate (`car-critic-tail`) and quantile function (`car-critic-quantiles`), and the agents on
+#    the exact frontier (`car-frontier`, `car-frontier-final`).
+# 8. Time consistency: the thesis's state-wise actor, the iterated target and the static agent.
+# 9. The thesis's model selection beside the final policies.
+# 10. The safe cruise at $P = 1$.
+# 11.–13. Why the thesis's CVaR agent stays risk-neutral: the objective's landscape, the critic
+#    alone on fixed replays (`car-critic-evaluation`, `car-critic-cliff`), and the trained critics
+#    against exact one-step deviations.
+#
+# Appendix A lists the exploratory runs, one row each.
 #
 # Training, evaluation and the agents live in `thesis_rl.train`, `thesis_rl.evaluate` and
 # `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car_results`.
@@ -61,8 +59,12 @@ from thesis_rl import critic_study as cs
 from thesis_rl.envs.car import (
     exact_stats,
     frontier,
+    full_throttle,
+    min_speeding,
     plan_policy,
     return_distribution,
+    safe_policy,
+    static_cvar_optimum,
     trajectory,
 )
 from thesis_rl.evaluate import critic_cvar_at_start
@@ -75,10 +77,16 @@ torch.set_num_threads(1)  # the runs are single-threaded; leave the other core t
 
 # Every budget (seeds, steps, evaluation episodes) comes from one table in the package.
 BUDGET = cr.budget(PROFILE)
-GRID = cr.car_grid(PROFILE, seed=SEED)
+GRID = cr.car_grid(PROFILE, seed=SEED)  # the thesis's recipe: cases × agents × seeds
+EXTRA = {  # this project's additions, each beside the recipe
+    "static": cr.static_grid(PROFILE, seed=SEED),
+    "nested": cr.nested_grid(PROFILE, seed=SEED),
+    "cruise": cr.cruise_grid(PROFILE, seed=SEED),
+}
 GAMMA = GRID[0].agent_config.gamma
 print(BUDGET)
-print(f"{len(GRID)} runs: {len(cr.CASES)} cases × {len(cr.ALPHAS)} agents × {BUDGET.n_seeds} seeds")
+print(f"{len(GRID)} runs of the recipe: {len(cr.CASES)} cases × {len(cr.ALPHAS)} agents × "
+      f"{BUDGET.n_seeds} seeds; " + ", ".join(f"{len(v)} {k}" for k, v in EXTRA.items()))  # fmt: skip
 
 
 def show(fn):
@@ -87,7 +95,87 @@ def show(fn):
 
 
 # %% [markdown]
-# ## 1. The task and its exact answers
+# Every run is trained here if it is not cached yet, two single-threaded processes at a time.
+# Each run ends with an evaluation of its final policy on `final_eval_episodes` noise-free
+# episodes (5000, as in the draft's histogram), and of the checkpoint the thesis's model selection
+# kept (section 9) on as many fresh episodes. Both go to the results file, one record each, with
+# the run's `objective` and `selection`; the training times are printed here and stay out of it.
+
+# %%
+ALL = GRID + [c for configs in EXTRA.values() for c in configs]
+ALL_RUNS = run_car_grid(ALL, workers=BUDGET.workers, root=cr.runs_root(PROFILE))
+RUNS = ALL_RUNS[: len(GRID)]
+EXTRA_RUNS, start = {}, len(GRID)
+for name, configs in EXTRA.items():
+    EXTRA_RUNS[name] = ALL_RUNS[start : start + len(configs)]
+    start += len(configs)
+GROUPS = cr.group_runs(RUNS)
+AGENTS = {run.path.name: load_agent(run, device="cpu") for run in ALL_RUNS}
+RESULTS = cr.results_from_runs(ALL_RUNS, PROFILE)
+RESULTS_FILE = cr.write_results(RESULTS)
+print(f"{len(RESULTS['records'])} records written to {RESULTS_FILE.relative_to(project_root())}")
+seconds = cr.training_seconds(ALL_RUNS)
+if seconds:
+    print(f"training time per run: {np.mean(seconds):.1f} s on average, {np.sum(seconds):.0f} s in "
+          "all (single-threaded, timed when each run was trained)")  # fmt: skip
+
+# %% [markdown]
+# ## 1. The results
+#
+# For each case: the exact optimum of the agent's objective, what the thesis reports, this
+# project's policies (mean ± std over seeds of the evaluation mean, $\mathrm{CVaR}_{0.1}$ and
+# speeding transitions per episode; final policies, except at $P = 1$, where the thesis itself
+# reported its selected checkpoints), and whether the target holds in at least four of five seeds.
+# "Static" is this project's static-CVaR agent (section 8); the "cruise option" is this project's
+# setting for $P = 1$ (section 10). At profile `smoke` the runs are far too short for any of this
+# and the table only shows that the code runs.
+
+# %%
+display(Markdown(cr.summary_table(RESULTS)))
+
+
+# %%
+def _case(preset, prob, agent, objective="thesis", selection="final", recipe="thesis"):
+    """The records of one case, and a phrase with their exact (T, n) per seed."""
+    recs = cr.select(RESULTS["records"], preset=preset, P=prob, agent=agent, objective=objective,
+                     selection=selection, recipe=recipe)  # fmt: skip
+    arrivals = [f"{r['transitions']:.0f}" if r["reached"] >= 1 else "never" for r in recs]
+    fines = [f"{r['speeding_steps']:.0f}" for r in recs]
+    return recs, f"T = {', '.join(arrivals)} with {', '.join(fines)} speeding transitions"
+
+
+CHECKS = cr.reproduction_checks(RESULTS, preset=None)
+met = [c["case"] for c in CHECKS if c["passed"]]
+missed = [f"{c['case']} ({c['seeds']})" for c in CHECKS if c["passed"] is False]
+static_recs, static_text = _case("draft", 0.2, "CVaR", "static")
+thesis_recs, thesis_text = _case("draft", 0.2, "CVaR")
+static_check = next(c for c in CHECKS if c["case"] == "draft, P = 0.2, CVaR (static)")
+words = [
+    f"Targets met: {'; '.join(met) or 'none'}. Not met: {'; '.join(missed) or 'none'}.",
+    f"The thesis's own CVaR agent at $P = 0.2$ ends with {thesis_text} (seeds in order), against "
+    "the draft's reported $\\mathrm{CVaR}_{0.1}$ of 0.",
+    f"This project's static-CVaR agent, which optimises the CVaR of the whole return, ends with "
+    f"{static_text} and meets its target in {static_check['seeds']}.",
+]
+if not static_check["passed"]:
+    words.append(
+        "Section 8 gives the exact reason why the static objective is hard to learn here: the "
+        "safe plan is its optimum over all policies, but the margin by which it beats full "
+        "throttle in the actor's objective is a few units of return, below what the critic "
+        "resolves at this budget."
+    )
+display(Markdown(" ".join(words)))
+
+# %% [markdown]
+# The same checks with the counts behind them, and the table of the thesis's cases (final
+# policies of the recipe) that earlier versions of this chapter showed:
+
+# %%
+display(Markdown(cr.checks_table(CHECKS)))
+display(Markdown(cr.results_table(RESULTS_FILE)))
+
+# %% [markdown]
+# ## 2. The task and its exact answers
 #
 # The car starts at rest at $x_0 = 0$ and must reach $x_F$ (2 m on the draft's Car, 2.5 m on the
 # finished thesis's). Its action is an acceleration $a \in [-1, 1]$, with $v' = v + a\,t_d$ and
@@ -147,31 +235,76 @@ for (preset, prob, agent), opt in OPTIMA.items():
     )
 display(Markdown("\n".join(lines)))
 
+
 # %% [markdown]
-# ## 2. Training the grid
+# **The static CVaR over all policies.** The plans above are open-loop: a deterministic Markov
+# policy drives one trajectory whatever the fines. A policy may instead react to the fines it has
+# drawn, say speed until the first fine and then cruise. Its return law is no longer binomial, and
+# the best such policy could in principle beat every plan. Bäuerle and Ott (2011) reduce the
+# static CVaR to ordinary MDPs through the Rockafellar–Uryasev form
 #
-# Every run is DDACVaR (an IQN critic with a deterministic actor that ascends the sampled CVaR of
-# the critic; chapter 3) with the same settings, `thesis_rl.train.CAR_AGENT_CONFIG`, printed below;
-# only the actor's level differs: $\tau_k \sim U[0, 1]$ for the Mean agent and
-# $\tau_k \sim U[0, 0.1]$ for the CVaR agent. `run_car_grid` trains the runs that are not cached
-# yet in two single-threaded processes; at profile `quick` the 40 runs take about 21 minutes on
-# two cores. Each run ends with an evaluation of its final policy on `final_eval_episodes`
-# noise-free episodes (5000, as in the draft's histogram); one record per run from that evaluation
-# goes to the results file.
+# $$\mathrm{CVaR}_lpha(G) = \max_b \Big\{ b - 	frac1lpha\,
+#   \min_\pi \mathbb{E}ig[(b - G)^+ig] \Big\},$$
+#
+# in which, for a fixed threshold $b$, the inner minimum is an MDP on the state augmented with the
+# reward collected so far. `static_cvar_optimum` solves that MDP exactly by dynamic programming over
+# (position, velocity, shortfall level) for every threshold on the lattice of arriving returns:
+
+# %%
+show(static_cvar_optimum)
+
+# %%
+STATIC_OPT = {
+    preset: static_cvar_optimum(cr.case_params(preset, 0.2), cr.ALPHA)
+    for preset in ("draft", "final")
+}
+for preset, opt in STATIC_OPT.items():
+    rows = ["| threshold b | min shortfall E[(b − G)^+] | b − shortfall/α |", "|---|---|---|"]
+    rows += [f"| {r['b']:.0f} | {r['shortfall']:.3f} | {r['ru']:.2f} |" for r in opt["table"]]
+    display(Markdown(
+        f"**{preset} preset, P = 0.2**: static CVaR$_{{0.1}}$ optimum over history-dependent "
+        f"policies {opt['cvar']:.2f} at b = {opt['threshold']:.0f}; the best open-loop plan "
+        f"{opt['open_loop']:.2f}.\n\n" + "\n".join(rows)
+    ))  # fmt: skip
+
+# %% [markdown]
+# On both Cars the optimum over all policies is the safe plan's value, 20 and 70: reacting to
+# fines does not pay. The intuition: a return above the safe one needs an earlier arrival, and on
+# the draft's Car any arrival before $T = 25$ takes at least five speeding transitions
+# (`min_speeding`). A policy's first speeding transition comes before any fine can have fallen, so
+# it is fined in at least a fifth of its episodes, more than the tenth that CVaR$_{0.1}$ averages,
+# and the worst tenth then carry fines that cost more than the earlier arrival gains; reacting to
+# a fine only changes what happens after it. The dynamic programme is the proof. A finer action
+# grid (steps of 1/2 instead of 1) gives the same optimum on the draft's Car (checked in the
+# tests).
+
+# %% [markdown]
+# ## 3. The runs
+#
+# **The thesis's recipe.** Every run of the main grid is DDACVaR (an IQN critic with a
+# deterministic actor that ascends the sampled CVaR of the critic; chapter 3) with the same
+# settings, `thesis_rl.train.CAR_AGENT_CONFIG`, printed below; only the actor's level differs:
+# $\tau_k \sim U[0, 1]$ for the Mean agent and $\tau_k \sim U[0, 0.1]$ for the CVaR agent.
+#
+# **This project's additions**, each trained beside the recipe with the same budget:
+#
+# - `static`: the static-CVaR agent (`DDACVaRConfig(objective="static")`, section 8) on the risk
+#   case of both Cars;
+# - `nested`: the iterated-CVaR target (`target="nested"`, section 8) on the draft's risk case;
+# - `cruise`: the safe cruise at $P = 1$ (`search_candidates=16`, `critic_features=64`,
+#   section 10), both agents.
+#
+# Every run also keeps the checkpoint that the thesis's model selection picks (section 9); that
+# changes nothing in training.
 
 # %%
 print(GRID[0].agent_config)
 print({k: v for k, v in vars(GRID[0]).items() if k != "agent_config"})
-
-# %%
-RUNS = run_car_grid(GRID, workers=BUDGET.workers, root=cr.runs_root(PROFILE))
-GROUPS = cr.group_runs(RUNS)
-AGENTS = {run.path.name: load_agent(run, device="cpu") for run in RUNS}
-RESULTS = cr.results_from_runs(RUNS, PROFILE)
-RESULTS_FILE = cr.write_results(RESULTS)
-print(f"{len(RESULTS['records'])} records written to {RESULTS_FILE.relative_to(project_root())}")
-seconds = [r["train_seconds"] for r in RESULTS["records"] if r["train_seconds"] is not None]
-print(f"training time per run: {np.mean(seconds):.1f} s on average, {np.sum(seconds):.0f} s in all")
+for name, configs in EXTRA.items():
+    base = dataclasses.asdict(GRID[0].agent_config)
+    changed = {k: v for k, v in dataclasses.asdict(configs[0].agent_config).items()
+               if k != "alpha" and base[k] != v}  # fmt: skip
+    print(f"{name}: {changed}")
 
 
 # %%
@@ -187,7 +320,7 @@ def plan_trajectory(preset, prob, agent):
 
 
 # %% [markdown]
-# ## 3. Trajectories of the final policies
+# ## 4. Trajectories of the final policies
 #
 # Each figure shows, against the step, the position (top), the velocity (middle) and the action
 # (bottom) of the final policy, rolled out noise-free from the start. The solid line is the mean
@@ -245,7 +378,7 @@ fig = cr.plot_trajectories(
 _ = save_figure(fig, "car-trajectory-p02", profile=PROFILE)
 
 # %% [markdown]
-# ## 4. Training in the risk case
+# ## 5. Training in the risk case
 #
 # During training, every `eval_every` episodes the current actor is rolled out noise-free for
 # `eval_episodes` episodes (thesis: every 10 episodes, 500 episodes). The three figures show the
@@ -328,7 +461,7 @@ fig = cr.plot_return_histogram(
 _ = save_figure(fig, "car-return-histogram", profile=PROFILE)
 
 # %% [markdown]
-# ## 5. Inside the critic
+# ## 6. Inside the critic
 #
 # The actor only sees the world through the critic, so the critic's picture of the start state is
 # worth a look. The draft's Fig. 6.7 follows the critic's tail mean at the start state $x_0$ during
@@ -412,96 +545,320 @@ for agent, datas in QUANTILES.items():
     print(f"{agent}: W1 per seed", [round(d["w1"], 2) for d in datas])
 
 # %% [markdown]
-# ## 6. The agents on the frontier, and the reproduction checks
+# ## 7. The agents on the frontier
 #
-# The frontier of §1 drawn in the (mean, CVaR) plane, with each trained agent's final policy placed
-# by its exact mean and $\mathrm{CVaR}_{0.1}$ (from its trajectory's $(T, n)$; the 5000-episode
-# estimates in the tables below scatter around these by sampling error) and the thesis's reported
-# points as stars. Seeds that found the same policy share a marker, labelled with their count. The
-# labels are $(T, n)$. Every deterministic policy is matched or beaten in both mean and CVaR by
-# some frontier point (one that arrives no later and speeds no more), and the dotted line only
-# guides the eye: the frontier is these points, not the segments between them. A Mean agent that
-# found the mean-optimal plan sits on the rightmost point, a CVaR agent that found the CVaR-optimal
-# one on the topmost. Points far outside (a policy that never arrives returns −4000) are drawn
-# hollow in the lower-left corner.
+# The frontier of section 2 drawn in the (mean, CVaR) plane, with each trained agent's final
+# policy placed by its exact mean and $\mathrm{CVaR}_{0.1}$ (from its return law; the 5000-episode
+# estimates of section 1 scatter around these by sampling error) and the thesis's reported points
+# as stars. Seeds that found the same policy share a marker, labelled with their count, and
+# agents that found the same policy are drawn side by side, a little apart in the mean; the labels
+# of the frontier are $(T, n)$. Every deterministic policy is matched or beaten in both mean and
+# CVaR by some frontier point, and the dotted line only guides the eye. A Mean agent that found the
+# mean-optimal plan sits on the rightmost point, a CVaR agent that found the CVaR-optimal one on
+# the topmost. Beside the thesis's two agents the figure shows this project's two other CVaR
+# objectives of section 8, the iterated target and the static agent, and, as a dotted level, the
+# exact static optimum over all policies of section 2. Points far outside (a policy that never
+# arrives returns about −4000) are drawn hollow in the lower-left corner.
+
 
 # %%
-AGENT_POINTS = cr.agent_points(RESULTS, "draft", 0.2)
-THESIS_DRAFT = {a: cr.THESIS_REPORTED[("draft", 0.2, a)]["point"] for a in ("Mean", "CVaR")}
-fig = cr.plot_frontier(
-    FRONTIERS["draft"], AGENT_POINTS, THESIS_DRAFT, title="Draft Car, P = 0.2: the frontier"
-)
+def objective_points(preset):
+    """The final policies' points per objective, labelled for the frontier figure."""
+    points = cr.agent_points(RESULTS, preset, 0.2)
+    for objective in ("nested", "static"):
+        cvar_points = cr.agent_points(RESULTS, preset, 0.2, objective=objective)["CVaR"]
+        if cvar_points:
+            points[f"CVaR ({objective})"] = cvar_points
+    return points
+
+
+def frontier_figure(preset, title):
+    """The frontier of one preset at P = 0.2 with every objective's agents and the thesis's."""
+    thesis = {a: cr.THESIS_REPORTED[(preset, 0.2, a)]["point"] for a in ("Mean", "CVaR")}
+    level = [(STATIC_OPT[preset]["cvar"], "static optimum over all policies")]
+    return cr.plot_frontier(
+        FRONTIERS[preset], objective_points(preset), thesis, title=title, hlines=level
+    )
+
+
+fig = frontier_figure("draft", "Draft Car, P = 0.2: the frontier")
 _ = save_figure(fig, "car-frontier", profile=PROFILE)
 
 # %% [markdown]
-# **Reproduction targets.** What the thesis claims, turned into checks on the final policies, each
-# to hold in at least 4 of 5 seeds: at P = 0 both agents reach the goal within 21 transitions
-# (return ≥ 60; the count of seeds that reach the optimum 70 is reported beside it); at P = 1 both
-# never speed and return at least 10 (how many reach the optimum 20); at P = 0.2 the Mean agent
-# speeds at least 8 transitions per episode with a mean of at least 15, and the CVaR agent speeds
-# less than 0.5 transitions per episode with a $\mathrm{CVaR}_{0.1}$ of at least 10. At profile
-# `smoke` the runs are far too short for any of this and the table only shows that the code runs.
+# **The finished thesis's Car.** The finished thesis moved the goal to 2.5 m, raised the goal
+# reward to +370 and the fine to −25, and reported the risk case over 500 evaluation episodes: the
+# Mean agent at $\mu = 78.1$, $\mathrm{CVaR}_{0.1} = 12$, the CVaR agent at $\mu = 60$,
+# $\mathrm{CVaR}_{0.1} = 60$. The exact answers on this Car are 80.0 and 15.9 for the mean-optimal
+# plan ($T = 23$, $n = 12$) and a sure 70 for the CVaR-optimal one ($T = 30$, $n = 0$), which is
+# also the static optimum over all policies (section 2). The same grid, on this preset:
 
 # %%
-display(Markdown(cr.checks_table(cr.reproduction_checks(RESULTS))))
-
-# %% [markdown]
-# The table the README shows, built from the results file: for each case and agent, the exact
-# optimum of the agent's objective, what the thesis reports, and this project's final policies (mean
-# ± std over seeds of the mean return, the $\mathrm{CVaR}_{0.1}$ and the speeding transitions).
-
-# %%
-display(Markdown(cr.results_table(RESULTS_FILE)))
-
-# %% [markdown]
-# ## 7. The finished thesis's Car
-#
-# The finished thesis moved the goal to 2.5 m, raised the goal reward to +370 and the fine to −25,
-# and reported the risk case over 500 evaluation episodes: the Mean agent at $\mu = 78.1$,
-# $\mathrm{CVaR}_{0.1} = 12$, the CVaR agent at $\mu = 60$, $\mathrm{CVaR}_{0.1} = 60$. The exact
-# answers on this Car are 80.0 and 15.9 for the mean-optimal plan ($T = 23$, $n = 12$) and a sure 70
-# for the CVaR-optimal one ($T = 30$, $n = 0$). The same grid, on this preset:
-
-# %%
-FINAL_POINTS = cr.agent_points(RESULTS, "final", 0.2)
-THESIS_FINAL = {a: cr.THESIS_REPORTED[("final", 0.2, a)]["point"] for a in ("Mean", "CVaR")}
-fig = cr.plot_frontier(
-    FRONTIERS["final"], FINAL_POINTS, THESIS_FINAL, title="Finished thesis's Car, P = 0.2"
-)
+fig = frontier_figure("final", "Finished thesis's Car, P = 0.2")
 _ = save_figure(fig, "car-frontier-final", profile=PROFILE)
 display(Markdown(cr.results_table(RESULTS, cases=[("final", 0.2)])))
 
 # %% [markdown]
-# ## 8. Why the CVaR agent needs more than the plain recipe
+# ## 8. Time consistency: three CVaR objectives
 #
-# **Status: open.** With the recipe of section 2 the check table above shows the Mean agent behaving
-# as the risk-neutral optimum predicts, while at $P = 1$ and for the CVaR agent at $P = 0.2$ the final
-# policies still speed. The thesis draft saw the same drift back towards speeding. What follows is
-# what we understand of the cause so far; the fix is still to be found.
+# "Maximise the CVaR of the return" admits three readings on a sequential task, and the
+# thesis's agent implements only one of them.
 #
-# *Two self-consistent policies.* The actor does not optimise the CVaR of the whole return from
-# $x_0$ directly. At each replayed state it moves its action towards the one whose return-to-go law,
-# "this action now, then the current policy", has the highest CVaR. Because CVaR of a sum is not
-# time-consistent, a policy that is a best response to itself at every state it visits is a resting
-# point of this update even if it is not CVaR-optimal. On the Car this can be checked exactly with
-# the return laws of `thesis_rl.envs.car`: along the full-throttle trajectory, no single-step
-# deviation improves the CVaR of the return-to-go (once the later steps speed anyway, slowing down
-# once costs a transition and removes little of the risk), and along the safe plan cruising is the
-# best response as well. In an exploratory computation (not part of this chapter), exact policy
-# iteration on a lattice of states, improving *every* state at once, did travel from full throttle
-# to the safe plan, starting near the goal at $v \approx 1$ and working backwards; but a speeding
-# agent and its decaying exploration never visit those states.
+# - **The thesis's actor** (`objective="thesis"`) ascends, at every replayed state, the
+#   $\mathrm{CVaR}_\alpha$ of "this action now, then the current policy". CVaR is not
+#   time-consistent: the plan that is best from $x_0$ need not be best from the states it passes
+#   through, so a policy can be a best response to itself at every state it visits without being
+#   optimal. Full throttle is such a resting point (the one-step check below, exact).
+# - **The iterated target** (`target="nested"`) makes the objective time-consistent by
+#   definition, $V(x) = \mathrm{CVaR}_\alpha[r + \gamma V(x')]$ (Ruszczyński 2010): the critic's
+#   target takes the CVaR of the next state's law before adding the reward. It is a different,
+#   more cautious objective. At $\alpha = 0.1 < P = 0.2$ the CVaR of a single fine is the whole
+#   fine, so it values every plan as if each speeding transition were fined for sure, and its best
+#   plan is the one that is best at $P = 1$: the safe cruise.
+# - **The static agent** (`objective="static"`, this project, after Bäuerle and Ott 2011; Lim and
+#   Malik 2022; Moghimi and Ku 2025) optimises the CVaR of the whole return from $x_0$, the
+#   quantity the thesis reports. Its actor and critic see the state augmented with the remaining
+#   threshold $c$, which starts at $b$ and becomes $c' = (c - r)/\gamma$ after each reward; the
+#   critic learns the return-to-go law of the augmented state as before, and the actor minimises
+#   the expected shortfall of that law below $c$, read from the critic's quantiles. Because $c$
+#   moves deterministically, every stored transition is a transition of the augmented state for
+#   every $c$, so each replayed transition gets a fresh threshold drawn from a range
+#   (`threshold_low`, `threshold_high`). Before each evaluation, $b$ is set to the critic's
+#   $\mathrm{VaR}_\alpha$ at the start state, the outer step of Bäuerle and Ott's alternating
+#   maximisation. Evaluation uses the same $b$, and the exact law of such a policy comes from its
+#   tree of fines (`threshold_return_distribution`).
+
+# %%
+from thesis_rl.agents import ddacvar
+
+show(ddacvar.shortfall_actor_loss)
+
+# %%
+show(ddacvar.DDACVaR._update_static)
+
+# %% [markdown]
+# The exact values of the two plans that matter under each reading (draft preset, $P = 0.2$): the
+# static $\mathrm{CVaR}_{0.1}$ of the undiscounted return, the iterated $\mathrm{CVaR}_{0.1}$ of the
+# discounted return (the law at $P = 1$, since each fine counts in full), and the largest gain of a
+# one-step deviation along each plan under the thesis's state-wise reading (exact, discounted).
+
+# %%
+DRAFT_RISK = cr.case_params("draft", 0.2)
+CERTAIN = cr.case_params("draft", 1.0)
+PLANS = {"full throttle": full_throttle, "safe plan": safe_policy(DRAFT_RISK)}
+table = [
+    "| plan | static CVaR$_{0.1}$ | iterated CVaR$_{0.1}$ (γ = 0.99) "
+    "| largest one-step gain, state-wise |",
+    "|---|---|---|---|",
+]
+for label, policy_fn in PLANS.items():
+    static_value = exact_stats(*return_distribution(
+        trajectory(policy_fn, DRAFT_RISK)["T"], trajectory(policy_fn, DRAFT_RISK)["n"], DRAFT_RISK
+    ), cr.ALPHA)[1]  # fmt: skip
+    iterated = cr.discounted_return_distribution(policy_fn, CERTAIN, GAMMA)[0][0]
+    gain = max(r["gain"] for r in cr.one_step_deviations(policy_fn, DRAFT_RISK))
+    table.append(f"| {label} | {static_value:.1f} | {iterated:.1f} | {gain:.3f} |")
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# All three readings rank the safe plan first, yet under the state-wise reading both plans are
+# resting points: no single action along either of them gains. The iterated and the static
+# objectives have no such second resting point in exact arithmetic (the first is time-consistent
+# by construction, the second is an ordinary MDP for each $b$). What decides their fate in
+# training is how much a learned critic must resolve. For the static agent that is the margin of
+# the shortfall $\mathbb{E}[(b - G)^+]$, the quantity its actor minimises, between the two plans:
+
+# %%
+laws = {label: cr.discounted_return_distribution(fn, DRAFT_RISK, GAMMA)[:2]
+        for label, fn in PLANS.items()}  # fmt: skip
+rows = ["| b (discounted) | shortfall, full throttle | shortfall, safe plan | margin |"]
+rows.append("|---|---|---|---|")
+MARGINS = {}
+for b in (-40.0, -30.0, -20.0, -10.0, 0.0, 20.0):
+    s_ft, s_safe = (float(np.dot(np.maximum(b - v, 0.0), p)) for v, p in laws.values())
+    MARGINS[b] = s_ft - s_safe
+    rows.append(f"| {b:.0f} | {s_ft:.2f} | {s_safe:.2f} | {s_ft - s_safe:+.2f} |")
+display(Markdown("\n".join(rows)))
+SAFE_DISCOUNTED = float(laws["safe plan"][0][0])
+print(f"discounted return of the safe plan: {SAFE_DISCOUNTED:.2f} (the best threshold b)")
+
+# %% [markdown]
+# The safe plan wins only for thresholds up to its own discounted return, about −10, and there by
+# about 3 units of return, 0.03 in the critic's scaled units, per episode. Above it, full throttle
+# has the smaller shortfall; far below it, both are near zero. The critic must therefore get the
+# lower part of a speeding plan's law right to within a few units at every state of the safe
+# trajectory, while the studies of sections 12 and 13 find its lower quantiles off by tens. The
+# trained agents:
+
+# %%
+table = ["| objective | preset | seed | T | speeding | mean | CVaR$_{0.1}$ | final b |"]
+table.append("|---|---|---|---|---|---|---|---|")
+for name in ("nested", "static"):
+    for run in EXTRA_RUNS[name]:
+        final = run.summary()["final"]
+        b = run.metrics()[-1].get("threshold") if run.metrics() else None
+        b_text = "–" if b is None else f"{b:.1f}"
+        arrival = str(final["T"]) if final["reached"] else "never"
+        table.append(
+            f"| {name} | {run.config['preset']} | {run.config['seed']} | {arrival} | "
+            f"{final['eval_speeding']:.2f} | {final['eval_mean']:.1f} | {final['eval_cvar']:.1f} | "
+            f"{b_text} |"
+        )
+display(Markdown("\n".join(table)))
+
+# %%
+nested_recs = cr.select(RESULTS["records"], preset="draft", P=0.2, objective="nested",
+                        selection="final")  # fmt: skip
+static_all = cr.select(RESULTS["records"], P=0.2, objective="static", selection="final")
+final_b = [run.metrics()[-1].get("threshold") for run in EXTRA_RUNS["static"] if run.metrics()]
+display(Markdown(
+    f"Of {len(nested_recs)} iterated-target runs, {sum(r['reached'] < 1 for r in nested_recs)} "
+    f"never arrive and {sum(r['speeding_steps'] >= 0.5 and r['reached'] >= 1 for r in nested_recs)}"
+    f" arrive speeding; {sum(r['speeding_steps'] >= 0.5 for r in static_all)} of {len(static_all)} "
+    f"static runs end speeding. The static agents' final thresholds b are "
+    f"{', '.join(f'{b:.1f}' for b in final_b if b is not None)}, against the best threshold, the "
+    f"safe plan's discounted return {SAFE_DISCOUNTED:.1f} (the range ends at "
+    f"{EXTRA['static'][0].agent_config.threshold_low:g})."
+))  # fmt: skip
+
+# %% [markdown]
+# How to read this. The iterated target's exact optimum is the safe plan, but it values every
+# fine as certain, so it learns as the recipe does at $P = 1$ (section 10), where a learner that
+# meets the fines before the goal tends to drive backwards, the one direction that is never fined
+# (section 13); and to prefer the cruise it has to see each fine in the lowest tenth of a
+# bootstrapped law, which is what the thesis's critic fails to do (section 12). The static agent's threshold is read from the critic's
+# $\mathrm{VaR}_{0.1}$ at $x_0$, and at this budget the critic's law at the start state lies far
+# below the true one (section 6, and the W1 of the thesis's agents): each estimate comes out lower
+# than the last, and at a threshold far below every plan's returns the shortfall of any plan is
+# about zero, so nothing pulls the actor away from full throttle. Holding $b$ at the best
+# threshold does not help either (appendix A): then the actor faces the margin of the table
+# above, about 3 units of return, which the critic does not resolve. The exploratory variants of
+# this round (appendix A: the action search ranking by the shortfall, a curriculum from $P = 1$,
+# $b$ held fixed) all ended at full throttle or never arrived. What would be needed is the
+# critic's lower tail right to within a few units, the open problem of sections 12 and 13.
+
+# %% [markdown]
+# ## 9. The thesis's model selection
 #
-# The next cell does this check with `one_step_deviations`: at every state on a policy's own
-# trajectory it compares the exact CVaR$_{0.1}$ of the discounted return-to-go of each action in
-# $\{-1, -0.9, \dots, 1\}$ followed by the policy with that of the policy's own action.
+# The thesis did not report final policies (draft §6.1.2–6.1.3). At $P = 1$ it kept the
+# checkpoint with the best evaluation return, with early stopping after 100 episodes without
+# improvement; at $P = 0.2$, the checkpoint with the best evaluation CVaR over a window of 10
+# evaluations. Every run here keeps that checkpoint as well (`CarRunConfig.select_metric`,
+# `select_window`, `select_patience`; the selection looks only as far as early stopping would
+# have let training run, while training itself goes on to the end), and re-evaluates it at the end
+# on 5000 fresh episodes, seeded apart from the evaluations that chose it. The table sets the two
+# selections side by side (mean over seeds):
+
+# %%
+show(cr.thesis_selection)
+
+# %%
+CASE_ORDER = [*cr.CASES]
+keys = sorted(
+    {(r["preset"], r["P"], r["agent"], r.get("objective", "thesis"), r.get("recipe", "thesis"))
+     for r in RESULTS["records"]},
+    key=lambda k: (CASE_ORDER.index((k[0], k[1])), k[3], k[4], k[2] != "Mean"),
+)  # fmt: skip
+table = [
+    "| case | agent | objective | recipe | final: mean, CVaR, speeding | "
+    "selected: mean, CVaR, speeding | seeds whose selection speeds less |",
+    "|---|---|---|---|---|---|---|",
+]
+for preset, prob, agent, objective, recipe in keys:
+    sel = {}
+    for selection in cr.SELECTIONS:
+        sel[selection] = cr.select(RESULTS["records"], preset=preset, P=prob, agent=agent,
+                                   objective=objective, recipe=recipe, selection=selection)  # fmt: skip
+    cells = []
+    for selection in cr.SELECTIONS:
+        recs = sel[selection]
+        cells.append("–" if not recs else ", ".join(
+            f"{np.mean([r[k] for r in recs]):.1f}" for k in ("mean", "cvar_0.1", "speeding_steps")
+        ))  # fmt: skip
+    better = sum(b["speeding_steps"] < f["speeding_steps"] - 0.5
+                 for f, b in zip(sel["final"], sel["best"], strict=False))  # fmt: skip
+    table.append(f"| {preset}, P = {prob:g} | {agent} | {objective} | {recipe} | {cells[0]} | "
+                 f"{cells[1]} | {better}/{len(sel['best'])} |")  # fmt: skip
+display(Markdown("\n".join(table)))
+
+# %%
+picked = cr.select(RESULTS["records"], preset="draft", P=0.2, agent="CVaR", selection="best",
+                   objective="thesis", recipe="thesis")  # fmt: skip
+picked_speeding = ", ".join(f"{r['speeding_steps']:.1f}" for r in picked)
+p1_picked = cr.select(RESULTS["records"], preset="draft", P=1.0, selection="best")
+display(Markdown(
+    f"At $P = 0.2$ the selected checkpoints of the thesis's CVaR agent speed "
+    f"{picked_speeding} transitions per episode (the {len(picked)} runs whose training filled a "
+    "window of ten evaluations), so the selection alone does not make it safe. At $P = 1$, "
+    f"{sum(r['speeding_steps'] < 0.5 and r['mean'] >= 10 for r in p1_picked)} of "
+    f"{len(p1_picked)} selected checkpoints (both agents, recipe and cruise option) cruise "
+    "without a fine within 26 transitions."
+))  # fmt: skip
+
+# %% [markdown]
+# Where a run passed through a better policy than it ended with, the selection finds it, and the
+# re-evaluation on fresh episodes shows whether it holds; where the final policy is already the
+# best the run produced, the two columns agree.
+
+# %% [markdown]
+# ## 10. The safe cruise at P = 1
+#
+# With the fine certain, $P = 1$ is not a risk question: the return is deterministic, and the mean,
+# the CVaR and every distortion agree on "accelerate to the limit, cruise" ($T = 25$, return 20).
+# The thesis's recipe does not find it at this budget (section 13 shows why: agents lock into
+# full throttle or drive backwards, and slow cruises are resting points). The cruise option of this
+# project adds the two changes that earlier rounds found to move this case most (appendix A): the
+# action search (`search_candidates=16`: the critic's target action and the actor's pull are the
+# best of the actor's action and 16 stratified actions under the agent's own risk measure) and a
+# joint feature $\psi(x, a)$ of 64 units instead of 16. Both agents, seed by seed, the recipe
+# beside the option:
+
+# %%
+table = ["| agent | seed | recipe, final | recipe, selected | cruise, final | cruise, selected |"]
+table.append("|---|---|---|---|---|---|")
+
+
+def _arrival(rec):
+    """T and the fines of one record, short."""
+    if rec["reached"] < 1.0:
+        return "never arrives"
+    return (
+        f"T {rec['transitions']:.0f}, {rec['speeding_steps']:.0f} fines, return {rec['mean']:.0f}"
+    )
+
+
+for agent in ("Mean", "CVaR"):
+    cols = {}
+    for recipe in ("thesis", "cruise"):
+        for selection in cr.SELECTIONS:
+            cols[recipe, selection] = cr.select(RESULTS["records"], preset="draft", P=1.0,
+                                                agent=agent, recipe=recipe, selection=selection)  # fmt: skip
+    for i, rec in enumerate(cols["thesis", "final"]):
+        cells = [_arrival(cols[k][i]) if i < len(cols[k]) else "–" for k in cols]
+        table.append(f"| {agent} | {rec['seed']} | " + " | ".join(cells) + " |")
+display(Markdown("\n".join(table)))
+
+# %% [markdown]
+# The option removes the fines and the retreats; what remains is the last few hundredths of
+# speed below the limit, where $T \le 26$ needs a cruise above about 0.95. Sections 12 and 13 show
+# where that comes from: the critic's step at $v' = 1$ is smeared over the last few hundredths of
+# speed below the limit, so an actor that follows it stops a little short, and any cruise below the
+# limit is a resting point of a state-wise improvement even with an exact critic.
+# %% [markdown]
+# ## 11. Why the thesis's CVaR agent stays risk-neutral
+#
+# Sections 1 and 7 show the Mean agent behaving as the risk-neutral optimum predicts and the
+# thesis's CVaR agent at $P = 0.2$ ending where the Mean agent does; the draft saw its CVaR agent
+# drift back towards risk-neutral behaviour as well. Four things stand in its way. The first, the
+# resting point of the state-wise actor, is section 8's one-step check: along full throttle no
+# single-step deviation improves the CVaR of the return-to-go (once the later steps speed anyway,
+# slowing down once costs a transition and removes little of the risk), and along the safe plan
+# cruising is the best response as well. The cell below repeats the check at $P = 1$ and reads one
+# state at the limit.
 
 # %%
 show(cr.one_step_deviations)
 
 # %%
-from thesis_rl.envs.car import full_throttle, safe_policy
-
 for label, policy_fn, prob in (
     ("full throttle, P = 0.2", full_throttle, 0.2),
     ("safe plan, P = 0.2", safe_policy(cr.case_params("draft", 0.2)), 0.2),
@@ -516,14 +873,11 @@ for label, policy_fn, prob in (
     )
 
 # %% [markdown]
-# *The whole-plan objective has two basins as well.* Time inconsistency is not the only obstacle.
-# The next cell lists, for each arrival step $T$, the plan with the fewest speeding transitions
-# (`min_speeding`) and the exact mean and CVaR$_{0.1}$ of its return at $P = 0.2$.
+# *Second, the whole-plan objective has two basins as well.* The next cell lists, for each arrival
+# step $T$, the plan with the fewest speeding transitions (`min_speeding`) and the exact mean and
+# CVaR of its return at $P = 0.2$, for four levels.
 
 # %%
-from thesis_rl.envs.car import min_speeding
-
-DRAFT_RISK = cr.case_params("draft", 0.2)
 LEVELS = (0.2, 0.1, 0.05, 0.01)
 landscape = [
     "| arrival T | fewest speeding transitions n | mean | "
@@ -531,117 +885,48 @@ landscape = [
     + " |",
     "|---" * (3 + len(LEVELS)) + "|",
 ]
+LANDSCAPE = {}
 for arrival, n_fast in sorted(min_speeding(DRAFT_RISK).items()):
     if arrival > 27:
         break
     law = return_distribution(arrival, n_fast, DRAFT_RISK)
     cells = [exact_stats(*law, 0.1)[0]] + [exact_stats(*law, a)[1] for a in LEVELS]
+    LANDSCAPE[arrival] = (n_fast, cells[2])
     landscape.append(f"| {arrival} | {n_fast} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
 display(Markdown("\n".join(landscape)))
+dips = [f"{LANDSCAPE[t][1]:.1f} at T = {t}" for t in sorted(LANDSCAPE) if 20 < t < 25]
+display(Markdown(
+    f"From full throttle (T = 20, CVaR$_{{0.1}}$ {LANDSCAPE[20][1]:.1f}) every plan that arrives a "
+    f"little later with a little less speeding has a lower CVaR$_{{0.1}}$ ({', '.join(dips)}); "
+    f"only the plan without speeding jumps up, to {LANDSCAPE[25][1]:.1f} at T = 25."
+))  # fmt: skip
 
 # %% [markdown]
-# From full throttle ($T = 20$, ten speeding transitions, CVaR$_{0.1}$ $-18$), every plan that
-# arrives a little later with a little less speeding has a *lower* CVaR$_{0.1}$: $-21.7$, $-23.6$
-# and $-27.7$ at $T$ = 21, 22 and 23, and $-23.0$ at $T = 24$ with five. Only the plan without any
-# speeding jumps up, to 20 at $T = 25$. Written as $270 - 10T - 20\,\mathbb{E}[K \mid \text{tail}]$,
-# with $K$ the number of fines, the reason is visible: each speeding transition given up removes
-# only about 0.3 to 0.4 fines from the worst 10% of episodes (4.4 of them at $n = 10$, 3.4 at
-# $n = 7$), which is worth 6 to 8, while the extra transition costs 10. The tail only empties
-# when the last speeding transition goes. So even a learner that climbed the static CVaR of the
-# whole return from $x_0$, one small change of plan at a time, would find full throttle a local
-# optimum: the safe plan is reached only by giving up all the speeding at once. At $P = 1$ every
-# fine is certain, each speeding transition given up saves 20, and the same list rises steadily
-# to the safe plan. A more risk-averse level does not remove the dip: in the other columns, for
-# levels from 0.2 down to 0.01, the plan one transition slower than full throttle is always worse
-# than full throttle, and no plan between them comes near the safe one. The iterated CVaR of
-# `DDACVaRConfig.target = "nested"` sees the Car at $P = 0.2$ the same way, since the
-# CVaR$_{0.1}$ of a single fine drawn with probability 0.2 is the
-# whole fine; its best plan is the safe one too.
+# Written as $270 - 10T - 20\,\mathbb{E}[K \mid \text{tail}]$, with $K$ the number of fines, the
+# reason is visible: each speeding transition given up removes only a third of a fine or so from
+# the worst 10% of episodes, worth 6 to 8, while the extra transition costs 10. The tail only
+# empties when the last speeding transition goes. So even a learner that climbed the static CVaR
+# of the whole return, one small change of plan at a time, would find full throttle a local
+# optimum among plans; the other columns show the same dip at every level from 0.2 to 0.01. At
+# $P = 1$ every fine is certain, each speeding transition given up saves 20, and the same list
+# rises steadily to the safe plan. (The static agent of section 8 is not bound to single changes
+# of plan: for a fixed threshold it solves an ordinary MDP. What it needs instead is the margin of
+# section 8.)
+#
+# *Third, the same trap without risk.* At $P = 1$ the fine is certain, the return is
+# deterministic and every objective agrees, yet the recipe's final policies still speed or never
+# reach the goal (section 10). So the failure is not only about the risk measure or the
+# distributional critic: the deterministic-gradient learner locks into the first policy that
+# reaches the goal, which is full throttle, and its saturated tanh output barely moves once the
+# critic prefers smaller actions near $v = 1$.
+#
+# *Fourth, a narrow target.* Reaching the goal within 26 transitions without a fine needs a cruise
+# between about 0.95 and $1 + 10^{-6}$; just above that window the car is fined on some fifteen
+# transitions. A smooth critic has to learn a cliff there, and the next section shows that the
+# bootstrapped critic does not hold one in its lower tail.
 
 # %% [markdown]
-# *The same trap without risk.* At $P = 1$ the fine is certain, the return is deterministic and the
-# mean, the CVaR and every distortion agree, yet most final policies above still speed or never
-# reach the goal. So the
-# failure is not only about the risk measure or the distributional critic: the deterministic-gradient
-# learner locks into the first policy that reaches the goal, which is full throttle, and its tanh
-# output is then saturated (pre-activations of 4–5 were measured), so the critic's later preference
-# for smaller actions near $v = 1$ barely moves it.
-#
-# *A narrow target.* Reaching the goal within 26 transitions without a fine requires cruising at a
-# speed between about 0.95 and $1 + 10^{-6}$; just above that window the car is fined on some fifteen
-# transitions. A smooth critic has to learn a cliff there.
-#
-# *What did not help.* Exploratory runs of one or two seeds each (not part of this chapter's grid,
-# not claimed as results) tried: scaling the Huber threshold $\kappa$ with the rewards; no target
-# smoothing; an iterated CVaR target; exploring starts; an actor initialised on the safe plan; a
-# straight-through gradient past the tanh; faster target networks; ε-uniform exploration; and an
-# *action search* (`DDACVaRConfig.search_candidates`, `thesis_rl.agents.ddacvar.search_actions`):
-# the critic's target action is the best of the target actor's action and 16 stratified actions at
-# $x'$ under the agent's own risk measure, and the actor is pulled toward the best such action at
-# $x$ as well as along the policy gradient. The search is the one change that moved a case: at
-# $P = 1$, with the recipe's $\kappa$ and soft target rate, five of six runs ended with no fine, but
-# slower than needed ($T$ = 27 to 37, returns between −100 and 0, short of the target's 10); with
-# $\kappa = 0.01$ or a soft rate of 0.05 added, three of three sped again. At $P = 0.2$ every
-# one of the ten CVaR-agent runs with these changes ended at $T = 21$ with eleven speeding
-# transitions, like the recipe. Later exploratory runs added three times the steps (36,000, with the
-# search and $\kappa = 0.01$: both seeds kept speeding to the end), critic inputs scaled up ten times,
-# a ten times larger actor learning rate, and a prototype of the state augmentation of Bäuerle and
-# Ott (2011), in which the state carries the running CVaR threshold and the actor minimises the
-# expected shortfall below it. None made the CVaR agent safe at $P = 0.2$. In four prototype runs
-# the final policies sped (three) or did not reach the goal (one) whatever the threshold, and the
-# critic's lower tail at the start state was so pessimistic that the threshold it chose was always
-# the lowest one offered. At $P = 1$, the search with exploring starts or with the larger actor
-# learning rate ended without fines in three of five runs, one of them within 26 transitions.
-#
-# One change did move the CVaR agent at $P = 0.2$, though not far enough: a finer input encoding
-# for the critic. Random Fourier features (128 cosines of random projections of the input, scale
-# 10) were put in front of its state and action layers, together with $\kappa = 0.01$ and the
-# action search. With 22,000 steps, twice the quick budget, both seeds (0 and 1) ended without a
-# single speeding transition. They are the first CVaR runs to do so, but they cruised well below
-# the limit and arrived after 37 and 32 transitions (returns −100 and −50). Seed 0 run for 42,000
-# steps ended the same way ($T = 33$, $n = 0$). The result is fragile, though. With scale 15 or
-# 20 instead, or with 256 features at scale 10, seed 0 ended speeding ($T = 24$, 24 and 21, with
-# 11 speeding transitions each; one run per setting). So did seeds 0 and 2 with a different draw
-# of the random projections at scale 10 ($T = 22$ and 21). All three safe runs shared one draw.
-#
-# A further round of exploratory runs (draft preset, one or two seeds each, not part of the grid)
-# moved nothing either:
-#
-# - *Five-step targets.* The critic's target sums five rewards and bootstraps once with $\gamma^5$,
-#   as distributional variants of DDPG do, so that its errors travel along a chain a fifth as
-#   long. The CVaR agent at $P = 0.2$ (seeds 0 and 1, quick budget) was at $T = 20$ or 21 with
-#   10–11 speeding transitions from episode 70 on, with and without the search and $\kappa = 0.01$.
-# - *A shared location output.* $Z(x, a; \tau) = g(\psi \odot \phi(\tau)) + \ell(\psi)$ adds a
-#   τ-free path that moves all levels together, so that the lowest levels need not be pulled up
-#   one by one. As an agent (quick budget, seeds 0 and 1) the CVaR agent at $P = 0.2$ with
-#   $\kappa = 0.01$ ended at $T = 21$, $n = 11$ twice, and at $P = 1$ it did not arrive or arrived
-#   after 36 transitions; with the recipe the Mean agent at $P = 0.2$ and $P = 1$ sped as before.
-#   In the critic-only study of §9 at $P = 0$ it removed the false lower tail of seed 0, but
-#   collapsed to a constant output for seeds 1 and 3.
-# - *The location output with the Fourier features*, $\kappa = 0.01$ and the search. On the
-#   coverage replay of §9 (20,000 updates, seed 0) this critic learned a cliff that moves with the
-#   speed as the exact one does: at $x = 1$ its CVaR$_{0.1}$ was flat over the safe actions and fell
-#   by about 19 past $a = 0$ at $v = 1$, past $a = 0.5$ at $v = 0.95$, by about 12 just before
-#   $a = 1$ at $v = 0.9$, and not at all at $v = 0.8$. With seed 1 the drops were only 5 to 9. As an
-#   agent (22,000 steps) it ended at $T = 28$, $n = 4$ (seed 0) and $T = 39$, $n = 0$ (seed 1), and
-#   the second critic was far off away from its trajectory (its start-state quantiles ran from −93 to
-#   501): high-frequency input features generalise poorly where the replay holds no data.
-# - At $P = 1$, the Fourier features with the search, $\kappa = 0.01$ and exploring starts (0.3):
-#   two of four runs never arrived, the other two sped ($T = 26$, $n = 6$ and $T = 62$, $n = 5$).
-# - At $P = 0.2$, the Fourier features with the search, exploring starts (0.3) and $\kappa = 1$,
-#   where the leak of §9 point 6 is smaller than with $\kappa = 0.01$. The CVaR agent, seed 0, at
-#   22,000 steps ended without a fine but slowly ($T = 31$; with $\kappa = 0.1$, $T = 43$). At
-#   44,000 steps seeds 0 and 1 ended not arriving at all; seed 0 had passed $T = 30$ on the way.
-# - *A rising discount* (point 5 of §9), from 0.5 to 0.99 over the first 6,000 of about 9,000
-#   updates, with $\kappa = 0.01$ and the quick budget, seeds 0 and 1. The idea: with a short horizon
-#   the first thing learned is the fine, not the goal, so that the agent would approach the limit
-#   from below. At $P = 1$ the Mean agent ended at $T = 28$, $n = 0$ (return −10) and at $T = 25$,
-#   $n = 9$; the CVaR agent at $P = 0.2$ sped ($T = 22$, $n = 11$) or never arrived.
-#
-# The next section shows why the CVaR agent cannot see the risk: the critic itself misses the cliff.
-
-# %% [markdown]
-# ## 9. The critic alone
+# ## 12. The critic alone
 #
 # To separate the critic from the actor and from exploration, we train the critic half of DDACVaR on
 # *fixed* replay buffers, where the right answer is known exactly (`thesis_rl.critic_study`).
@@ -759,92 +1044,41 @@ display(Markdown("\n".join(table)))
 #
 # 1. *Slow targets.* With the recipe's soft rate the critic's whole quantile function at $x_0$ is
 #    still far below the exact law after thousands of updates: the value of the goal has not yet
-#    travelled back to the start. The grid's runs make about 9,000 updates in all, while the policy
-#    keeps changing, so their critics at $x_0$ are far from their policies' laws too (the W1 of §5).
-# 2. *Expectiles, not quantiles.* With faster targets and $\kappa = 1$ the level is much closer, but
-#    the spread between the 5% and the 95% levels is a small fraction of the exact one: the lower
-#    quantiles, which are all the CVaR actor looks at, hardly see the fines. With $\kappa = 0.03$ the
-#    spread comes back (with an unstable top level, which CVaR$_{0.1}$ never reads).
-# 3. *No cliff.* Even with every state and action covered and the best continuation in the target,
-#    the critic's CVaR$_{0.1}$ at the cliff state is nearly flat in the action, with none of the
-#    exact 20-point step between $a = 0$ and $a > 0$. With the fine certain the same critic does learn a drop of about 10 between
-#    $a = 0$ and $a = 0.1$ (without the exact peak at $a = 0$, and sliding on toward $a = 1$); so
-#    the cliff can be learned where it moves the whole law, and it is the lower tail that the
-#    critic misses. An actor that follows such a
-#    critic has nothing that tells it to stop accelerating at $v = 1$, which is what the grid shows
-#    at $P = 0.2$; at $P = 1$ the critic's drop is there, and the trap of §8 is what remains.
+#    travelled back to the start. The grid's runs make about 9,000 updates in all while the policy
+#    keeps changing, so their critics at $x_0$ are far from their policies' laws too (the W1 of
+#    section 6). This is also why the static agent's threshold, read from the critic at $x_0$,
+#    comes out far too low (section 8).
+# 2. *Expectiles, not quantiles.* With faster targets and $\kappa = 1$ the level is much closer,
+#    but the spread between the 5% and the 95% levels is a small fraction of the exact one: with
+#    every scaled TD error inside the Huber threshold the loss is an asymmetric square, whose
+#    minimiser is an expectile, and the lower quantiles hardly see the fines. With $\kappa = 0.03$
+#    the spread comes back.
+# 3. *No cliff in the lower tail.* Even with every state and action covered and the best
+#    continuation in the target, the critic's CVaR$_{0.1}$ at the cliff state is nearly flat in
+#    the action, without the exact 20-point step between $a = 0$ and $a > 0$. With the fine certain
+#    the same critic does learn a drop: the cliff can be learned where it moves the whole law, and
+#    it is the lower tail that the critic misses.
 # 4. *The step can be represented, but only without bootstrapping.* With $\gamma = 0$ and
-#    $\kappa = 0.01$ the critic's CVaR$_{0.1}$ falls from the exact $-10$ to about $-30$ between
-#    $a = -0.3$ and $a = 0.1$: the architecture can hold a step that lives only in the lower tail,
-#    about 0.04 wide in $v'$ and centred a little below the limit (so at $a = 0$ itself it already
-#    reads most of the fine). With $\kappa = 1$ the same critic slides evenly between the two
-#    levels, the expectile smear of point 2. What loses the step in the
-#    bootstrapped study is therefore the target. In exploratory runs of that study with
-#    $\kappa = 0.01$ (quick sizes, seed 0, not part of this chapter) the step did not appear after
-#    6,000 or 20,000 updates, and even at $P = 0$, where every return is deterministic, the critic's
-#    0.02-quantile at $x = 1$, $v = 1$, $a = 0$ lay at 61 with its median at 177. The quantile loss
-#    reads the network's approximation errors as spread, the targets carry that spread from state
-#    to state, and against a wide false lower tail a fine of 20 with probability 0.2 moves the
-#    CVaR$_{0.1}$ by much less than 20. That false tail is not a steady feature, though: over seeds
-#    0–4 (4,000 updates each) the same $P = 0$ run gave a tight law for seed 1 (0.02-quantile 176,
-#    median 179), tails down to 41, 12 and −62 for seeds 0, 2 and 4 (with 95% levels up to about
-#    800), and a critic collapsed to one constant output for seed 3; with 64 features in $\psi$
-#    instead of 16 none collapsed, but three of five still had such tails. With $\kappa = 1$ (seed 0)
-#    all levels lay within 3 of each other. So with the threshold below the fine, which the tail
-#    needs, this bootstrapped critic is also unstable, and which of the two one sees depends on the
-#    seed. Without bootstrapping it is not: the $\gamma = 0$ step of the table above came out the
-#    same, smeared a little below the limit, for seeds 1 and 2 as well.
-# 5. *A short horizon keeps the step; a long one loses it.* In further exploratory runs of the
-#    bootstrapped cliff study ($P = 0.2$, $\kappa = 0.01$, 6,000 updates, read at $x = 1$), a
-#    discount of $\gamma = 0.5$ gave the step for seeds 0 and 1: flat over the lower actions, then
-#    a fall of about 20 that moves with the speed as the exact one does (at $v$ = 1, 0.95 and 0.9
-#    the exact step sits at $a$ = 0, 0.5 and 1; the critic's began up to 0.4 lower in $a$, that is
-#    up to 0.04 below the limit in $v'$), and none at $v = 0.8$. With $\gamma = 0.9$ (seed 0)
-#    there was none. A discount that starts at 0.5 and rises to 0.99 over the first 70% of the
-#    updates lost the step again by the end, and so did a state-value stream added to the critic
-#    ($Z = V(x) + g(\psi \odot \phi(\tau))$, so that $\psi$ need only carry what the action changes)
-#    and the iterated-CVaR target. Only layers of 512 with 128 features in $\psi$, together with the
-#    rising discount, kept a partial step (a fall of 11 to 17) in one of two seeds. A small
-#    discount is not a remedy in itself: it changes the objective. Already at $\gamma = 0.9$ the
-#    discounted CVaR$_{0.1}$ of full throttle ($-72.1$) is within one point of that of the safe plan
-#    ($-71.3$), against $-35.4$ and $-10.0$ at $\gamma = 0.99$ (exact, draft preset).
-# 6. *Fines the plan never meets.* In the fourth experiment (table above, quick, seed 0) the plan
-#    "$a = 0$, then cruise at 0.95" has the exact value 139.5 from $x = 1$, $v = 0.95$. Trained on
-#    the transitions without their fines, the critic reads 138.9; on the same transitions with
-#    them, 104.1, although the plan itself is never fined. The fines of speeding pairs elsewhere in
-#    the replay leak into its value: a smooth critic cannot keep them on their side of a band only
-#    0.05 wide, and each bootstrapped step of the cruise passes the leak on. In exploratory runs of
-#    the same evaluation (seed 0, not part of the chapter) the leak grew as the cruise speed neared
-#    the limit: about −14 for a cruise at 0.8 (exact 116.8), −35 at 0.95 and −47 at 1.0 (exact
-#    151.0), against −1, −1 and −10 without fines. For an agent this means that the critic values
-#    a cruise close to the limit as if it were fined on a share of its steps, and that a slower
-#    cruise, whose leak is smaller, can look better than a faster one although it is worse. That
-#    fits the exploratory runs of §8 that stopped speeding but arrived after 32 to 39 transitions.
-#    The same evaluation makes a cheap screen for critic designs (exploratory, seed 0, the cruise at
-#    0.95 with fines, error against 139.5): −35 for this critic at 6,000 updates and −29 at 20,000;
-#    −33 with 512-wide layers and 128 features in $\psi$; −64 with $\kappa = 0.01$; −20 with the
-#    random Fourier features of §8 (scale 10) at 6,000 updates, −27 with scale 20, and −7 with
-#    scale 10 at 20,000 updates. Only the finer input encoding with several times the grid's
-#    updates comes close, and it needs a replay that covers the states near the limit, which an
-#    agent's own replay does not.
+#    $\kappa = 0.01$ the critic holds the step that lives only in the lower tail (a little below
+#    the limit); with $\kappa = 1$ it slides between the two levels. What loses the step in the
+#    bootstrapped study is the target, whose spread is inflated by the critic's own approximation
+#    errors; earlier rounds found such false lower tails, and their instability across seeds, in
+#    several variants of this study (appendix A).
+# 5. *Fines the plan never meets.* A cruise just below the limit is never fined, yet trained on
+#    transitions with fines the critic reads its value well below the exact one, and without the
+#    fines close to it: the fines of speeding pairs elsewhere in the replay leak into the value of
+#    cruises near the limit, so that a slower cruise, whose leak is smaller, can look better than a
+#    faster one. That fits the slow cruises of section 10.
 #
-# So the CVaR agent's failure on the Car is, first of all, a failure of the critic to represent the
-# risk it is meant to expose, and only then one of the actor. Fixing it needs a critic whose lower
+# So the thesis's CVaR agent fails first of all because its critic does not represent the risk it
+# is meant to expose, and only then because of its actor. A fix needs a critic whose lower
 # quantiles stay accurate through bootstrapping, with a loss in the quantile rather than the
-# expectile regime, fast enough value propagation, a resolution near the limit fine enough that
-# the fines of speeding pairs do not leak into cruises just below it, and the action search or
-# another way past the one-step resting points of §8. This chapter does not claim that fix.
-#
-# The finer input encoding of §8 is the most promising lead so far, fragile as it is. On this
-# coverage replay (an exploratory run, seed 0, not part of the chapter), the critic with random
-# Fourier features, $\kappa = 0.01$ and 20,000 updates learned a drop of 20 to 27 in its
-# CVaR$_{0.1}$ between $a = 0$ and $a = 1$ at $v = 1$ and $x$ = 1, 1.5 and 1.9, flat for
-# $a \le 0$. The drop was still spread
-# over most positive actions. Without the features the same run learned none: its values at these
-# three states moved by at most 6 over the actions.
+# expectile regime, fast enough value propagation, and a resolution near the limit fine enough
+# that the fines of speeding pairs do not leak into cruises just below it. A small discount keeps
+# the step in earlier studies (appendix A) but changes the objective, as the next cell shows.
 
 # %% [markdown]
-# The discount's effect on the objective, point 5 above, is exact and cheap to check: the discounted
+# The discount's effect on the objective is exact and cheap to check: the discounted
 # CVaR$_{0.1}$ from $x_0$ of full throttle and of the safe plan (draft preset, $P = 0.2$).
 
 # %%
@@ -861,10 +1095,10 @@ for g in (0.9, 0.95, 0.99):
     print(f"γ = {g}: discounted CVaR_0.1 of " + ", of ".join(cells))
 
 # %% [markdown]
-# ## 10. Critic or actor? The trained agents against exact one-step deviations
+# ## 13. Critic or actor? The trained agents against exact one-step deviations
 #
-# The studies of §9 train a critic on buffers we chose. The grid's own final agents can be put to
-# a sharper test, because on the Car everything an exact critic would say about a deterministic
+# The studies of section 12 train a critic on buffers we chose. The grid's own final agents can
+# be put to a sharper test, because on the Car everything an exact critic would say about a deterministic
 # policy can be computed. At every state $(x_t, v_t)$ on an agent's own trajectory we compare two
 # numbers for each first action $a$ in $\{-1, -0.8, \dots, 1\}$ and for the agent's own action
 # $\mu(x_t)$: the critic's risk measure of "$a$ now, then $\mu$" (its CVaR$_\alpha$ at the
@@ -919,188 +1153,34 @@ for name in ("Mean", "CVaR"):
 display(Markdown("\n".join(where)))
 
 # %% [markdown]
-# **What the grid's agents show** (profile `quick`, seeds 0–4, the runs of §2; an agent that
-# never arrives is read on the first 20 states of its trajectory). The numbers below are those of
-# the table at the time of writing.
+# **What the grid's agents show** (read from the two tables above).
 #
-# - *At $P = 1$, a speeding agent can have a critic that is right.* The Mean agent of seed 0 and
-#   the CVaR agent of seed 2 both drive like full throttle ($T = 21$, eleven fines). Their critics
-#   are within about 12 to 20 of the exact value of their own policies along the way, and at 5 or
-#   6 of the 10 or 11 states where braking for one step would gain about 20 (exactly: one fine
-#   fewer) the critic shows that gain too. The actor keeps its action at about 0.99 all the same:
-#   a saturated tanh output and a gradient taken at $a \approx 1$, where the critic's slope is
-#   flat, leave the better action unseen by the policy. This is the trap of §8, and it is the
-#   actor's.
+# - *At $P = 1$, a speeding agent can have a critic that is right.* Where an agent drives like full
+#   throttle, its critic can be close to the exact value of its own policy and show the gain of
+#   braking for one step (one fine fewer) at several states, while the actor keeps its action near
+#   1: a saturated tanh output and a gradient taken where the critic's slope is flat leave the
+#   better action unseen by the policy. That is the actor's trap of section 11.
 # - *An agent that never arrives has a critic that does not know what that costs.* These agents
-#   do not stand still: they drive backwards, where no speed is ever fined, and are between
-#   $x \approx -11$ and $x \approx -742$ when the time limit ends (second table). Each of their
-#   training episodes runs the full 400 transitions, so their runs complete only 30 to 50
-#   episodes, against 100 to 280 for five of the six agents that arrive. Never arriving
-#   is worth $-10 \sum_{t<400} 0.99^t \approx -982$ in discounted terms, and the critics of the
-#   four such agents at $P = 1$ put it about 800 higher, near $-190$, and flat in the action.
-#   With $\gamma = 0.99$ the cost of 400 transitions away from the goal is a sum that the soft
-#   targets assemble one
-#   bootstrap at a time; 9,000 updates at a rate of 0.005 build only the first couple of dozen
-#   terms. So driving away looks about as bad as speeding to the goal, and once the policy drives
-#   away, no single action at $x_0$ looks better than another: what follows it is the same retreat.
-# - *At $P = 0.2$ the CVaR agent's critic is blind.* In four of the five seeds a one-step
-#   deviation from the learned $T = 21$ plan would raise the exact CVaR$_{0.1}$ of the return-to-go
-#   (by about 5, at 11 of the 21 states). The critics show none of these gains. Read state by
-#   state (seeds 0 and 1), their CVaR$_{0.1}$ is too high by 30 to 50 along most of the trajectory
-#   (the lower tail is too thin to hold the fines to come, the expectile effect of §9) and too low
-#   at $x_0$, by 100 to 160.
+#   drive backwards, where no speed is fined (second table). Each of their training episodes runs
+#   the full 400 transitions, so they complete far fewer episodes than the agents that arrive.
+#   Never arriving is worth $-10 \sum_{t<400} 0.99^t \approx -982$ in discounted terms, a sum that
+#   soft targets at a rate of 0.005 assemble one bootstrap at a time; a few thousand updates build
+#   only its first terms, so driving away looks about as bad as speeding to the goal.
+# - *At $P = 0.2$ the CVaR agent's critic is blind.* Along the learned speeding plan some one-step
+#   deviations would raise the exact CVaR$_{0.1}$ of the return-to-go (each by a few units), and the
+#   critics show few or none of these gains, with errors of tens at the policy's own action: the
+#   lower tail is too thin to hold the fines to come (section 12).
 #
-# So the two failing cases fail in different places. At $P = 0.2$ it is the critic's lower tail,
-# as §9 found on fixed buffers; at $P = 1$, where the fine moves the whole law, the critic is often
-# good enough and the policy does not follow it, or the policy drives away from the goal because
-# the cost of never arriving is not yet in the critic.
-#
-# Exploratory runs of this round (quick budget, draft preset, $P = 1$ unless stated, one to five
-# seeds each; not part of the grid) tried a fix for each of these:
-#
-# - *No target smoothing* (Mean agent, seeds 0–4): $T$ = 21, 38, 27, 28 and 22 with 11, 2, 1, 13
-#   and 10 fines; no run met the target.
-# - *A pessimistic critic.* The critic's output starts at the exact value of never arriving
-#   ($-10$ in scaled units) instead of 0. No Mean agent failed to arrive, but all of them
-#   locked into speeding: seeds 0–2 of both agents ended at $T = 21$ with 11 fines, except one
-#   CVaR run that never arrived. With the action search added, all six sped ($T$ = 21–25, 9–12
-#   fines).
-# - *The action search in the actor only* (the critic's target keeps the smoothed target action):
-#   Mean agent seeds 0 and 1 never arrived, seed 2 ended at $T = 28$ with no fine.
-# - *Temporally extended random actions* (εz-greedy: with probability 0.05 per step a uniform
-#   action is repeated for a zeta(2)-distributed number of steps, at most 40), with the action
-#   search, Mean agent, seeds 0 and 1, with and without exploring starts: no fines, but
-#   $T$ = 32, 32, 27 and 33. With exploring starts and a soft rate of 0.02, $T$ = 35 and 37 without
-#   fines; with 0.05, both sped ($T$ = 26 and 21 with 10 and 11 fines).
-# - *The search, a soft rate of 0.05, exploring starts and a 64–64 actor*: the Mean agent sped in
-#   three of three seeds ($T$ = 22–23, 10–11 fines), and so did the CVaR agent at $P = 0.2$.
-#
-# The slow runs with the search are instructive when read with the comparison above: their
-# critics were close to the exact values of their own slow policies near the goal, but the values
-# fell ever further below the exact ones towards $x_0$ (in one run by about 25 at $x = 1.2$, 100
-# at $x = 0.5$ and more than 100 at $x_0$, where the critic was flat in the action): the value of
-# the goal was still travelling back. Faster targets bring it back in time, but then the agents lock
-# into speeding before the penalty is learned. Between those two failures this round found no
-# setting that met the $P = 1$ target in the quick budget.
-#
-# Given three times the quick budget, though, the action search alone does meet it. With 33,000
-# steps (about 31,000 updates, some 320 s per run on one core) and the recipe otherwise, the Mean
-# agent at $P = 1$ ended at $T = 26$ without a fine (return 10) for seeds 0 and 1, and so did the
-# CVaR agent for seed 0. They got there slowly: the Mean agent's evaluations first reached
-# $T = 26$ after about 14,500 (seed 0) and 24,000 steps (seed 1), and all three runs went on moving
-# between $T = 26$ and 27 (and the CVaR run once back to two or three fines) until the end, so the
-# final policy sits on the edge of the target. Read as in the table above, their critics were
-# within 4 to 7 of the exact values of their final policies on average, and no one-step deviation
-# was left that gains. Run for all five seeds in a later exploratory round, this setting met the
-# $P = 1$ target for the Mean agent in four of five seeds ($T$ = 26, 26, 27, 26, 26). It met it for
-# the CVaR agent in one ($T$ = 26, 27, 27, 35, 29). None of the ten final policies was fined. So at
-# three times the quick budget, with the search, the $P = 1$ check would pass for the Mean agent
-# and still fail for the CVaR agent. At $P = 0.2$ the same 33,000 steps did not move the CVaR
-# agent (seed 0): it drove the $T = 21$ plan with eleven fines from episode 70 to the end, and
-# its critic was still
-# blind, too high by 26 on average, with none of the 11 improving deviations seen. More updates
-# close the gap that is about the speed of learning; they do not close the one about the lower
-# tail.
-#
-# With the Huber threshold lowered as well, the lower tail does come right, and that exposes the
-# last obstacle. The same 33,000-step CVaR run at $P = 0.2$ with $\kappa = 0.02$ (seed 0) also ended
-# at $T = 21$ with eleven fines, but its critic was accurate: within 6.3 on average of the exact
-# CVaR$_{0.1}$ of its own policy along the whole trajectory (from $-40$ against $-50$ at $x_0$ to
-# 57 against 51 at the limit). It still saw none of the nine improving deviations, because each
-# is worth only about 5 (delaying the speeding by a step at $v$ = 0.2 to 1 spares the tail a
-# part of one fine), and at those states no first action raised its CVaR$_{0.1}$ by more than
-# about 0.1 over its own. The plan that is much better, the safe cruise (CVaR$_{0.1}$ 20 against
-# $-33$), differs from the speeding one at every state from $v = 1$ on, and no single state's
-# action can reach it: for CVaR, which is not time-consistent, the state-wise actor of DDACVaR optimises each
-# state's return-to-go, and from inside the speeding plan the return-to-go barely rewards a
-# lone change. With $\kappa = 0.05$ the run sped as well, with a critic too low by 28 on average.
-# A more risk-averse actor, in which each avoided speeding step weighs more, did not help either
-# (same 33,000 steps, search and $\kappa = 0.02$, seed 0): with $\alpha = 0.02$ the agent ended at
-# $T = 21$ with eleven fines (its critic's CVaR$_{0.02}$ 19 too high on average, 10 improving
-# deviations, none seen); with $\alpha = 0.01$ it was without fines at episode 70 and then drifted
-# into speeding, ending at $T = 24$ with ten (its critic 120 too low).
-#
-# Nor does it help to start on the safe side. With the actor first regressed onto the safe plan
-# before any critic update (seed 0's then arrived after 26 transitions with two fines, seed 1's
-# came out poorly and sped on twelve) and the same 33,000 steps, search and $\kappa = 0.02$, both seeds (0 and 1) were without fines
-# at the first evaluation (episode 10) and speeding by episode 70, and they ended at $T = 21$ with
-# eleven fines. This is the drift the draft reports, back from the safe plan to the risk-neutral
-# one. A likely reason: a policy that keeps below the limit produces no fines, so early on the
-# critic has almost no evidence of them near the safe trajectory, and the actor, following it,
-# speeds up into the plan that then holds it.
-#
-# One run supports that reading, and two more qualify it. With the same start on the safe side,
-# but the actor held fixed for the first 10,000 updates while the critic learned (its targets and
-# the search as before), seed 0 ended at $T = 26$ without a fine: mean return 10 and CVaR$_{0.1}$ 10, the first CVaR run
-# at $P = 0.2$ to meet the target, at three times the quick budget and with an answer-informed
-# start, so not a result of the recipe. Its actor had started at 26 transitions with two fines,
-# stayed there through the hold, and then moved (with excursions to five and ten fines) to the
-# cruise; its final critic was within 9.7 of the exact values along the way, with no improving
-# deviation left. Seed 1, whose regression onto the safe plan had come out poorly, ended at
-# $T = 21$ with eleven fines. With a regression onto a cruise at 0.98 instead, which gave seeds 1
-# and 2 a start at $T = 26$ without fines, both stayed safe through the hold but left the plan
-# within 50 to 150 episodes of its end, and then moved back and forth between eleven or twelve
-# fines and none until the end. They ended at $T = 22$ with twelve fines (seed 1) and at $T = 30$
-# without (seed 2, return $-30$). So the hold kept the safe plan in one seed of three: the
-# plan is a resting point of the exact state-wise CVaR actor, but not a stable one for this
-# learner. Held the same way but from its random initialisation (seeds 0 and 1), the actor ended
-# at $T = 21$ with eleven fines in both runs: the hold does not find a safe plan either.
-#
-# So a critic that is right about the policy is not enough at $P = 0.2$: the learner must not
-# settle into the speeding plan in the first place, or it must be given a way to change the plan
-# as a whole (the augmented state of Bäuerle and Ott, 2011, or a search over whole plans).
-#
-# The list of plans in §8 explains why a change of plan as a whole is needed: from full throttle,
-# every plan that speeds a little less has a lower CVaR$_{0.1}$ until the speeding is gone. The
-# iterated CVaR target (`target="nested"`) sees every fine as certain at this level, so its
-# list rises all the way to the safe plan, as at $P = 1$. In exploratory runs (three times the
-# quick budget, the action search, draft preset, $P = 0.2$, CVaR agent) it did not help. With
-# $\kappa = 1$, seeds 0 and 1 sped from episode 70 and 130 to the end ($T = 21$ with eleven fines,
-# $T = 23$ with thirteen). With $\kappa = 0.02$, seed 0 sped from episode 70 on ($T = 21$, eleven
-# fines), and seed 1 stopped arriving at about episode 200 (its final policy halts near
-# $x = 0.3$) and never arrived again. Read at
-# $x = 0.5$, $v = 1$, the first of these critics ranks $a = 1$ above $a = 0$ and $a = -1$ at every
-# level from 0.02 to 0.9, by about 7 at the 0.1 level. Yet $a = 0$ is never fined there, while
-# every $a > 0$ is. Late in training the replay holds hardly any braking at such states, so the
-# critic extrapolates from full throttle there, and the search, which ranks actions by that
-# critic, cannot find what the data do not show. Adding ε-uniform exploration (ε = 0.1) at the
-# quick budget did not help either: seed 0 drove backwards and never arrived, and seed 1 ended at
-# $T = 28$ with ten fines.
-# At three times the budget, with ε = 0.1 and exploring starts (a share of 0.3), seeds 0 and 1
-# ended at $T = 21$ with eleven fines. The critic of seed 0 read about $-330$ at $x = 0.5$,
-# $v = 1$, where those of the runs without the extra exploration read $-30$ to $-90$.
-#
-# Five more sets of exploratory runs bear on the budget, the exploration and the actor.
-#
-# - *Updates, not data.* One update every three steps over 33,000 steps gives the quick budget's
-#   updates with three times its data. With the search at $P = 1$ (seed 0), the Mean agent ended
-#   at $T = 28$ with two fines, and the CVaR agent at $T = 28$ without. The three-times result
-#   above needs the updates.
-# - *Shorter training episodes.* Training episodes capped at 100 transitions (a bootstrapped
-#   truncation; evaluation keeps the limit of 400) give a backward-driving agent four times as
-#   many starts. With the recipe at $P = 1$, seeds 0–4, the Mean agent ended at $T$ = 34, 24, 26,
-#   25 and 22 with 0, 10, 0, 10 and 11 fines (one pass). Two CVaR runs never arrived, and the others
-#   ended at $T$ = 57 and 31 without fines and at $T = 26$ with eleven (no pass).
-# - *Five-step targets with the search* at $P = 1$ (quick, seeds 0–2 of both agents). Five of the
-#   six runs ended without a fine and one with a single fine, but all of them late: $T$ = 28, 36
-#   and 29 (Mean), and 30, 32 and 30 (CVaR). Faster propagation removes the speeding, not the
-#   slowness near the limit of §9.
-# - *A faster actor.* The search with a 64–64 actor and an actor learning rate of $10^{-3}$
-#   ($P = 1$, quick, seeds 0–2 of both agents): two runs never arrived, three arrived late
-#   without fines ($T$ = 27, 36 and 32), and one sped ($T = 21$, eleven fines).
-# - *Parameter-space exploration* (Plappert et al., 2018) instead of OU noise, with the search
-#   ($P = 1$, quick, seeds 0–2 of both agents). Each training episode acts with a copy of the actor
-#   whose weights carry Gaussian noise, scaled so that its actions differ from the actor's by
-#   about 0.2 (decaying like the OU scale, to 0.05). Perturbing the weights changes the plan for a
-#   whole episode rather than step by step. One run never arrived, two were late without fines
-#   ($T$ = 37 and 32), and three sped ($T$ = 25, 27 and 27, with 10 to 12 fines).
+# So the two failing cases fail in different places. At $P = 0.2$ it is the critic's lower tail;
+# at $P = 1$, where the fine moves the whole law, the critic is often good enough and the policy
+# does not follow it, or the policy drives away because the cost of never arriving is not yet in
+# the critic. Earlier rounds tried a fix for each of these (appendix A).
 #
 # Why do slow cruises stay slow, when arriving one transition earlier is worth 10? The next cell
-# applies the exact check of §8 to the cruise rule $a = \mathrm{clip}((c - v)/\Delta t, -1, 1)$ at
-# set speeds $c$ below the limit, at $P = 1$.
+# applies the exact check of section 11 to the cruise rule $a = \mathrm{clip}((c - v)/\Delta t,
+# -1, 1)$ at set speeds $c$ below the limit, at $P = 1$.
 
 # %%
-CERTAIN = cr.case_params("draft", 1.0)
 cruises = ["| cruise speed | T | largest one-step gain | states where a deviation gains > 1 |"]
 cruises.append("|---|---|---|---|")
 for speed in (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0):
@@ -1111,86 +1191,82 @@ for speed in (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0):
 display(Markdown("\n".join(cruises)))
 
 # %% [markdown]
-# For every set speed but one, no one-step deviation gains anything, even judged by the exact
-# return law. After any single action the rule brings the speed back to its set point, so one
-# faster step moves the car on by about 0.01. That is too little to save a whole transition, and
-# on the Car nothing short of a whole transition changes the return. The exception, 0.7
-# ($T = 33$), is a cruise whose arrival lies just past a transition boundary, where one faster
-# step does save a transition. So at $P = 1$, a state-wise improvement with an exact critic would
-# stop at a cruise of 0.8, 0.9 or 0.95 as readily as at the limit. What can move an agent from
-# one such cruise to a faster one is the smoothness of its critic, which interpolates between
-# arrival
-# counts, and noise. This fits the three-times-budget runs that crept between $T$ = 27 and 26,
-# and the late arrivals of the runs above. Read as in the table of this section, the Mean agent
-# of seed 2 with five-step targets had a critic within 1.8 on average of the exact values along its
-# $T = 29$ cruise, and no one-step deviation that gains.
+# For most set speeds no one-step deviation gains anything, even judged by the exact return law.
+# After any single action the rule brings the speed back to its set point, so one faster step
+# moves the car on by about 0.01, too little to save a whole transition, and on the Car nothing
+# short of a whole transition changes the return. (Where a cruise's arrival lies just past a
+# transition boundary, one faster step does save a transition.) So at $P = 1$ a state-wise
+# improvement with an exact critic stops at a slow cruise as readily as at the limit; what can
+# move an agent on is the smoothness of its critic, which interpolates between arrival counts,
+# and noise. This fits the cruise option of section 10, which removes the fines and then creeps
+# towards the limit for the rest of its budget.
+
+# %% [markdown]
+# ## Appendix A. Exploratory runs
 #
-# A safe start does not survive more exploration either. With the actor regressed onto a cruise
-# at 0.98 (seeds 1 and 2), three times the budget, the search and $\kappa = 0.02$, and a floor of
-# 0.1 under the decaying scale of the OU noise instead of the hold, both runs were speeding by
-# episode 70 and ended at $T = 21$ with eleven fines. The floor did not slow the drift: the safe
-# starts without it above were speeding by episode 70 as well.
+# Runs made while looking for a fix, outside the chapter's grid and not claimed as results: draft
+# preset, profile `quick` budget (11,000 steps) unless the setting says otherwise, final policies
+# unless stated; "T" is the arrival step and "fines" the speeding transitions per episode of the
+# final policy. The settings that are fields of `DDACVaRConfig` or `CarRunConfig` can be repeated
+# with `thesis-rl car` (for example
+# `thesis-rl car --case draft:1 --seeds 0-4 --set search_candidates=16 critic_features=64`);
+# shaping, scaled inputs, the Monte-Carlo critic and the probes of the critic were one-off patches.
 #
-# A last set of exploratory runs (quick budget, draft preset, $P = 1$ unless stated; not part of
-# the grid) asked which part of the learner keeps the cruise slow once the speeding is gone.
+# **This round** (this project's static-CVaR agent, the cruise option at $P = 1$):
 #
-# - *Shaping by progress.* A potential $\Phi(x) = -100\,(x_F - x)$, zero at the goal, adds
-#   $\gamma\Phi(x') - \Phi(x)$ to every stored reward. Along an episode that ends at the goal the
-#   added terms telescope to $-\Phi(x_0)$. So the law of the return from each state moves by that
-#   state's constant $-\Phi(x)$, no distorted expectation ranks the actions differently, and
-#   progress is paid for at once. With the recipe (seeds 0–2 of both agents) every run arrived,
-#   where four of the ten grid agents at $P = 1$ never do, but five of the six sped ($T = 21$,
-#   eleven fines; the sixth ended at $T = 28$ without a fine). With the search as well (twelve
-#   runs, potential scales 100 and 30) all arrived, ten without a fine but late ($T$ = 26 to 40;
-#   one within 26). At $P = 0.2$ the CVaR agent sped in all three seeds.
-# - *Where the slow cruise comes from.* In the three of those search runs that spend more than
-#   three states between $v = 0.9$ and 1, the critic rates the action that takes the car to
-#   exactly $v' = 1$ 6 to 18 below the actor's own action at every such state (in CVaR$_{0.1}$
-#   for the CVaR agent, in the mean for the Mean agent). From $v' = 1$ the optimal continuation
-#   is never fined and arrives no later. No action on a grid of 81 is rated more than 4.2 above
-#   the actor's. So the actor does follow its critic. It is the critic whose step at the limit is
-#   smeared over the last few hundredths of speed below it.
-# - *A wider joint feature.* With $\psi(x, a)$ of 64 units instead of 16, and the search, all ten
-#   runs at $P = 1$ (seeds 0–4 of both agents) arrived without a fine, but late: $T$ = 26, 27,
-#   29, 26 and 30 for the Mean agent (two meet the target) and 28, 33, 27, 38 and 31 for the CVaR
-#   agent (none). Over the states between $v = 0.9$ and 1 of these runs the same gap at
-#   $v' = 1$ is 1.4 to 20 (median 6.9). An update costs about 1.5 times as much. At $P = 0.2$
-#   (seeds 0–2) the CVaR agent sped in all three runs with the distribution target ($T = 21$,
-#   eleven fines) and in two of three with the iterated one ($T = 22$ with eleven fines, $T = 45$
-#   with nine); the third never arrived. At twice the quick budget (22,000 steps, about five
-#   times the time of a quick run) the same setting met the $P = 1$ target for the CVaR agent in
-#   three of five seeds ($T$ = 26, 27, 26, 26 and 27) and for the Mean agent in one of three
-#   ($T$ = 26, 27 and 28), all eight without a fine. At $P = 0.2$ the CVaR agent still sped at
-#   that budget (seeds 0 and 1): $T = 21$ with eleven fines with the distribution target, and
-#   $T = 22$ and 21 with eleven with the iterated one.
-# - *Sharper inputs, more exploration.* Each of these was run with the search, two to six runs
-#   apiece: velocity or state inputs scaled by ten (in the critic, or in the critic and the
-#   actor), a critic learning rate of $3 \cdot 10^{-3}$, a floor of 0.2 under the OU scale, and a
-#   warm-up of 20-transition episodes from uniformly drawn states. None met the target in any
-#   run. The scaled inputs, the larger learning rate and the uniform warm-up left agents that
-#   speed or never arrive. The OU floor gave $T$ = 29, 29 and 29 (Mean), and 24 with nine fines,
-#   39 and 29 (CVaR).
+# | setting | case | seeds | outcome |
+# |---|---|---|---|
+# | static agent (`objective="static"`) | P = 0.2, CVaR | 0 | T = 21, 11 fines; b fell from −2 to the floor −100 by episode 230 |
+# | static agent, P = 1 for the first 5,000 steps (`curriculum_steps=5000`) | P = 0.2, CVaR | 0 | never arrives; b at −100 from episode 30 |
+# | static agent with the action search ranking by the shortfall (`search_candidates=16`) | P = 0.2, CVaR | 0 | stopped at step 7,948: 11–12 fines from episode 60, b at −100 |
+# | static agent, b held at the safe plan's discounted return (`threshold_update=False`, `threshold_init=-10.05`; answer-informed) | P = 0.2, CVaR | 0 | T = 21, 11 fines, speeding from episode 30 on: the inner problem alone fails |
+# | cruise option (search, ψ of 64 units) | P = 1, both | 0 | Mean T = 26 without fines (final and selected); CVaR T = 28 (final), 27 (selected) |
+# | cruise option, training episodes capped at 100 transitions (`train_max_steps=100`) | P = 1, Mean | 0 | T = 27 without fines (final and selected), one transition slower than without the cap |
 #
-# So at $P = 1$, once the search has removed the fines, what keeps the agents from the target at
-# this budget is the critic's precision at the limit. The wider joint layer narrowed that gap,
-# but not enough.
+# **Earlier rounds** (as recorded when they were run):
 #
-# The runs of this section whose settings are fields of `DDACVaRConfig` or `CarRunConfig` can be
-# repeated from a terminal with `thesis-rl car`, which trains the chosen cases, agents and seeds
-# with the settings changed and scores them against the targets of §6. For example
-# `thesis-rl car --case draft:1 --seeds 0-4 --set search_candidates=16 critic_features=64`
-# retrains the wider joint feature with the search at $P = 1$. Run that way (about 12 minutes
-# for the ten runs on two cores), it gave the same arrival steps as listed above, with no fine in
-# any run. Shaping, scaled inputs and the probes of the critic were one-off patches of the code,
-# and the command cannot repeat them. One more run made with it: the wider joint feature with the
-# search and exploring starts (a third of the training episodes from a random state), at twice the
-# quick budget, `thesis-rl car --case draft:0.2 --agent CVaR --seeds 0-3 --set
-# search_candidates=16 critic_features=64 --run-set random_start_prob=0.3 --steps 22000`. All four
-# CVaR agents at $P = 0.2$ ended at full speed, $T = 21$ with eleven speeding transitions.
+# | setting | case | seeds | outcome |
+# |---|---|---|---|
+# | κ scaled with the rewards; no target smoothing; iterated target; exploring starts; safe-start actor; straight-through gradient past the tanh; faster targets; ε-uniform exploration | P = 0.2, CVaR | 1–2 each | all speeding (T = 21, 11 fines) |
+# | action search (16 candidates) | P = 1 | 6 runs | 5 without fines, T = 27–37; with κ = 0.01 or a soft rate of 0.05, 3 of 3 sped |
+# | action search with those changes | P = 0.2, CVaR | 10 runs | all T = 21, 11 fines |
+# | search, κ = 0.01, 36,000 steps | P = 0.2, CVaR | 2 | both sped |
+# | prototype of the augmented state (remaining threshold; b uniform half the time, else the critic's best Rockafellar–Uryasev threshold; κ = 1 or 0.1; 15,000–30,000 steps) | P = 0.2, CVaR | 0, 1 | all four at full throttle; with b held at 20, T = 21, 11 fines |
+# | random Fourier input features for the critic (128, scale 10), κ = 0.01, search, 22,000 steps | P = 0.2, CVaR | 0, 1 | no fines but slow: T = 37, 32 (seed 0 at 42,000 steps: T = 33); scale 15 or 20, 256 features, or another draw of the projections: sped |
+# | five-step targets (± search, κ = 0.01) | P = 0.2, CVaR | 0, 1 | T = 20–21, 10–11 fines from episode 70 |
+# | a τ-free location output for the critic, κ = 0.01 | P = 0.2, CVaR; P = 1 | 0, 1 | T = 21, 11 fines twice; at P = 1 never arrived or T = 36 |
+# | location output with the Fourier features, κ = 0.01, search, 22,000 steps | P = 0.2, CVaR | 0, 1 | T = 28 with 4 fines; T = 39 without |
+# | Fourier features, search, κ = 0.01, exploring starts 0.3 | P = 1 | 4 runs | 2 never arrived, 2 sped |
+# | Fourier features, search, exploring starts, κ = 1, 22,000 steps | P = 0.2, CVaR | 0 | T = 31 without fines (κ = 0.1: T = 43); at 44,000 steps seeds 0, 1 never arrived |
+# | a discount rising from 0.5 to 0.99, κ = 0.01 | P = 1 Mean; P = 0.2 CVaR | 0, 1 | T = 28 without fines, T = 25 with 9; at P = 0.2 sped or never arrived |
+# | no target smoothing | P = 1, Mean | 0–4 | T = 21, 38, 27, 28, 22 with 11, 2, 1, 13, 10 fines |
+# | critic initialised at the value of never arriving (± search) | P = 1, both | 0–2 | all arrived but sped (one never arrived) |
+# | search in the actor only | P = 1, Mean | 0–2 | two never arrived, one T = 28 without fines |
+# | temporally extended random actions (εz-greedy) with the search (± exploring starts, soft rates 0.02, 0.05) | P = 1, Mean | 0, 1 | no fines at T = 27–37, or sped with the rate 0.05 |
+# | search, soft rate 0.05, exploring starts, 64–64 actor | P = 1 Mean; P = 0.2 CVaR | 0–2 | all sped |
+# | search, 33,000 steps (three times the budget) | P = 1, both | 0–4 | no fines in 10 runs; Mean T = 26, 26, 27, 26, 26 (4/5 meet the target), CVaR T = 26, 27, 27, 35, 29 (1/5) |
+# | the same at P = 0.2, with κ = 1, 0.02 or 0.05 | P = 0.2, CVaR | 0 | T = 21, 11 fines in every run; with κ = 0.02 the critic was within 6.3 of its own policy's exact CVaR and still saw none of the improving deviations |
+# | α = 0.02 or 0.01 (33,000 steps, search, κ = 0.02) | P = 0.2 | 0 | T = 21 with 11 fines; T = 24 with 10 |
+# | actor regressed onto the safe plan first (33,000 steps, search, κ = 0.02) | P = 0.2, CVaR | 0, 1 | speeding by episode 70, T = 21, 11 fines |
+# | the same with the actor held for the first 10,000 updates | P = 0.2, CVaR | 0, 1; 1, 2 (cruise-0.98 start); 0, 1 (random start) | seed 0 T = 26 without fines (the target, from an answer-informed start); the others T = 21–22 with 11–12 fines or T = 30 without |
+# | iterated target, 33,000 steps, search (κ = 1, 0.02; ± ε = 0.1 and exploring starts) | P = 0.2, CVaR | 0, 1 | sped (T = 21–23, 11–13 fines), or stopped arriving |
+# | one update per three steps over 33,000 steps, search | P = 1, both | 0 | T = 28 with 2 fines; T = 28 without |
+# | training episodes capped at 100 transitions | P = 1, both | 0–4 | Mean 1/5 meet the target, CVaR 0/5 |
+# | five-step targets with the search | P = 1, both | 0–2 | 5 of 6 without fines, T = 28–36 |
+# | search, 64–64 actor, actor learning rate 10⁻³ | P = 1, both | 0–2 | none met the target |
+# | parameter-space noise instead of OU noise, with the search | P = 1, both | 0–2 | none met the target |
+# | safe start with an OU floor of 0.1 (33,000 steps) | P = 0.2, CVaR | 1, 2 | sped by episode 70 |
+# | potential-based shaping by progress, Φ(x) = −100 (x_F − x) (± search) | P = 1 both; P = 0.2 CVaR | 0–2 | recipe: all arrived, 5 of 6 sped; with the search 10 of 12 without fines at T = 26–40; at P = 0.2 all sped |
+# | joint feature ψ of 64 units with the search | P = 1, both | 0–4 | all without fines: Mean T = 26, 27, 29, 26, 30; CVaR T = 28, 33, 27, 38, 31; at P = 0.2 (seeds 0–2) sped |
+# | the same at 22,000 steps | P = 1; P = 0.2 | 0–4; 0, 1 | P = 1: CVaR 3/5 meet the target, Mean 1/3; P = 0.2 sped |
+# | the same with exploring starts 0.3, 22,000 steps | P = 0.2, CVaR | 0–3 | all T = 21, 11 fines |
+# | inputs scaled by ten, critic learning rate 3·10⁻³, OU floor 0.2, uniform-state warm-up (each with the search) | P = 1 | 2–6 runs each | none met the target |
+# | Monte-Carlo critic targets (recent episodes' discounted returns-to-go, κ = 0.01), ± a grid action search | P = 0.2, CVaR | 0, 1 | full throttle by 6,000 steps; with the search T = 21, 11 fines |
+# | the Monte-Carlo critic with P = 1 for the first 6,000 steps | P = 0.2, CVaR | 0–3 | seed 0 without fines to 12,000 steps (T = 34, 29, 27, 29), then three fines at 15,000; seeds 1–3 full throttle |
 
 # %%
 # NBVAL_CHECK_OUTPUT
-print("grid:", len(GRID), "runs; records:", len(RESULTS["records"]))
+print("runs:", len(ALL), "; records:", len(RESULTS["records"]))
 for preset, points in FRONTIERS.items():
     print(preset, "frontier (T, n, mean, CVaR_0.1):")
     print("  ", [(p["T"], p["n"], round(p["mean"], 3), round(p["cvar"], 3)) for p in points])
@@ -1198,7 +1274,9 @@ print(
     "exact optima (preset, P, agent): T, n, mean, CVaR:",
     [(k, v["T"], v["n"], round(v["mean"], 3), round(v["cvar"], 3)) for k, v in OPTIMA.items()],
 )
+print("static optimum over all policies:", {k: round(v["cvar"], 3) for k, v in STATIC_OPT.items()})
 print("discounted CVaR_0.1 of the two optimal plans:", {k: round(v, 3) for k, v in DISC.items()})
+print("shortfall margin at b = -10:", round(MARGINS[-10.0], 3))
 print(
     "exact law of full throttle at P = 0.2:",
     [
