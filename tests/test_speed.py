@@ -244,6 +244,7 @@ def _run(make, batches, reference: bool):
         {"alpha": 1.0, "kappa": 0.01},
         {"alpha": 0.1, "search_candidates": 8},
         {"alpha": 0.1, "target": "nested", "actor_gradient": "straight_through"},
+        {"alpha": 0.1, "objective": "static", "reward_scale": 0.01},
     ],
 )
 def test_optimised_ddacvar_update_is_the_reference_bit_for_bit(overrides):
