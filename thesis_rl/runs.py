@@ -134,7 +134,7 @@ def run_parallel(
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     out = []
     with tqdm(total=len(items), disable=not progress or not items, desc=desc, unit="run") as bar:

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup
+from .agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
 from .agents.ddacvar import DDACVaR, DDACVaRConfig
 from .agents.ddpg import DDPG, DDPGConfig
 from .data.replay import ReplayBuffer
@@ -422,13 +422,8 @@ def train_car(
     finished = find_run(config.kind, config, root)
     if finished is not None:
         return finished
-    threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
+    with torch_threads(num_threads):
         return _train(config, progress, root, checkpoint_every, interrupt_after, device)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _train(config, progress, root, checkpoint_every, interrupt_after, device) -> Run:
@@ -442,7 +437,7 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
         resumed_at = loop.step
     else:
         run.write_metrics([])
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     start, episodes_here = time.perf_counter(), 0
     with tqdm(
@@ -546,7 +541,7 @@ def run_car_grid(
     """
     if workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers}")
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     root_s = None if root is None else str(root)
     todo = [c for c in configs if find_run(c.kind, c, root) is None]

@@ -147,6 +147,20 @@ class LeanAdam(torch.optim.Adam):
             p.grad = None
 
 
+@contextlib.contextmanager
+def torch_threads(num_threads: int | None):
+    """Torch's intra-op threads set to ``num_threads`` inside the block (None: left alone). One
+    thread is fastest for these small networks, and leaves the other core to a second run: two
+    processes of two threads each on two cores run several times slower than one thread each."""
+    threads = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def make_adam(params, lr: float) -> torch.optim.Optimizer:
     """Adam, the fused implementation where this torch build supports it (≈3× faster steps on CPU);
     outside :func:`thesis_rl.speed.reference` with the leaner step of :class:`LeanAdam`."""

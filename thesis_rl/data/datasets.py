@@ -656,7 +656,7 @@ def resimulate(
     "observations").
     """
     import gymnasium
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     env = gymnasium.make(env_id).unwrapped
     try:

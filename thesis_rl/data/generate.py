@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from .._io import atomic_write_json
+from ..agents.common import torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
 from ..paths import check_profile, datasets_dir
 from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_path
@@ -454,27 +455,12 @@ def train_behaviour(
         return _train_behaviour(config, root, progress, interrupt_after)
 
 
-@contextlib.contextmanager
-def torch_threads(num_threads: int | None) -> Iterator[None]:
-    """Torch's intra-op threads set to ``num_threads`` inside the block (None: left alone). One
-    thread is fastest for these small networks and leaves the other core free."""
-    import torch
-
-    threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
 def _in_range(value: float, target: tuple[float, float]) -> bool:
     return target[0] <= value <= target[1]
 
 
 def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_after) -> Run:
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     from ..agents.common import speed_setup
     from ..train import TrainingInterrupted
@@ -590,7 +576,7 @@ def rollout_episodes(
     (seed, e) and draws its noise from another; the last episode is cut short (truncated) if
     ``n_transitions`` is not a multiple of the episode length."""
     from minari.data_collector import EpisodeBuffer
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     if not isinstance(n_transitions, int) or n_transitions < 1:
         raise ValueError(f"n_transitions must be a positive integer, got {n_transitions!r}")
@@ -714,7 +700,7 @@ def write_minari_dataset(
     """
     import gymnasium as gym
     import minari
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     final = dataset_path(dataset_id, root)
     root = Path(root or datasets_dir())

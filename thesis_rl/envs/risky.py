@@ -391,7 +391,7 @@ def rollout_risky(
     ):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     episode_seed(seed, 0)  # checks the seed
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     n = int(n_episodes)
     returns = np.zeros(n)

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agents.common import speed_setup
+from ..agents.common import speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaR, DDACVaRConfig
 from ..agents.offline import ODDACVaR, ODDACVaRConfig, vae_loss
 from ..data.datasets import OfflineDataset
@@ -287,13 +287,20 @@ def train_vae(
     root: str | Path | None = None,
     progress: bool = True,
     device=None,
+    num_threads: int | None = 1,
 ) -> Run:
     """Train (or fetch the finished) VAE of ``config``; its weights are ``vae.pt`` in the run folder
-    and its metrics rows hold the loss, reconstruction and KL terms every ``log_every`` steps."""
+    and its metrics rows hold the loss, reconstruction and KL terms every ``log_every`` steps.
+    ``num_threads``: torch's intra-op threads while training (see :func:`train_offline`)."""
     finished = find_run("vae", config, root)
     if finished is not None:
         return finished
-    from tqdm.auto import tqdm
+    with torch_threads(num_threads):
+        return _train_vae(config, dataset, root, progress, device)
+
+
+def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
+    from tqdm import tqdm
 
     speed_setup()
     if dataset is None:
@@ -463,17 +470,12 @@ def train_offline(
     finished = find_run(config.kind, config, root)
     if finished is not None:
         return finished
-    threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
-    try:
+    with torch_threads(num_threads):
         return _train(config, base, root, progress, every, interrupt_after, device)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _train(config, base, root, progress, checkpoint_every, interrupt_after, device) -> Run:
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     speed_setup()
     device = torch.device(device) if device is not None else torch.device("cpu")
