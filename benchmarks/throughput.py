@@ -426,7 +426,7 @@ def measure_car_run(repeats: int = 2) -> dict:
 def _child_car_run(name: str, root: str) -> None:
     import hashlib
 
-    from thesis_rl.car_results import car_grid
+    from thesis_rl.car.results import car_grid
     from thesis_rl.train import train_car
 
     config = next(

@@ -36,7 +36,7 @@
 # Appendix A lists the exploratory runs, one row each.
 #
 # Training, evaluation and the agents live in `thesis_rl.train`, `thesis_rl.evaluate` and
-# `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car_results`.
+# `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car.results`.
 # Finished runs are cached under `runs/` by a hash of their config, so running this chapter a second
 # time only re-plots.
 
@@ -54,8 +54,8 @@ import numpy as np
 import torch
 from IPython.display import Code, Markdown, display
 
-from thesis_rl import car_results as cr
-from thesis_rl import critic_study as cs
+from thesis_rl.car import critic_study as cs
+from thesis_rl.car import results as cr
 from thesis_rl.envs.car import (
     exact_stats,
     frontier,
@@ -929,7 +929,7 @@ display(Markdown(
 # ## 12. The critic alone
 #
 # To separate the critic from the actor and from exploration, we train the critic half of DDACVaR on
-# *fixed* replay buffers, where the right answer is known exactly (`thesis_rl.critic_study`).
+# *fixed* replay buffers, where the right answer is known exactly (`thesis_rl.car.critic_study`).
 #
 # **Policy evaluation of full throttle.** A slightly noisy full-throttle driver fills the replay
 # (Gaussian noise of std 0.1 on a ≡ 1), and the critic learns $Z^\mu$ of the fixed policy

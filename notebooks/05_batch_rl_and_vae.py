@@ -284,7 +284,9 @@ show(perturbation_actor_loss)
 # the estimate with 1000-step episodes, where the missing tail is below 0.005%.
 
 # %%
-RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True)
+RUNS = loop.run_offline_grid(
+    GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True
+)
 groups: dict[str, list] = {}
 for run in RUNS:
     groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())

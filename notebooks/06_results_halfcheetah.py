@@ -146,7 +146,9 @@ print(
 GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
 print(f"{len(GRID)} runs:", [(hc.agent_label(vars(c)), c.seed) for c in GRID])
 print(GRID[0].agent_config)
-RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True)
+RUNS = loop.run_offline_grid(
+    GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True
+)
 groups: dict[str, list] = {}
 for run in RUNS:
     groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())

@@ -12,7 +12,7 @@ import pytest
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from thesis_rl import car_results as cr  # noqa: E402
+from thesis_rl.car import results as cr  # noqa: E402
 from thesis_rl.envs.car import (  # noqa: E402
     car_params,
     frontier,

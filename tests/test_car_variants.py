@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from thesis_rl import car_variants as cv
 from thesis_rl.agents.ddacvar import DDACVaRConfig
-from thesis_rl.car_results import budget, car_grid
+from thesis_rl.car import variants as cv
+from thesis_rl.car.results import budget, car_grid
 from thesis_rl.cli import main
 from thesis_rl.train import CAR_AGENT_CONFIG, CarRunConfig
 

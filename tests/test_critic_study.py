@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_rl import critic_study as cs
+from thesis_rl.car import critic_study as cs
 from thesis_rl.envs.car import BatchedCar, car_params, car_step
 from thesis_rl.risk import cvar
 from thesis_rl.train import CAR_AGENT_CONFIG

@@ -60,6 +60,14 @@ def test_results_file_round_trip_and_errors(tmp_path):
         hc.write_results({"profile": "quick", "records": []}, tmp_path / "x.json")
     with pytest.raises(FileNotFoundError, match="06_results_halfcheetah"):
         hc.load_results(tmp_path / "missing.json")
+    (tmp_path / "cut.json").write_text('{"profile": "quick", "records": [')
+    with pytest.raises(ValueError, match="not valid JSON.*06_results_halfcheetah"):
+        hc.load_results(tmp_path / "cut.json")
+    (tmp_path / "other.json").write_text('{"profile": "quick", "records": {}}')
+    with pytest.raises(ValueError, match="not a HalfCheetah results file"):
+        hc.load_results(tmp_path / "other.json")
+    assert hc.results_path("smoke").parent.parent.name == "build"
+    assert hc.results_path("quick").parent.name == "results"
 
 
 def test_the_grid_has_every_agent_and_seed_with_the_profile_budget(monkeypatch):

@@ -30,8 +30,8 @@ def _figures(args: argparse.Namespace) -> int:
 
 
 def _car(args: argparse.Namespace) -> int:
-    from . import car_variants as cv
     from .agents.ddacvar import DDACVaRConfig
+    from .car import variants as cv
     from .train import CarRunConfig
 
     try:

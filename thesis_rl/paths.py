@@ -38,6 +38,12 @@ def figures_dir(profile: str) -> Path:
     return root / "build" / "figures" if profile == "smoke" else root / "figures"
 
 
+def results_dir(profile: str) -> Path:
+    """``results/`` at profiles quick and full (committed); ``build/results/`` at smoke (tests)."""
+    root = project_root()
+    return root / "build" / "results" if check_profile(profile) == "smoke" else root / "results"
+
+
 def build_dir() -> Path:
     """``build/``: executed notebooks and other regenerable outputs."""
     return project_root() / "build"

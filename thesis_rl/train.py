@@ -562,7 +562,7 @@ def run_car_grid(
 
 
 #: The Car grid's budgets at profiles quick and full (profiles scale only these, never the algorithm).
-#: The grid itself, and its shorter smoke budget, are :func:`thesis_rl.car_results.car_grid`.
+#: The grid itself, and its shorter smoke budget, are :func:`thesis_rl.car.results.car_grid`.
 #: quick: 11,000 steps (9,000 updates) keep chapter 04's 40 runs within 25 minutes on 2 cores.
 CAR_BUDGETS: dict[str, dict[str, int]] = {
     "quick": {

@@ -17,7 +17,6 @@ change only :class:`HalfCheetahBudget` and the dataset's size.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -27,10 +26,10 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .._io import atomic_write_json
+from .._io import read_results_file, write_results_file
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.offline import ODDACVaRConfig
-from ..paths import check_profile, project_root
+from ..paths import check_profile, project_root, results_dir
 from ..plots import COLORS
 from .loop import OfflineRunConfig, with_fingerprint
 
@@ -219,30 +218,20 @@ def results_from_runs(runs: Iterable, profile: str, dataset: Mapping[str, Any]) 
 
 def results_path(profile: str) -> Path:
     """``results/halfcheetah.json`` at quick and full; ``build/results/`` at smoke (tests)."""
-    sub = ("build", "results") if check_profile(profile) == "smoke" else ("results",)
-    return project_root().joinpath(*sub) / "halfcheetah.json"
+    return results_dir(profile) / "halfcheetah.json"
 
 
 def write_results(results: Mapping[str, Any], path: str | Path | None = None) -> Path:
     """Write the results atomically to ``path`` (default: :func:`results_path` of their profile)."""
-    missing = {"profile", "dataset", "records"} - set(results)
-    if missing:
-        raise ValueError(f"results need the keys {sorted(missing)} (see results_from_runs)")
-    target = Path(path) if path is not None else results_path(results["profile"])
-    return atomic_write_json(target, dict(results))
+    target = Path(path) if path is not None else results_path(results.get("profile", "quick"))
+    return write_results_file(results, target, required=("profile", "dataset", "records"))
 
 
 def load_results(path: str | Path) -> dict:
     """Read a results file written by :func:`write_results`."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(
-            f"no HalfCheetah results at {path}: run notebooks/06_results_halfcheetah.ipynb first"
-        )
-    data = json.loads(path.read_text())
-    if not isinstance(data, dict) or "records" not in data:
-        raise ValueError(f"{path} is not a HalfCheetah results file (no 'records' list)")
-    return data
+    return read_results_file(
+        path, "HalfCheetah", "run notebooks/06_results_halfcheetah.ipynb first"
+    )
 
 
 def by_agent(records: Iterable[Mapping]) -> dict[str, list[dict]]:
@@ -338,7 +327,7 @@ def plot_training_curves(
 ) -> plt.Figure:
     """A metric against gradient updates per agent: mean ± 1 std over seeds (each seed held at its
     last evaluation), with horizontal reference lines ``(y, label, colour)``."""
-    from ..car_results import align_metric, mean_std_over_seeds
+    from ..car.results import align_metric, mean_std_over_seeds
 
     fig, ax = plt.subplots()
     grid = np.linspace(0.0, float(total_updates), 200)  # (G,)

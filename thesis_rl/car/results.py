@@ -26,7 +26,6 @@ Profiles change only :class:`CarBudget`.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -36,8 +35,8 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ._io import atomic_write_json
-from .envs.car import (
+from .._io import read_results_file, write_results_file
+from ..envs.car import (
     BatchedCar,
     CarParams,
     _reset_policy,
@@ -48,9 +47,9 @@ from .envs.car import (
     rollout_policy,
     trajectory,
 )
-from .paths import check_profile, project_root
-from .plots import COLORS
-from .quantile import quantile_function, quantile_midpoints
+from ..paths import check_profile, project_root, results_dir
+from ..plots import COLORS
+from ..quantile import quantile_function, quantile_midpoints
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -155,7 +154,7 @@ class CarBudget:
 
 def _from_train(profile: str, workers: int = 2) -> CarBudget:
     """The budget ``train.CAR_BUDGETS`` documents for ``profile``, on the task's 400-step episodes."""
-    from .train import CAR_BUDGETS
+    from ..train import CAR_BUDGETS
 
     b = dict(CAR_BUDGETS[profile])
     return CarBudget(
@@ -212,8 +211,8 @@ def car_grid(
     ``n_seeds`` seeds counted up from ``seed``. ``selection``: each run also keeps the thesis's
     selected checkpoint (:func:`thesis_selection`; training is the same either way).
     """
-    from .agents.ddacvar import DDACVaRConfig
-    from .train import CAR_AGENT_CONFIG, CarRunConfig
+    from ..agents.ddacvar import DDACVaRConfig
+    from ..train import CAR_AGENT_CONFIG, CarRunConfig
 
     b = budget(profile)
     base = CAR_AGENT_CONFIG if agent_config is None else agent_config
@@ -226,7 +225,7 @@ def car_grid(
     budget_fields = sorted(set(run_recipe) & {*vars(b), "eval_alpha"})
     if budget_fields:
         raise ValueError(
-            f"the recipe may not set {budget_fields}: budgets live in car_results.BUDGETS"
+            f"the recipe may not set {budget_fields}: budgets live in thesis_rl.car.results.BUDGETS"
         )
     unknown = sorted(set(run_recipe) - {f.name for f in dataclasses.fields(CarRunConfig)})
     if unknown:
@@ -259,7 +258,7 @@ def car_grid(
 
 def nested_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The iterated-CVaR target's runs: the CVaR agent on the draft Car at P = 0.2 × seeds."""
-    from .train import CAR_AGENT_CONFIG
+    from ..train import CAR_AGENT_CONFIG
 
     agent = dataclasses.replace(CAR_AGENT_CONFIG, **NESTED_AGENT)
     return car_grid(profile, seed, (("draft", 0.2),), (ALPHA,), agent, None, seeds)
@@ -268,7 +267,7 @@ def nested_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None)
 def cruise_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The cruise option's runs: both agents on the draft Car at P = 1 × seeds, with
     :data:`CRUISE_AGENT` and :data:`CRUISE_RUN`."""
-    from .train import CAR_AGENT_CONFIG
+    from ..train import CAR_AGENT_CONFIG
 
     agent = dataclasses.replace(CAR_AGENT_CONFIG, **CRUISE_AGENT)
     return car_grid(profile, seed, (("draft", 1.0),), ALPHAS, agent, CRUISE_RUN, seeds)
@@ -277,7 +276,7 @@ def cruise_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None)
 def static_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The static-CVaR agent's runs: :data:`STATIC_CASES` × α = 0.1 × seeds, with the grid's
     budget and the settings :data:`STATIC_AGENT` and :data:`STATIC_RUN`."""
-    from .train import CAR_AGENT_CONFIG
+    from ..train import CAR_AGENT_CONFIG
 
     agent = dataclasses.replace(CAR_AGENT_CONFIG, **STATIC_AGENT)
     return car_grid(profile, seed, STATIC_CASES, (ALPHA,), agent, STATIC_RUN, seeds)
@@ -318,7 +317,7 @@ def run_objective(config: Mapping[str, Any]) -> str:
 def run_recipe(config: Mapping[str, Any]) -> str:
     """Which settings a run used besides its objective: "thesis" (``train.CAR_AGENT_CONFIG`` and
     the grid's run fields), "cruise" (the P = 1 option, :data:`CRUISE_AGENT`), else "variant"."""
-    from .train import CAR_AGENT_CONFIG, CarRunConfig
+    from ..train import CAR_AGENT_CONFIG, CarRunConfig
 
     agent_cfg = dict(config.get("agent_config") or {})
     for name in ("alpha", "objective", "target"):  # the objective has its own field
@@ -405,29 +404,20 @@ def training_seconds(runs: Iterable) -> list[float]:
 
 def results_path(profile: str) -> Path:
     """``results/car.json`` at quick and full; ``build/results/car.json`` at smoke (tests)."""
-    sub = ("build", "results") if check_profile(profile) == "smoke" else ("results",)
-    return project_root().joinpath(*sub) / "car.json"
+    return results_dir(profile) / "car.json"
 
 
 def write_results(results: Mapping[str, Any], path: str | Path | None = None) -> Path:
     """Write the results atomically to ``path`` (default: :func:`results_path` of their profile)."""
-    if "profile" not in results or "records" not in results:
-        raise ValueError("results need the keys 'profile' and 'records' (see results_from_runs)")
-    target = Path(path) if path is not None else results_path(results["profile"])
-    return atomic_write_json(target, dict(results))
+    target = Path(path) if path is not None else results_path(results.get("profile", "quick"))
+    return write_results_file(results, target, required=("profile", "records"))
 
 
 def load_results(path: str | Path) -> dict:
     """Read a results file written by :func:`write_results`."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(
-            f"no Car results at {path}: run notebooks/04_results_car.ipynb (profile quick) first"
-        )
-    data = json.loads(path.read_text())
-    if not isinstance(data, dict) or "records" not in data:
-        raise ValueError(f"{path} is not a Car results file (no 'records' list)")
-    return data
+    return read_results_file(
+        path, "Car", "run notebooks/04_results_car.ipynb (profile quick) first"
+    )
 
 
 def _as_results(results: Mapping[str, Any] | str | Path) -> Mapping[str, Any]:
@@ -826,7 +816,7 @@ def critic_quantile_data(agent, params: CarParams, n_levels: int = 200) -> dict:
     W1 = ∫_0^1 |Z(x0, μ(x0); τ) − F^{-1}(τ)| dτ by the midpoint rule (thesis eq. 4.8), with F the
     law of the discounted return (γ of the agent), the quantity the critic is trained on.
     """
-    from .evaluate import critic_quantiles_at_start
+    from ..evaluate import critic_quantiles_at_start
 
     gamma = float(agent.config.gamma)
     values, probs, exact = discounted_return_distribution(agent.act, params, gamma)
@@ -1074,7 +1064,7 @@ def plot_return_histogram(
 ) -> plt.Figure:
     """Histograms of the final policies' evaluation returns per agent (bars side by side on the
     return lattice), with each agent's mean (solid) and CVaR_α (dashed)."""
-    from .risk import cvar
+    from ..risk import cvar
 
     fig, ax = plt.subplots()
     arrays = [np.asarray(r, dtype=float).reshape(-1) for r in returns.values()]

@@ -36,8 +36,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from .agents.common import gradient_step, soft_update
-from .agents.ddacvar import (
+from ..agents.common import gradient_step, soft_update
+from ..agents.ddacvar import (
     DDACVaRConfig,
     candidate_actions,
     iqn_critic_loss,
@@ -46,12 +46,12 @@ from .agents.ddacvar import (
     search_actions,
     uniform_taus,
 )
-from .data.replay import ReplayBuffer
-from .envs.car import BatchedCar, CarParams, car_step, full_throttle, safe_policy
-from .nets import IQNCritic
-from .paths import check_profile
-from .quantile import quantile_function
-from .risk import Distortion
+from ..data.replay import ReplayBuffer
+from ..envs.car import BatchedCar, CarParams, car_step, full_throttle, safe_policy
+from ..nets import IQNCritic
+from ..paths import check_profile
+from ..quantile import quantile_function
+from ..risk import Distortion
 
 #: Budgets per profile: replay size and critic updates of each experiment.
 BUDGETS: dict[str, dict[str, int]] = {
@@ -85,7 +85,7 @@ def throttle_replay(
 ) -> ReplayBuffer:
     """Transitions of clip(1 + ε, −1, 1), ε ~ N(0, noise_std²): full throttle with a little noise,
     so the replay holds some actions below 1 at every visited state."""
-    from .demos import collect_transitions, noisy_policy
+    from ..demos import collect_transitions, noisy_policy
 
     behaviour = noisy_policy(full_throttle, noise_std, seed=seed)
     return collect_transitions(behaviour, params, n_transitions, seed=seed)
@@ -100,7 +100,7 @@ def evaluate_throttle(
 ) -> np.ndarray:
     """The critic's quantiles Z(x0, 1; τ) at ``levels`` (m,) in reward units, after ``n_updates``
     of the DDACVaR critic update for the fixed policy a ≡ 1 (target smoothing as in ``config``)."""
-    from .demos import ConstantActor, critic_quantiles, evaluate_policy_iqn
+    from ..demos import ConstantActor, critic_quantiles, evaluate_policy_iqn
 
     critic, _ = evaluate_policy_iqn(buffer, ConstantActor(1.0), config, n_updates, seed)
     obs, act = np.array([[0.0, 0.0]]), np.array([[1.0]])
@@ -109,7 +109,7 @@ def evaluate_throttle(
 
 def exact_throttle_quantiles(params: CarParams, gamma: float, levels: np.ndarray) -> np.ndarray:
     """Quantiles at ``levels`` of the exact law of Σ_t γ^t r_t from x0 under full throttle."""
-    from .car_results import discounted_return_distribution
+    from .results import discounted_return_distribution
 
     values, probs, _ = discounted_return_distribution(full_throttle, params, gamma)
     return quantile_function(values, probs, np.asarray(levels, dtype=float))
@@ -207,7 +207,7 @@ def _train_critic(
     a soft target update every ``policy_delay`` steps. Returns the trained online critic."""
     if n_updates < 0:
         raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
-    from .demos import fresh_car_critic
+    from ..demos import fresh_car_critic
 
     c = config
     critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
@@ -426,7 +426,7 @@ def _study_axes():
     """A figure and axes of the study's size, and the colour of exact references."""
     import matplotlib.pyplot as plt
 
-    from .plots import COLORS
+    from ..plots import COLORS
 
     fig, ax = plt.subplots(figsize=(5.6, 3.4))
     return fig, ax, COLORS["exact"]

@@ -6,7 +6,7 @@ scored against the same reproduction targets. This module builds those runs:
 
 - :func:`parse_overrides` turns ``key=value`` strings into typed fields of a config dataclass
   (``DDACVaRConfig`` for the agent, ``CarRunConfig`` for the run), with errors that name the field;
-- :meth:`Variant.configs` is the chapter's grid (:func:`thesis_rl.car_results.car_grid`) restricted
+- :meth:`Variant.configs` is the chapter's grid (:func:`thesis_rl.car.results.car_grid`) restricted
   to the chosen cases, agents and seeds, with the overrides applied and optionally another number of
   environment steps;
 - :func:`run_variant` trains them (finished runs are reused from the run cache) and returns a results
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .car_results import (
+from .results import (
     ALPHA,
     GRID_FIELDS,
     STATIC_AGENT,
@@ -172,11 +172,11 @@ class Variant:
     """Environment steps per run, warm-up included; None = the profile's."""
     objective: str = "thesis"
     """"thesis" (the grid's recipe) or "static" (the static-CVaR agent of
-    :data:`thesis_rl.car_results.STATIC_AGENT`, its settings applied before the overrides)."""
+    :data:`thesis_rl.car.results.STATIC_AGENT`, its settings applied before the overrides)."""
 
     def configs(self) -> list:
         """The runs: the chapter's grid for these cases × agents × seeds, changed as asked."""
-        from .train import CAR_AGENT_CONFIG
+        from ..train import CAR_AGENT_CONFIG
 
         cases = list(self.cases)
         bad = [a for a in self.agents if a not in AGENT_ALPHAS]
@@ -221,7 +221,7 @@ def run_variant(
 ) -> dict:
     """Train the variant's runs (reusing finished ones) and return their results; write them to
     ``out`` (atomically) when given. ``root``: the run cache (default: the chapter's)."""
-    from .train import run_car_grid
+    from ..train import run_car_grid
 
     configs = variant.configs()
     root = runs_root(variant.profile) if root is None else root
