@@ -664,7 +664,8 @@ def exact_optimum(preset: str, prob: float, agent: str, alpha: float = ALPHA) ->
     return optimal_plan(case_params(preset, prob), objective, alpha)
 
 
-def _mean_std(values: Sequence[float]) -> str:
+def mean_std_text(values: Sequence[float]) -> str:
+    """``"mean ± std"`` of ``values`` with one decimal (just the mean for a single value)."""
     arr = np.asarray(values, dtype=float)
     return f"{arr.mean():.1f} ± {arr.std():.1f}" if arr.size > 1 else f"{arr.mean():.1f}"
 
@@ -690,9 +691,9 @@ def results_table(
                           objective="thesis", selection="final", recipe="thesis")  # fmt: skip
             if recs:
                 ours = (
-                    f"μ {_mean_std([r['mean'] for r in recs])}, "
-                    f"CVaR {_mean_std([r['cvar_0.1'] for r in recs])}, "
-                    f"speeding {_mean_std([r['speeding_steps'] for r in recs])} "
+                    f"μ {mean_std_text([r['mean'] for r in recs])}, "
+                    f"CVaR {mean_std_text([r['cvar_0.1'] for r in recs])}, "
+                    f"speeding {mean_std_text([r['speeding_steps'] for r in recs])} "
                     f"({len(recs)} seeds)"
                 )
             else:
@@ -723,9 +724,9 @@ def summary_table(results: Mapping[str, Any] | str | Path, min_fraction: float =
                       objective=t.objective, selection=t.selection, recipe=t.recipe)  # fmt: skip
         if recs:
             ours = (
-                f"μ {_mean_std([r['mean'] for r in recs])}, "
-                f"CVaR {_mean_std([r['cvar_0.1'] for r in recs])}, "
-                f"speeding {_mean_std([r['speeding_steps'] for r in recs])}"
+                f"μ {mean_std_text([r['mean'] for r in recs])}, "
+                f"CVaR {mean_std_text([r['cvar_0.1'] for r in recs])}, "
+                f"speeding {mean_std_text([r['speeding_steps'] for r in recs])}"
             )
         else:
             ours = "not run"

@@ -294,9 +294,10 @@ def results_table(results: Mapping[str, Any]) -> str:
     """Per agent: mean return, CVaR_0.1 and speeding steps (mean ± std over seeds) beside the
     finished thesis's numbers, as a markdown table."""
 
+    from ..car.results import mean_std_text
+
     def ms(rows: Sequence[Mapping], key: str) -> str:
-        v = np.asarray([r[key] for r in rows], dtype=float)
-        return f"{v.mean():.1f} ± {v.std():.1f}" if v.size > 1 else f"{v.mean():.1f}"
+        return mean_std_text([r[key] for r in rows])
 
     lines = [
         "| agent | seeds | mean return | CVaR_0.1 | speeding steps / episode | thesis mean | "
@@ -310,6 +311,37 @@ def results_table(results: Mapping[str, Any]) -> str:
             f"{ms(rows, 'speeding_steps')} | {t.get('mean', '–')} | {t.get('cvar_0.1', '–')} |"
         )
     return "\n".join(lines)
+
+
+def summary_rows(results: Mapping[str, Any]) -> list[str]:
+    """Rows for the README's results table, in the Car's columns (case | exact optimum | thesis |
+    this project | target met): one per agent, the exact optimum unknown ("–"), each agent's
+    targets from :func:`reproduction_checks` (the offline baseline's reported as measured)."""
+    from ..car.results import mean_std_text
+
+    checks = reproduction_checks(results)
+    verdicts = {
+        "CVaR": [checks[0], checks[1]],  # speeds half as often, higher CVaR_0.1
+        "Mean": [checks[2]],  # at least the offline baseline's mean
+    }
+    rows = []
+    for label, recs in by_agent(results["records"]).items():
+        t = THESIS_REPORTED.get(label)
+        thesis = f"μ {t['mean']}, CVaR {t['cvar_0.1']}" if t else "–"
+        ours = ", ".join(
+            f"{name} {mean_std_text([r[key] for r in recs])}"
+            for name, key in (("μ", "mean"), ("CVaR", "cvar_0.1"), ("speeding", "speeding_steps"))
+        )
+        mine = verdicts.get(label)
+        if mine:
+            ok = all(c["passed"] for c in mine)
+            met = f"{'yes' if ok else 'no'}: {len(recs)} seeds, " + "; ".join(
+                f"{c['target']} ({c['measured']})" for c in mine
+            )
+        else:
+            met = "reported as measured"
+        rows.append(f"| HalfCheetah, {label} | – | {thesis} | {ours} | {met} |")
+    return rows
 
 
 # --------------------------------------------------------------------------------------------------
