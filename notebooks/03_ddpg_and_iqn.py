@@ -246,9 +246,10 @@ online, target_net = Actor(2, 1, (16,)), Actor(2, 1, (16,))
 
 def weight_distance(a, b):
     """Euclidean distance between two networks' weight vectors."""
-    return float(
-        (parameters_to_vector(a.parameters()) - parameters_to_vector(b.parameters())).norm()
-    )
+    with torch.no_grad():
+        return float(
+            (parameters_to_vector(a.parameters()) - parameters_to_vector(b.parameters())).norm()
+        )
 
 
 d0 = weight_distance(online, target_net)

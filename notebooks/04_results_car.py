@@ -103,7 +103,7 @@ def show(fn):
 
 # %%
 ALL = GRID + [c for configs in EXTRA.values() for c in configs]
-ALL_RUNS = run_car_grid(ALL, workers=BUDGET.workers, root=cr.runs_root(PROFILE))
+ALL_RUNS = run_car_grid(ALL, workers=BUDGET.workers, root=cr.runs_root(PROFILE), progress=True)
 RUNS = ALL_RUNS[: len(GRID)]
 EXTRA_RUNS, start = {}, len(GRID)
 for name, configs in EXTRA.items():
