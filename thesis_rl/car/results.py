@@ -963,24 +963,14 @@ def plot_trajectories(
                     alpha=0.2,
                     lw=0,
                 )
-    axes[0].axhline(params.x_goal, color="0.5", lw=0.8, ls=":")
-    axes[0].annotate(
-        "goal",
-        (0, params.x_goal),
-        xytext=(2, 2),
-        textcoords="offset points",
-        fontsize=8,
-        color="0.4",
-    )
-    axes[1].axhline(params.speed_limit, color="0.5", lw=0.8, ls=":")
-    axes[1].annotate(
-        "speed limit",
-        (0, params.speed_limit),
-        xytext=(2, 2),
-        textcoords="offset points",
-        fontsize=8,
-        color="0.4",
-    )
+    for ax, y, text in (
+        (axes[0], params.x_goal, "goal"),
+        (axes[1], params.speed_limit, "speed limit"),
+    ):
+        ax.axhline(y, color="0.5", lw=0.8, ls=":")
+        ax.annotate(
+            text, (0, y), xytext=(2, 2), textcoords="offset points", fontsize=8, color="0.4"
+        )
     axes[0].set(ylabel="position x [m]")
     axes[1].set(ylabel="velocity v [m/ts]")
     axes[2].set(ylabel="acceleration a", xlabel="step", ylim=(-1.1, 1.1))
