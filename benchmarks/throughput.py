@@ -50,9 +50,9 @@ from thesis_rl._io import atomic_write_text
 from thesis_rl.agents import DDPG, DDACVaR, DDACVaRConfig, DDPGConfig, ODDACVaR, ODDACVaRConfig
 from thesis_rl.agents.common import gradient_step, make_adam, noise_free_action, speed_setup
 from thesis_rl.agents.offline import vae_loss
-from thesis_rl.data import ReplayBuffer
+from thesis_rl.car.loop import CAR_AGENT_CONFIG
 from thesis_rl.nets import VAE, Actor
-from thesis_rl.train import CAR_AGENT_CONFIG
+from thesis_rl.replay import ReplayBuffer
 
 RESULTS = Path(__file__).with_name("results.json")
 
@@ -172,8 +172,8 @@ def offline_td3_halfcheetah():
 @case("car-evaluation", unit="episode", items=5000, steps=3, quick_steps=1)
 def car_evaluation():
     """Car batched evaluation: 5000 noise-free episodes of a DDACVaR actor, draft preset, P = 0.2."""
+    from thesis_rl.car.evaluate import evaluate_policy
     from thesis_rl.envs.car import car_params
-    from thesis_rl.evaluate import evaluate_policy
 
     agent = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu")
     params = car_params("draft", penalty_prob=0.2)
@@ -426,8 +426,8 @@ def measure_car_run(repeats: int = 2) -> dict:
 def _child_car_run(name: str, root: str) -> None:
     import hashlib
 
+    from thesis_rl.car.loop import train_car
     from thesis_rl.car.results import car_grid
-    from thesis_rl.train import train_car
 
     config = next(
         c

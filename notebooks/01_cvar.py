@@ -34,14 +34,13 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
-import inspect
 
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Code
 from scipy import integrate, special, stats
 
 from thesis_rl import risk
+from thesis_rl.display import show_source
 from thesis_rl.plots import COLORS, save_figure, use_style
 
 use_style()
@@ -50,11 +49,6 @@ use_style()
 N_SAMPLES = {"smoke": 1_000, "quick": 100_000, "full": 500_000}[PROFILE]
 N_MC_LEVELS = {"smoke": 2_000, "quick": 200_000, "full": 1_000_000}[PROFILE]
 rng = np.random.default_rng(SEED)
-
-
-def show(fn):
-    """Display the source of a package function."""
-    return Code(inspect.getsource(fn), language="python")
 
 
 # %% [markdown]
@@ -123,13 +117,13 @@ dice_var, dice_cvar = risk.var(dice, 0.1), risk.cvar(dice, 0.1)
 # that straddles $\alpha$ enters with a fraction of its mass.
 
 # %%
-show(risk.var)
+show_source(risk.var)
 
 # %%
-show(risk.tail_weights)
+show_source(risk.tail_weights)
 
 # %%
-show(risk.cvar)
+show_source(risk.cvar)
 
 # %% [markdown]
 # Five zeros and 95 ones make the point: $\mathrm{VaR}_{0.1} = 1$, and the tail of mass 0.1 holds the
@@ -171,7 +165,7 @@ def cvar_exact(alpha):
 density = lambda z: stats.lognorm.pdf(SHIFT - z, s=SIGMA)  # noqa: E731
 samples = SHIFT - rng.lognormal(0.0, SIGMA, size=N_SAMPLES)  # the seeded sample used below
 
-show(risk.cvar_of_quantile_fn)
+show_source(risk.cvar_of_quantile_fn)
 
 # %%
 ALPHA = 0.1
@@ -215,10 +209,10 @@ save_figure(fig, "cvar-why", profile=PROFILE)
 # (two cumulative sums) instead of calling an optimiser.
 
 # %%
-show(risk.ru_objective)
+show_source(risk.ru_objective)
 
 # %%
-show(risk.cvar_rockafellar_uryasev)
+show_source(risk.cvar_rockafellar_uryasev)
 
 # %% [markdown]
 # The table compares, for several $\alpha$, the closed form with the tail expectation
@@ -300,7 +294,7 @@ save_figure(fig, "cvar-rockafellar-uryasev", profile=PROFILE)
 # boundary outcome, and zero on the rest: exactly the tail weights of eq. 2.2.
 
 # %%
-show(risk.cvar_dual_lp)
+show_source(risk.cvar_dual_lp)
 
 # %%
 ALPHA_LP = 0.3
@@ -391,19 +385,19 @@ print(f"3 CVaR(Z) + 2 = {3 * risk.cvar(samples, 0.1) + 2:.6f}")
 #   $1 - (1-\tilde\tau)^{1/(1+|\eta|)}$, $\eta = -2$ (risk-averse for negative $\eta$).
 
 # %%
-show(risk.wang_level)
+show_source(risk.wang_level)
 
 # %%
-show(risk.cpw_level)
+show_source(risk.cpw_level)
 
 # %%
-show(risk.power_level)
+show_source(risk.power_level)
 
 # %%
-show(risk.distorted_expectation)
+show_source(risk.distorted_expectation)
 
 # %%
-show(risk.sample_taus)
+show_source(risk.sample_taus)
 
 # %% [markdown]
 # The weights $g'(u)$: CVaR$_{0.1}$ puts weight 10 on the worst tenth and none elsewhere; Wang and

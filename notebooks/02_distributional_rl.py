@@ -35,15 +35,15 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
-import inspect
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
-from IPython.display import Code, display
+from IPython.display import display
 
 from thesis_rl import nets
 from thesis_rl import quantile as q
+from thesis_rl.display import show_source
 from thesis_rl.plots import COLORS, save_figure, use_style
 
 torch.set_num_threads(1)  # reproducible CPU results, and room for other work on the machine
@@ -52,11 +52,6 @@ use_style()
 QRTD_EPISODES = {"smoke": 200, "quick": 10_000, "full": 50_000}[PROFILE]
 IQN_STEPS = {"smoke": 30, "quick": 3_000, "full": 10_000}[PROFILE]
 IQN_SAMPLES = {"smoke": 2_000, "quick": 20_000, "full": 100_000}[PROFILE]
-
-
-def show(fn):
-    """Display the source of a package function."""
-    display(Code(inspect.getsource(fn), language="python"))
 
 
 # %% [markdown]
@@ -97,7 +92,7 @@ print("expected reward", round(float(dice_rewards.mean()), 2))
 # over next states and reward atoms, the shifted and scaled atoms of the successor's distribution.
 
 # %%
-show(q.bellman_target)
+show_source(q.bellman_target)
 
 # %% [markdown]
 # On an episodic chain without cycles the return takes finitely many values, so dynamic programming
@@ -128,7 +123,7 @@ print("W1(T Z(0), Z(0)) =", q.wasserstein1(tz0[0], z_two[0][0], tz0[1], z_two[0]
 # CDFs, $W_1 = \int |F_U(z) - F_Y(z)|\,dz$. Both forms are exact finite sums on atoms:
 
 # %%
-show(q.wasserstein1)
+show_source(q.wasserstein1)
 
 # %%
 u_vals, u_probs = np.array([0.0, 1.0, 3.0]), np.array([0.2, 0.5, 0.3])
@@ -174,8 +169,8 @@ _ = save_figure(fig, "wasserstein-area", profile=PROFILE)
 # $\hat\tau_i = (\tau_{i-1} + \tau_i)/2 = (2i-1)/(2N)$ (Dabney et al. 2018b, Lemma 2).
 
 # %%
-show(q.quantile_midpoints)
-show(q.quantile_projection)
+display(show_source(q.quantile_midpoints))
+show_source(q.quantile_projection)
 
 # %% [markdown]
 # The bimodal Gaussian mixture used again for the IQN below, $0.3\,\mathcal N(-2, 0.5^2) +
@@ -255,8 +250,8 @@ _ = save_figure(fig, "quantile-projection", profile=PROFILE)
 # $\kappa$ should be small next to the spread of the TD errors.
 
 # %%
-show(q.pinball_loss)
-show(q.quantile_huber_loss)
+display(show_source(q.pinball_loss))
+show_source(q.quantile_huber_loss)
 
 # %%
 u_grid = np.linspace(-1.0, 1.0, 401)
@@ -286,7 +281,7 @@ _ = save_figure(fig, "quantile-loss", profile=PROFILE)
 # convention), with the target held fixed:
 
 # %%
-show(q.quantile_td_loss)
+show_source(q.quantile_td_loss)
 
 # %% [markdown]
 # ## Quantile-regression TD learning
@@ -308,8 +303,8 @@ show(q.quantile_td_loss)
 # $\gamma = 0.9$.
 
 # %%
-show(q.projected_bellman_operator)
-show(q.qr_td)
+display(show_source(q.projected_bellman_operator))
+show_source(q.qr_td)
 
 # %%
 chain = q.chain_mdp()
@@ -414,8 +409,8 @@ _ = save_figure(fig, "qrtd-w1", profile=PROFILE)
 # samples as targets.
 
 # %%
-show(nets.LearnedFeatureIQN)
-show(q.fit_iqn_to_samples)
+display(show_source(nets.LearnedFeatureIQN))
+show_source(q.fit_iqn_to_samples)
 
 # %%
 mix_samples = q.sample_gaussian_mixture(IQN_SAMPLES, **MIX, seed=SEED)

@@ -32,7 +32,7 @@
 #    smoothing, with a computed warning about what smoothing does at the Car's speed limit.
 #
 # Every loss, target and update shown here is a top-level function of `thesis_rl.agents`; the small
-# helpers behind the demos live in `thesis_rl.demos`.
+# helpers behind the demos live in `thesis_rl.toys`.
 
 # %% tags=["parameters"]
 import os
@@ -42,16 +42,16 @@ SEED = 0
 
 # %%
 import dataclasses
-import inspect
 
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
-from IPython.display import Code, display
+from IPython.display import display
 from matplotlib.ticker import NullFormatter
 from torch.nn.utils import parameters_to_vector
 
-from thesis_rl import demos, risk
+from thesis_rl import risk
+from thesis_rl import toys as demos
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, OUNoise
 from thesis_rl.agents.common import make_target, smoothed_target_action, soft_update, speed_setup
 from thesis_rl.agents.ddacvar import (
@@ -62,6 +62,8 @@ from thesis_rl.agents.ddacvar import (
     uniform_taus,
 )
 from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
+from thesis_rl.car.loop import CarRunConfig
+from thesis_rl.display import show_source
 from thesis_rl.envs.car import (
     car_params,
     exact_stats,
@@ -74,7 +76,6 @@ from thesis_rl.envs.car import (
 from thesis_rl.nets import Actor, IQNCritic
 from thesis_rl.plots import COLORS, save_figure, use_style
 from thesis_rl.quantile import quantile_function, quantile_midpoints
-from thesis_rl.train import CarRunConfig
 
 torch.set_num_threads(1)  # reproducible CPU results, and room for other work on the machine
 speed_setup()
@@ -88,11 +89,6 @@ ACTOR_BATCHES = {"smoke": 2, "quick": 50, "full": 200}[PROFILE]
 ESTIMATE_REPS = {"smoke": 500, "quick": 20_000, "full": 100_000}[PROFILE]
 SMOOTH_DRAWS = {"smoke": 2_000, "quick": 100_000, "full": 1_000_000}[PROFILE]
 MC_EPISODES = {"smoke": 500, "quick": 20_000, "full": 100_000}[PROFILE]
-
-
-def show(obj):
-    """Display the source of a package function or class."""
-    display(Code(inspect.getsource(obj), language="python"))
 
 
 # %% [markdown]
@@ -139,8 +135,8 @@ for name, fn in POLICIES.items():
 # product of the two factors:
 
 # %%
-show(q_actor_loss)
-show(demos.dpg_gradient)
+display(show_source(q_actor_loss))
+show_source(demos.dpg_gradient)
 
 # %% [markdown]
 # A critic with a known answer makes the gradient visible. `QuadraticCritic` scores an action by
@@ -150,7 +146,7 @@ show(demos.dpg_gradient)
 # with a small tanh actor on 256 Car states.
 
 # %%
-show(demos.QuadraticCritic)
+show_source(demos.QuadraticCritic)
 
 # %%
 torch.manual_seed(SEED)
@@ -228,9 +224,9 @@ _ = save_figure(fig, "dpg-quadratic-critic", profile=PROFILE)
 # consecutive steps and lets every transition be reused (our `ReplayBuffer` is a seeded ring buffer).
 
 # %%
-show(q_td_target)
-show(q_critic_loss)
-show(soft_update)
+display(show_source(q_td_target))
+display(show_source(q_critic_loss))
+show_source(soft_update)
 
 # %% [markdown]
 # With the online network held fixed, each soft update shrinks the distance from target to online
@@ -276,8 +272,8 @@ print(
 # every episode.
 
 # %%
-show(OUNoise)
-show(demos.ou_marginal_std)
+display(show_source(OUNoise))
+show_source(demos.ou_marginal_std)
 
 # %% [markdown]
 # Started at zero, its state after $k$ steps is a sum of $k$ independent Gaussians, with standard
@@ -347,9 +343,9 @@ _ = save_figure(fig, "ou-noise", profile=PROFILE)
 # follows the IQN paper: sum over $i$, mean over $j$ and over the batch.)
 
 # %%
-show(IQNCritic)
-show(iqn_td_target)
-show(iqn_critic_loss)
+display(show_source(IQNCritic))
+display(show_source(iqn_td_target))
+show_source(iqn_critic_loss)
 
 # %% [markdown]
 # The shapes on a minibatch of $B = 4$ Car transitions, with the agent's $N = N' = 32$:
@@ -404,7 +400,7 @@ print(shape_report, "loss", f"{float(iqn_critic_loss(critic, batch, taus, td_tar
 #   three policies keep their arrival times, speeding counts and exact return laws.
 
 # %%
-show(demos.evaluate_policy_iqn)
+show_source(demos.evaluate_policy_iqn)
 
 # %%
 IQN_PARAMS = dataclasses.replace(PARAMS, x_goal=1.95)
@@ -540,9 +536,9 @@ _ = save_figure(fig, "iqn-car-quantiles", profile=PROFILE)
 # $\eta = -2 < 0$.
 
 # %%
-show(actor_taus)
-show(risk.level_map)
-show(risk_actor_loss)
+display(show_source(actor_taus))
+display(show_source(risk.level_map))
+show_source(risk_actor_loss)
 
 # %% [markdown]
 # Where do the actor's levels fall? Each actor step draws $K = 8$ levels for each of the $B = 128$
@@ -599,7 +595,7 @@ _ = save_figure(fig, "actor-tau-samples", profile=PROFILE)
 # 80, so CVaR$_{0.1}$ prefers the safe policy, whose return is 20 whatever happens.
 
 # %%
-show(demos.distortion_table)
+show_source(demos.distortion_table)
 
 # %%
 table = demos.distortion_table(LAWS, DISTORTIONS)
@@ -619,7 +615,7 @@ for label, row in table.items():
 # states of a minibatch, and the critic's own errors come on top.
 
 # %%
-show(demos.sampled_distorted_expectation)
+show_source(demos.sampled_distorted_expectation)
 
 # %%
 cvar_d = DISTORTIONS[1]
@@ -693,8 +689,8 @@ _ = save_figure(fig, "risk-estimate-samples", profile=PROFILE)
 # critics, belongs to the scalar-critic baseline `DDPG(td3=True)`.)
 
 # %%
-show(DDACVaR.update)
-show(smoothed_target_action)
+display(show_source(DDACVaR.update))
+show_source(smoothed_target_action)
 
 # %% [markdown]
 # ### Target smoothing at the speed limit
@@ -707,7 +703,7 @@ show(smoothed_target_action)
 # of the safe trajectory:
 
 # %%
-show(demos.smoothing_speeding_probability)
+show_source(demos.smoothing_speeding_probability)
 
 # %%
 safe_actor = demos.SafeActor(PARAMS)

@@ -35,7 +35,7 @@
 #
 # Appendix A lists the exploratory runs, one row each.
 #
-# Training, evaluation and the agents live in `thesis_rl.train`, `thesis_rl.evaluate` and
+# Training, evaluation and the agents live in `thesis_rl.car.loop`, `thesis_rl.car.evaluate` and
 # `thesis_rl.agents`; the grid, the records, the checks and the plots in `thesis_rl.car.results`.
 # Finished runs are cached under `runs/` by a hash of their config, so running this chapter a second
 # time only re-plots.
@@ -48,14 +48,16 @@ SEED = 0
 
 # %%
 import dataclasses
-import inspect
 
 import numpy as np
 import torch
-from IPython.display import Code, Markdown, display
+from IPython.display import Markdown, display
 
 from thesis_rl.car import critic_study as cs
 from thesis_rl.car import results as cr
+from thesis_rl.car.evaluate import critic_cvar_at_start
+from thesis_rl.car.loop import load_agent, run_car_grid
+from thesis_rl.display import show_source
 from thesis_rl.envs.car import (
     exact_stats,
     frontier,
@@ -67,10 +69,8 @@ from thesis_rl.envs.car import (
     static_cvar_optimum,
     trajectory,
 )
-from thesis_rl.evaluate import critic_cvar_at_start
 from thesis_rl.paths import project_root
 from thesis_rl.plots import COLORS, save_figure, use_style
-from thesis_rl.train import load_agent, run_car_grid
 
 use_style()
 torch.set_num_threads(1)  # the runs are single-threaded; leave the other core to the second worker
@@ -87,11 +87,6 @@ GAMMA = GRID[0].agent_config.gamma
 print(BUDGET)
 print(f"{len(GRID)} runs of the recipe: {len(cr.CASES)} cases × {len(cr.ALPHAS)} agents × "
       f"{BUDGET.n_seeds} seeds; " + ", ".join(f"{len(v)} {k}" for k, v in EXTRA.items()))  # fmt: skip
-
-
-def show(fn):
-    """Display the source of a package function."""
-    return Code(inspect.getsource(fn), language="python")
 
 
 # %% [markdown]
@@ -193,7 +188,7 @@ display(Markdown(cr.results_table(RESULTS_FILE)))
 # 6.1) follow exactly from these $n + 1$ atoms:
 
 # %%
-show(return_distribution)
+show_source(return_distribution)
 
 # %% [markdown]
 # Which $(T, n)$ can a policy achieve? Arriving sooner needs more speed, so there is a trade-off:
@@ -206,7 +201,7 @@ show(return_distribution)
 # 20.
 
 # %%
-show(frontier)
+show_source(frontier)
 
 # %%
 FRONTIERS = {
@@ -251,7 +246,7 @@ display(Markdown("\n".join(lines)))
 # (position, velocity, shortfall level) for every threshold on the lattice of arriving returns:
 
 # %%
-show(static_cvar_optimum)
+show_source(static_cvar_optimum)
 
 # %%
 STATIC_OPT = {
@@ -283,7 +278,7 @@ for preset, opt in STATIC_OPT.items():
 #
 # **The thesis's recipe.** Every run of the main grid is DDACVaR (an IQN critic with a
 # deterministic actor that ascends the sampled CVaR of the critic; chapter 3) with the same
-# settings, `thesis_rl.train.CAR_AGENT_CONFIG`, printed below; only the actor's level differs:
+# settings, `thesis_rl.car.loop.CAR_AGENT_CONFIG`, printed below; only the actor's level differs:
 # $\tau_k \sim U[0, 1]$ for the Mean agent and $\tau_k \sim U[0, 0.1]$ for the CVaR agent.
 #
 # **This project's additions**, each trained beside the recipe with the same budget:
@@ -475,7 +470,7 @@ _ = save_figure(fig, "car-return-histogram", profile=PROFILE)
 # the midpoint rule on a fixed grid of levels, so the logged curve has no sampling noise:
 
 # %%
-show(critic_cvar_at_start)
+show_source(critic_cvar_at_start)
 
 # %% [markdown]
 # One thing to keep in mind when reading the critic: it learns the **discounted** return
@@ -486,7 +481,7 @@ show(critic_cvar_at_start)
 # fast transition $t$ adds $\gamma^t R_v$ with probability $P$:
 
 # %%
-show(cr.discounted_return_distribution)
+show_source(cr.discounted_return_distribution)
 
 # %% [markdown]
 # The figure shows the critic's own $\mathrm{CVaR}_{0.1}$ at $x_0$ during training (mean ± 1 std
@@ -529,7 +524,7 @@ _ = save_figure(fig, "car-critic-tail", profile=PROFILE)
 # seed is summarised in the corner.
 
 # %%
-show(cr.critic_quantile_data)
+show_source(cr.critic_quantile_data)
 
 # %%
 QUANTILES = {
@@ -630,10 +625,10 @@ display(Markdown(cr.results_table(RESULTS, cases=[("final", 0.2)])))
 # %%
 from thesis_rl.agents import ddacvar
 
-show(ddacvar.shortfall_actor_loss)
+show_source(ddacvar.shortfall_actor_loss)
 
 # %%
-show(ddacvar.DDACVaR._update_static)
+show_source(ddacvar.DDACVaR._update_static)
 
 # %% [markdown]
 # The exact values of the two plans that matter under each reading (draft preset, $P = 0.2$): the
@@ -749,7 +744,7 @@ display(Markdown(
 # selections side by side (mean over seeds):
 
 # %%
-show(cr.thesis_selection)
+show_source(cr.thesis_selection)
 
 # %%
 CASE_ORDER = [*cr.CASES]
@@ -856,7 +851,7 @@ display(Markdown("\n".join(table)))
 # state at the limit.
 
 # %%
-show(cr.one_step_deviations)
+show_source(cr.one_step_deviations)
 
 # %%
 for label, policy_fn, prob in (
@@ -946,7 +941,7 @@ display(Markdown(
 # are then used as if they were quantile samples, the spread shrinks with every backup.
 
 # %%
-show(cs.evaluate_throttle)
+show_source(cs.evaluate_throttle)
 
 # %%
 STUDY = cs.run_study(cr.case_params("draft", 0.2), GRID[0].agent_config, PROFILE, seed=SEED)
@@ -983,7 +978,7 @@ display(Markdown("\n".join(table)))
 # return law and not only its lowest fifth.
 
 # %%
-show(cs.cliff_values)
+show_source(cs.cliff_values)
 
 # %%
 fig = cs.plot_cliff(STUDY)
@@ -1006,7 +1001,7 @@ display(Markdown("\n".join(table)))
 # once with $\kappa = 1$ and once with $\kappa = 0.01$, far below the scaled fine of 0.2.
 
 # %%
-show(cs.immediate_values)
+show_source(cs.immediate_values)
 
 # %%
 picks = [np.argmin(np.abs(A - a)) for a in (-1.0, -0.3, -0.1, 0.0, 0.1, 0.3, 1.0)]
@@ -1027,7 +1022,7 @@ display(Markdown("\n".join(table)))
 # fines on *other* state–action pairs in the replay do to the value of this one.
 
 # %%
-show(cs.cruise_study)
+show_source(cs.cruise_study)
 
 # %%
 table = [
@@ -1110,7 +1105,7 @@ for g in (0.9, 0.95, 0.99):
 # actor does not take it.
 
 # %%
-show(cr.critic_deviations)
+show_source(cr.critic_deviations)
 
 # %%
 DEVIATION_CASES = [("draft", 1.0, "Mean"), ("draft", 1.0, "CVaR"), ("draft", 0.2, "CVaR")]

@@ -42,11 +42,10 @@ SEED = 0
 
 # %%
 import dataclasses
-import inspect
 
 import numpy as np
 import torch
-from IPython.display import Code, Markdown, display
+from IPython.display import Markdown, display
 
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, ODDACVaR, ODDACVaRConfig
 from thesis_rl.agents.common import speed_setup
@@ -56,6 +55,7 @@ from thesis_rl.agents.offline import (
     perturbation_actor_loss,
     vae_loss,
 )
+from thesis_rl.display import show_source
 from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import halfcheetah as hc
@@ -69,11 +69,6 @@ use_style()
 TOY_UPDATES = {"smoke": 40, "quick": 4000, "full": 10_000}[PROFILE]
 TOY_SEEDS = {"smoke": 1, "quick": 3, "full": 5}[PROFILE]
 DECODE_STATES = {"smoke": 200, "quick": 5000, "full": 20_000}[PROFILE]
-
-
-def show(obj):
-    """Display the source of a package function or class."""
-    display(Code(inspect.getsource(obj), language="python"))
 
 
 # %% [markdown]
@@ -109,7 +104,7 @@ save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 # dataset was logged by a narrow behaviour policy around $a = -0.6$:
 
 # %%
-show(br.bandit_dataset)
+display(show_source(br.bandit_dataset))
 GAMMA_TOY = 0.9
 TOY = dict(behaviour_mean=-0.6, behaviour_std=0.05)
 toy_data = br.bandit_dataset(n=2000, **TOY, seed=SEED)
@@ -129,7 +124,7 @@ print(
 # action's value, and the exact value.
 
 # %%
-show(br.extrapolation_study)
+display(show_source(br.extrapolation_study))
 small = dict(gamma=GAMMA_TOY, critic_hidden=64, actor_hidden=(64, 64))
 toy_agents = {
     "offline-td3": lambda s: DDACVaR(1, 1, DDACVaRConfig(**small), seed=s, device="cpu"),
@@ -187,9 +182,9 @@ for label, runs in studies.items():
 # proposals near the likely actions. At evaluation the thesis decodes at $z = 0$.
 
 # %%
-show(VAE)
-show(gaussian_kl)
-show(vae_loss)
+display(show_source(VAE))
+display(show_source(gaussian_kl))
+show_source(vae_loss)
 
 # %% [markdown]
 # The closed form (5.2) is the KL of `torch.distributions`, coordinate by coordinate:
@@ -268,9 +263,9 @@ print("mean |D(s, 0) − a| per coordinate:", np.round(err, 3))
 # constraint is gone. The thesis and O-RAAC use λ = 0.5 on HalfCheetah (BCQ's default is 0.05).
 
 # %%
-show(PerturbationActor)
-show(behaviour_target_action)
-show(perturbation_actor_loss)
+display(show_source(PerturbationActor))
+display(show_source(behaviour_target_action))
+show_source(perturbation_actor_loss)
 
 # %% [markdown]
 # ## 5. On HalfCheetah: what each critic believes, and what it gets

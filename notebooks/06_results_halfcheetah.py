@@ -40,28 +40,22 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
-import inspect
 
 import numpy as np
 import torch
-from IPython.display import Code, Markdown, display
+from IPython.display import Markdown, display
 
-from thesis_rl.data import generate
-from thesis_rl.data.datasets import relabel_rewards
+from thesis_rl.display import show_source
 from thesis_rl.envs.risky import RiskyVelocity, penalty_draws
+from thesis_rl.offline import generate, loop
 from thesis_rl.offline import halfcheetah as hc
-from thesis_rl.offline import loop
+from thesis_rl.offline.datasets import relabel_rewards
 from thesis_rl.plots import save_figure, use_style
 
 torch.set_num_threads(1)  # the runs are single-threaded; the second worker uses the other core
 use_style()
 BUDGET = hc.budget(PROFILE)
 print(BUDGET)
-
-
-def show(obj):
-    """Display the source of a package function or class."""
-    display(Code(inspect.getsource(obj), language="python"))
 
 
 # %% [markdown]
@@ -77,8 +71,8 @@ def show(obj):
 # speed elsewhere; the same law labels the dataset.
 
 # %%
-show(penalty_draws)
-show(RiskyVelocity.step)
+display(show_source(penalty_draws))
+show_source(RiskyVelocity.step)
 
 # %% [markdown]
 # ## 2. The dataset
@@ -89,10 +83,10 @@ show(RiskyVelocity.step)
 # noise-free 1000-step evaluation lands in [3500, 5500]. It is then rolled out with Gaussian action
 # noise (σ = 0.1) in 1000-step episodes, storing the MuJoCo state and the forward velocity of every
 # step. The quick profile keeps 200,000 transitions, full a million. A D4RL file or a Minari dataset
-# can be used instead (`thesis_rl.data.datasets.load_dataset`).
+# can be used instead (`thesis_rl.offline.datasets.load_dataset`).
 
 # %%
-show(generate.generate_medium_dataset)
+display(show_source(generate.generate_medium_dataset))
 DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
 behaviour = REPORT.get("behaviour") or {}
 display(
@@ -124,7 +118,7 @@ save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
 # each step in MuJoCo; `relabel_rewards` does so when a dataset stores no velocity):
 
 # %%
-show(relabel_rewards)
+display(show_source(relabel_rewards))
 TRAIN_DATA = loop.training_dataset(hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)[0], BASE)
 fined = TRAIN_DATA.extras["fined"]
 speeding = TRAIN_DATA.extras["speeding"]

@@ -20,8 +20,8 @@ from thesis_rl.agents.ddacvar import (
     uniform_taus,
 )
 from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
-from thesis_rl.data import Batch
 from thesis_rl.nets import Actor, IQNCritic, ScalarCritic
+from thesis_rl.replay import Batch
 from thesis_rl.risk import Distortion
 
 SMALL = {"actor_hidden": (32, 32)}

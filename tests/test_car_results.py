@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from thesis_rl.car import results as cr  # noqa: E402
+from thesis_rl.car.loop import CarRunConfig  # noqa: E402
 from thesis_rl.envs.car import (  # noqa: E402
     car_params,
     frontier,
@@ -23,7 +24,6 @@ from thesis_rl.envs.car import (  # noqa: E402
     safe_policy,
 )
 from thesis_rl.runs import config_hash, get_run  # noqa: E402
-from thesis_rl.train import CarRunConfig  # noqa: E402
 
 GAMMA = 0.99
 
@@ -50,7 +50,7 @@ def test_smoke_grid_covers_every_case_agent_and_seed():
 
 
 def test_quick_grid_is_five_seeds_at_the_train_budget_and_agent_config():
-    from thesis_rl.train import CAR_AGENT_CONFIG, CAR_BUDGETS
+    from thesis_rl.car.loop import CAR_AGENT_CONFIG, CAR_BUDGETS
 
     grid = cr.car_grid("quick", seed=3)
     assert sorted({c.seed for c in grid}) == [3, 4, 5, 6, 7]
@@ -106,7 +106,7 @@ def _final(mean, cvar, speeding, transitions, reached=1.0):
 
 
 def _fake_run(root, preset="draft", prob=0.2, alpha=0.1, seed=0, final=None, rows=(), **kw):
-    from thesis_rl.train import CAR_AGENT_CONFIG
+    from thesis_rl.car.loop import CAR_AGENT_CONFIG
 
     kw.setdefault("agent_config", CAR_AGENT_CONFIG)  # the recipe's settings
     cfg = CarRunConfig(preset=preset, penalty_prob=prob, alpha=alpha, seed=seed, **kw)

@@ -6,9 +6,9 @@ import pytest
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.car import variants as cv
+from thesis_rl.car.loop import CAR_AGENT_CONFIG, CarRunConfig
 from thesis_rl.car.results import budget, car_grid
 from thesis_rl.cli import main
-from thesis_rl.train import CAR_AGENT_CONFIG, CarRunConfig
 
 
 def test_overrides_are_typed_by_the_fields_default():

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from thesis_rl.car import critic_study as cs
+from thesis_rl.car.loop import CAR_AGENT_CONFIG
 from thesis_rl.envs.car import BatchedCar, car_params, car_step
 from thesis_rl.risk import cvar
-from thesis_rl.train import CAR_AGENT_CONFIG
 
 torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
 

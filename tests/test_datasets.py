@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import thesis_rl  # noqa: F401  (registers the envs)
-from thesis_rl.data.datasets import (
+from thesis_rl.envs.risky import RISKY_HALF_CHEETAH_ID
+from thesis_rl.offline.datasets import (
     D4RL_REF_SCORES,
     DatasetError,
     OfflineDataset,
@@ -22,7 +23,6 @@ from thesis_rl.data.datasets import (
     relabel_rewards,
     resimulate,
 )
-from thesis_rl.envs.risky import RISKY_HALF_CHEETAH_ID
 
 
 def record_episode(env_id, seed, steps, scale=1.0):

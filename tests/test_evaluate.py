@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_rl.envs.car import car_params, full_throttle, safe_policy
-from thesis_rl.evaluate import (
+from thesis_rl.car.evaluate import (
     critic_cvar_at_start,
     critic_quantiles_at_start,
     critic_w1_at_start,
@@ -14,6 +13,7 @@ from thesis_rl.evaluate import (
     exact_policy_stats,
     return_histogram,
 )
+from thesis_rl.envs.car import car_params, full_throttle, safe_policy
 
 torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
 

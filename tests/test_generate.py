@@ -16,9 +16,10 @@ import torch
 
 from thesis_rl import cli
 from thesis_rl.agents import DDPG, DDPGConfig
-from thesis_rl.data import generate as gen
-from thesis_rl.data.datasets import D4RL_REF_SCORES, normalized_score
-from thesis_rl.data.generate import (
+from thesis_rl.car.loop import NonFiniteLossError, TrainingInterrupted
+from thesis_rl.offline import generate as gen
+from thesis_rl.offline.datasets import D4RL_REF_SCORES, normalized_score
+from thesis_rl.offline.generate import (
     AGENT_FILE,
     CHECKPOINT,
     BehaviourConfig,
@@ -32,7 +33,6 @@ from thesis_rl.data.generate import (
     write_minari_dataset,
 )
 from thesis_rl.runs import get_run
-from thesis_rl.train import NonFiniteLossError, TrainingInterrupted
 
 torch.set_num_threads(1)
 
@@ -129,7 +129,7 @@ def test_rollout_noise_and_seeds():
 
 
 def test_generated_data_load_and_report_through_the_loaders():
-    from thesis_rl.data.datasets import dataset_report, load_minari, normalized_score
+    from thesis_rl.offline.datasets import dataset_report, load_minari, normalized_score
 
     assert normalized_score(4228.0, "halfcheetah") == pytest.approx(36.31, abs=0.01)
     episodes = rollout_episodes(_linear_policy(1), "HalfCheetah-v5", 80, 40, 0.3, 0, False)
@@ -214,7 +214,7 @@ def test_killed_write_is_ignored_then_cleaned(tmp_path):
         import time
         from pathlib import Path
         import numpy as np
-        from thesis_rl.data.generate import rollout_episodes, write_minari_dataset
+        from thesis_rl.offline.generate import rollout_episodes, write_minari_dataset
         eps = rollout_episodes(lambda o: np.zeros((len(o), 6)), "HalfCheetah-v5", 40, 20, 0.0, 0, False)
         def slow():
             yield eps[0]

@@ -16,8 +16,8 @@ from thesis_rl.agents.offline import (
     perturbation_actor_loss,
     vae_loss,
 )
-from thesis_rl.data import Batch
 from thesis_rl.nets import VAE, IQNCritic, PerturbationActor
+from thesis_rl.replay import Batch
 
 torch.set_num_threads(1)
 

@@ -10,11 +10,11 @@ import torch
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaRConfig
-from thesis_rl.data.datasets import OfflineDataset
+from thesis_rl.car.loop import NonFiniteLossError, TrainingInterrupted
 from thesis_rl.offline import loop
 from thesis_rl.offline.batch_rl import bandit_dataset, bandit_value, extrapolation_study
+from thesis_rl.offline.datasets import OfflineDataset
 from thesis_rl.runs import find_run
-from thesis_rl.train import NonFiniteLossError, TrainingInterrupted
 
 torch.set_num_threads(1)
 

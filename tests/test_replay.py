@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_rl.data import Batch, ReplayBuffer
+from thesis_rl.replay import Batch, ReplayBuffer
 
 torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
 

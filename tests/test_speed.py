@@ -27,11 +27,11 @@ from thesis_rl.agents.common import (
     noise_free_action,
     soft_update,
 )
-from thesis_rl.data import Batch
+from thesis_rl.car.evaluate import evaluate_policy
 from thesis_rl.envs.car import car_params
-from thesis_rl.evaluate import evaluate_policy
 from thesis_rl.nets import Actor, IQNCritic, IQNHeadFunction
 from thesis_rl.quantile import QuantileHuberTD, pinball_loss, quantile_td_loss
+from thesis_rl.replay import Batch
 
 torch.set_num_threads(1)
 
@@ -378,7 +378,7 @@ def test_fast_evaluation_handles_distinct_states():
             self.calls.append(len(obs))
             return -np.tanh(obs[:, :1])  # (n, 1)
 
-    from thesis_rl.evaluate import _distinct_rows
+    from thesis_rl.car.evaluate import _distinct_rows
 
     policy = Policy()
     rows = _distinct_rows(policy)

@@ -18,7 +18,7 @@ from thesis_rl.agents.ddacvar import (
     shortfall_actor_loss,
     var_threshold,
 )
-from thesis_rl.data.replay import Batch
+from thesis_rl.car.evaluate import evaluate_policy, exact_policy_stats
 from thesis_rl.envs.car import (
     ThresholdPolicy,
     car_params,
@@ -30,7 +30,7 @@ from thesis_rl.envs.car import (
     static_cvar_optimum,
     threshold_return_distribution,
 )
-from thesis_rl.evaluate import evaluate_policy, exact_policy_stats
+from thesis_rl.replay import Batch
 
 torch.set_num_threads(1)
 

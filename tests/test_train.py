@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_rl import speed, train
+from thesis_rl import speed
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, DDPGConfig
-from thesis_rl.train import (
+from thesis_rl.car import loop as train
+from thesis_rl.car.loop import (
     CHECKPOINT,
     CarRunConfig,
     NonFiniteLossError,

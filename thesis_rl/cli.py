@@ -32,7 +32,7 @@ def _figures(args: argparse.Namespace) -> int:
 def _car(args: argparse.Namespace) -> int:
     from .agents.ddacvar import DDACVaRConfig
     from .car import variants as cv
-    from .train import CarRunConfig
+    from .car.loop import CarRunConfig
 
     try:
         cases = [cv.parse_case(c) for c in args.case]
@@ -65,8 +65,8 @@ def _car(args: argparse.Namespace) -> int:
 
 
 def _dataset_generate(args: argparse.Namespace) -> int:
-    from .data import generate as gen
-    from .train import NonFiniteLossError
+    from .car.loop import NonFiniteLossError
+    from .offline import generate as gen
 
     try:
         dataset = gen.generate_medium_dataset(
@@ -75,7 +75,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
     except (ValueError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
         print(f"thesis-rl dataset generate: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, ValueError) else 1
-    from .data.datasets import load_minari
+    from .offline.datasets import load_minari
 
     _print_report(load_minari(dataset.id, root=args.datasets))
     behaviour = dataset.storage.metadata.get("thesis_rl", {}).get("behaviour", {})
@@ -91,7 +91,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
 
 
 def _print_report(data, speed_limit: float = 4.0) -> None:
-    from .data.datasets import dataset_report
+    from .offline.datasets import dataset_report
 
     r = dataset_report(data, speed_limit=speed_limit)
     print(f"dataset       {data.metadata.get('dataset_id') or data.metadata.get('name')}")
@@ -105,7 +105,7 @@ def _print_report(data, speed_limit: float = 4.0) -> None:
 
 
 def _dataset_info(args: argparse.Namespace) -> int:
-    from .data.datasets import DatasetError, load_dataset
+    from .offline.datasets import DatasetError, load_dataset
 
     try:
         data = load_dataset(args.source)

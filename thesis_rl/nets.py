@@ -1,7 +1,7 @@
 """Networks: MLPs, the cosine τ embedding, the IQN head and critic, a scalar critic, actors, and the
 offline agent's behaviour model (a conditional VAE) and perturbation actor.
 
-Architectures follow THESIS_FACTS §2 (the O-RAAC code's sizes): the IQN critic computes a state-action
+Architectures follow the sizes of the O-RAAC code (Urpí, Curi and Krause 2021) that the thesis uses (§3.3): the IQN critic computes a state-action
 feature ψ(x, a) once per sample and broadcasts it over the τ's, which is what makes it cheap.
 """
 
@@ -72,7 +72,7 @@ class IQNHead(nn.Module):
 
 class IQNHeadFunction(torch.autograd.Function):
     """The IQN head Z = W₂·ReLU(W₁(ψ ⊙ φ(τ)) + b₁) + b₂, φ(τ) = ReLU(W_e·cos(π·i·τ) + b_e), as one
-    autograd node with a hand-written backward (Dabney et al. 2018a, eq. 4; THESIS_FACTS §2).
+    autograd node with a hand-written backward (Dabney et al. 2018a, eq. 4).
 
     It runs the same matrix products as :class:`IQNHead`'s plain forward and the ones autograd
     would run backwards, so values and gradients agree bit for bit; what it saves is autograd's
@@ -120,7 +120,7 @@ class IQNHeadFunction(torch.autograd.Function):
 
 class IQNFeaturesFunction(torch.autograd.Function):
     """ψ(x, a) = ReLU(W_j·[ReLU(W_x·x + b_x), ReLU(W_a·a + b_a)] + b_j) as one autograd node with a
-    hand-written backward (the critic's state and action branches, THESIS_FACTS §2).
+    hand-written backward (the critic's state and action branches).
 
     The same products as :meth:`IQNCritic.features` forwards and as autograd's backward, so the
     values and gradients agree bit for bit; it saves autograd's nodes for the two branches, the
@@ -162,7 +162,7 @@ class IQNFeaturesFunction(torch.autograd.Function):
 
 
 class IQNCritic(nn.Module):
-    """Implicit quantile critic Z(x, a; τ) for continuous actions (THESIS_FACTS §2 sizes)."""
+    """Implicit quantile critic Z(x, a; τ) for continuous actions (thesis §3.2–3.3; the O-RAAC code's sizes)."""
 
     def __init__(
         self,

@@ -8,7 +8,7 @@ Chapter 4 of the thesis in code, in the order the chapter introduces it:
   the CDFs and as the L1 distance between quantile functions (eq. 4.8), exact on atoms;
 - the quantile midpoints τ̂_i = (2i − 1)/(2N) and the quantile projection Π_W1 (eqs. 4.14–4.16);
 - the pinball loss ρ_τ (eq. 4.17), its Huber variant (Dabney et al. 2018b, eq. 10) and the reduction
-  used by the IQN critics (THESIS_FACTS §2);
+  used by the IQN critics (Dabney et al. 2018a);
 - the projected operator Π_W1 T^π iterated to its fixed point, and stochastic quantile-regression TD
   (eqs. 4.19–4.21), on a chain MDP with stochastic rewards;
 - fitting an IQN quantile function to samples of a known distribution by quantile regression.
@@ -313,7 +313,7 @@ def quantile_td_loss(
     kappa: float = 1.0,
     reference: bool | None = None,
 ) -> torch.Tensor:
-    """Quantile-Huber TD loss: sum over i, mean over j and over the batch (THESIS_FACTS §2, IQN).
+    """Quantile-Huber TD loss: sum over i, mean over j and over the batch (Dabney et al. 2018a, the IQN convention).
 
     ``pred`` (B, N) are Z(x, a; τ_i) at the levels ``taus`` (B, N); ``target`` (B, N') are the
     samples r + γ(1 − done)·Z'(x', a'; τ'_j), detached here so no gradient reaches the target net.

@@ -482,7 +482,7 @@ def power_level(v, eta):
     return 1 - (1 - v) ** k
 
 
-#: The distortion names, and the default parameter of each (THESIS_FACTS §2; O-RAAC defaults).
+#: The distortion names, and the default parameter of each (finished thesis §3.5; the O-RAAC code's defaults).
 DISTORTION_NAMES = ("neutral", "cvar", "wang", "cpw", "power")
 DEFAULT_ALPHA = 0.1
 DEFAULT_ETA = {"wang": -0.75, "cpw": 0.71, "power": -2.0}

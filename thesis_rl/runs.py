@@ -44,10 +44,46 @@ def canonical_config(config: Any) -> dict:
     return data
 
 
+#: Rules that map a config's canonical data to the layout its run hash was first defined on. When a
+#: field moves (say from the run's config into the agent's), its module registers a rule that puts
+#: it back for hashing, so finished runs keep their folders and results files keep naming them.
+_HASH_LAYOUTS: list[Callable[[dict], dict]] = []
+
+
+def register_hash_layout(rule: Callable[[dict], dict]) -> Callable[[dict], dict]:
+    """Register ``rule``: it receives every (nested) mapping of a config's canonical data, inner
+    ones first, and returns it unchanged unless it recognises it. Usable as a decorator."""
+    if rule not in _HASH_LAYOUTS:
+        _HASH_LAYOUTS.append(rule)
+    return rule
+
+
+def hash_layout(data: Any) -> Any:
+    """``data`` (canonical config data) in the layout the run hashes are defined on."""
+    if isinstance(data, dict):
+        out = {k: hash_layout(v) for k, v in data.items()}
+        for rule in _HASH_LAYOUTS:
+            out = rule(out)
+        return out
+    if isinstance(data, list):
+        return [hash_layout(v) for v in data]
+    return data
+
+
 def config_hash(config: Any, length: int = 12) -> str:
-    """A stable hex digest of the config: key order and tuple-vs-list do not matter."""
-    blob = json.dumps(canonical_config(config), sort_keys=True, separators=(",", ":"))
+    """A stable hex digest of the config: key order and tuple-vs-list do not matter, and fields
+    that moved since hashing began count where they were (:func:`register_hash_layout`)."""
+    data = hash_layout(canonical_config(config))
+    blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:length]
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A training loss became NaN or infinite; the run stopped and kept its last good checkpoint."""
+
+
+class TrainingInterrupted(RuntimeError):
+    """Raised by a training loop called with ``interrupt_after=n``: a stand-in for a killed process in tests."""
 
 
 class Run:
@@ -165,7 +201,7 @@ def get_run(kind: str, config: Any, root: str | os.PathLike | None = None) -> Ru
     cfg_file = path / "config.json"
     if cfg_file.exists():
         stored = json.loads(cfg_file.read_text())
-        if stored != data:
+        if hash_layout(stored) != hash_layout(data):
             raise RuntimeError(
                 f"run folder {path} holds a different config (hash collision or edited file); "
                 "delete the folder to start afresh"

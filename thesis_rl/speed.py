@@ -2,7 +2,7 @@
 
 The quantile-Huber TD loss (:func:`thesis_rl.quantile.quantile_td_loss`), the IQN critic's head and
 features (:class:`thesis_rl.nets.IQNCritic`), the optimisers, target updates and noise-free actions
-(:mod:`thesis_rl.agents.common`) and the Car evaluation (:mod:`thesis_rl.evaluate`) each have two
+(:mod:`thesis_rl.agents.common`) and the Car evaluation (:mod:`thesis_rl.car.evaluate`) each have two
 implementations of the same maths:
 
 * the **reference**: the plain formulas, written as the thesis states them and differentiated by

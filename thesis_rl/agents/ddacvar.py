@@ -1,7 +1,7 @@
 """DDACVaR: a deterministic actor maximising a distorted expectation (CVaR_α) of an IQN critic.
 
 The algorithm, one update on a replay minibatch (x, a, r, x', d) (thesis §3.1–3.2, with the TD3
-ingredients of THESIS_FACTS §2):
+ingredients the thesis adopts in §3.3):
 
 1. critic: draw τ_i, τ'_j ~ U[0, 1]; a' = μ'(x') plus clipped Gaussian noise (target smoothing);
    target y_j = r + γ(1 − d)·Z'(x', a'; τ'_j) (thesis eq. 3.2); minimise the quantile-Huber loss
@@ -31,9 +31,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.replay import Batch
 from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
+from ..replay import Batch
 from ..risk import Distortion, level_map, sample_taus
 from .common import (
     actor_action,

@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.replay import Batch
 from ..nets import Actor, ScalarCritic
+from ..replay import Batch
 from .common import (
     actor_action,
     default_device,

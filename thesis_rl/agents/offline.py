@@ -34,8 +34,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.replay import Batch
 from ..nets import VAE, IQNCritic, PerturbationActor
+from ..replay import Batch
 from ..risk import Distortion
 from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
 from .ddacvar import DISTORTIONS, actor_taus, iqn_critic_loss, iqn_td_target, uniform_taus

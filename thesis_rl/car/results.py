@@ -14,12 +14,12 @@ What lives here, in the order the chapter uses it:
 - one plotting function per figure; each returns a matplotlib Figure and writes nothing.
 
 The thesis's recipe is not chosen here: its runs use the DDACVaR settings of
-:data:`thesis_rl.train.CAR_AGENT_CONFIG` (alpha set per run) and the CarRunConfig fields in
+:data:`thesis_rl.car.loop.CAR_AGENT_CONFIG` (alpha set per run) and the CarRunConfig fields in
 :data:`RUN_RECIPE`; beside them this project trains the static-CVaR agent (:data:`STATIC_AGENT`),
 the iterated target (:data:`NESTED_AGENT`) and a cruise option for P = 1 (:data:`CRUISE_AGENT`),
 each a documented change of those settings. Every run also keeps the thesis's selected checkpoint
 (:func:`thesis_selection`), and each record says its ``objective``, ``recipe`` and ``selection``.
-The budgets of profiles quick and full are those of :data:`thesis_rl.train.CAR_BUDGETS`.
+The budgets of profiles quick and full are those of :data:`thesis_rl.car.loop.CAR_BUDGETS`.
 Profiles change only :class:`CarBudget`.
 """
 
@@ -50,6 +50,7 @@ from ..envs.car import (
 from ..paths import check_profile, project_root, results_dir
 from ..plots import COLORS
 from ..quantile import quantile_function, quantile_midpoints
+from ..stats import align_metric, mean_std_over_seeds, mean_std_text
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -154,7 +155,7 @@ class CarBudget:
 
 def _from_train(profile: str, workers: int = 2) -> CarBudget:
     """The budget ``train.CAR_BUDGETS`` documents for ``profile``, on the task's 400-step episodes."""
-    from ..train import CAR_BUDGETS
+    from .loop import CAR_BUDGETS
 
     b = dict(CAR_BUDGETS[profile])
     return CarBudget(
@@ -212,7 +213,7 @@ def car_grid(
     selected checkpoint (:func:`thesis_selection`; training is the same either way).
     """
     from ..agents.ddacvar import DDACVaRConfig
-    from ..train import CAR_AGENT_CONFIG, CarRunConfig
+    from .loop import CAR_AGENT_CONFIG, CarRunConfig
 
     b = budget(profile)
     base = CAR_AGENT_CONFIG if agent_config is None else agent_config
@@ -258,7 +259,7 @@ def car_grid(
 
 def nested_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The iterated-CVaR target's runs: the CVaR agent on the draft Car at P = 0.2 × seeds."""
-    from ..train import CAR_AGENT_CONFIG
+    from .loop import CAR_AGENT_CONFIG
 
     agent = dataclasses.replace(CAR_AGENT_CONFIG, **NESTED_AGENT)
     return car_grid(profile, seed, (("draft", 0.2),), (ALPHA,), agent, None, seeds)
@@ -267,7 +268,7 @@ def nested_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None)
 def cruise_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The cruise option's runs: both agents on the draft Car at P = 1 × seeds, with
     :data:`CRUISE_AGENT` and :data:`CRUISE_RUN`."""
-    from ..train import CAR_AGENT_CONFIG
+    from .loop import CAR_AGENT_CONFIG
 
     agent = dataclasses.replace(CAR_AGENT_CONFIG, **CRUISE_AGENT)
     return car_grid(profile, seed, (("draft", 1.0),), ALPHAS, agent, CRUISE_RUN, seeds)
@@ -276,7 +277,7 @@ def cruise_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None)
 def static_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The static-CVaR agent's runs: :data:`STATIC_CASES` × α = 0.1 × seeds, with the grid's
     budget and the settings :data:`STATIC_AGENT` and :data:`STATIC_RUN`."""
-    from ..train import CAR_AGENT_CONFIG
+    from .loop import CAR_AGENT_CONFIG
 
     agent = dataclasses.replace(CAR_AGENT_CONFIG, **STATIC_AGENT)
     return car_grid(profile, seed, STATIC_CASES, (ALPHA,), agent, STATIC_RUN, seeds)
@@ -317,7 +318,7 @@ def run_objective(config: Mapping[str, Any]) -> str:
 def run_recipe(config: Mapping[str, Any]) -> str:
     """Which settings a run used besides its objective: "thesis" (``train.CAR_AGENT_CONFIG`` and
     the grid's run fields), "cruise" (the P = 1 option, :data:`CRUISE_AGENT`), else "variant"."""
-    from ..train import CAR_AGENT_CONFIG, CarRunConfig
+    from .loop import CAR_AGENT_CONFIG, CarRunConfig
 
     agent_cfg = dict(config.get("agent_config") or {})
     for name in ("alpha", "objective", "target"):  # the objective has its own field
@@ -664,12 +665,6 @@ def exact_optimum(preset: str, prob: float, agent: str, alpha: float = ALPHA) ->
     return optimal_plan(case_params(preset, prob), objective, alpha)
 
 
-def mean_std_text(values: Sequence[float]) -> str:
-    """``"mean ± std"`` of ``values`` with one decimal (just the mean for a single value)."""
-    arr = np.asarray(values, dtype=float)
-    return f"{arr.mean():.1f} ± {arr.std():.1f}" if arr.size > 1 else f"{arr.mean():.1f}"
-
-
 def results_table(
     results: Mapping[str, Any] | str | Path, cases: Sequence[tuple[str, float]] = CASES
 ) -> str:
@@ -817,7 +812,7 @@ def critic_quantile_data(agent, params: CarParams, n_levels: int = 200) -> dict:
     W1 = ∫_0^1 |Z(x0, μ(x0); τ) − F^{-1}(τ)| dτ by the midpoint rule (thesis eq. 4.8), with F the
     law of the discounted return (γ of the agent), the quantity the critic is trained on.
     """
-    from ..evaluate import critic_quantiles_at_start
+    from .evaluate import critic_quantiles_at_start
 
     gamma = float(agent.config.gamma)
     values, probs, exact = discounted_return_distribution(agent.act, params, gamma)
@@ -869,37 +864,6 @@ def trajectory_bands(trajs: Sequence[Mapping[str, np.ndarray]]) -> dict[str, dic
             std = np.sqrt(np.nansum((padded - mean) ** 2, axis=0) / count)  # (L,)
         out[key] = {"step": np.arange(length), "mean": mean, "std": std, "count": count}
     return out
-
-
-def align_metric(
-    rows_per_seed: Sequence[Sequence[Mapping]], key: str, grid: np.ndarray, x: str = "step"
-) -> np.ndarray:
-    """Each seed's metric ``key`` on a common ``grid`` of ``x`` values (S, G): the last evaluation
-    at or before each grid point (zero-order hold), NaN before a seed's first evaluation."""
-    grid = np.asarray(grid, dtype=float)
-    out = np.full((len(rows_per_seed), grid.size), np.nan)  # (S, G)
-    for i, rows in enumerate(rows_per_seed):
-        pts = [(float(r[x]), r.get(key)) for r in rows if r.get(key) is not None]
-        if not pts:
-            continue
-        xs = np.array([p[0] for p in pts])  # (R,)
-        ys = np.array([float(p[1]) for p in pts])  # (R,)
-        order = np.argsort(xs, kind="stable")
-        xs, ys = xs[order], ys[order]
-        idx = np.searchsorted(xs, grid, side="right") - 1  # (G,) last row at or before
-        valid = idx >= 0
-        out[i, valid] = ys[idx[valid]]
-    return out
-
-
-def mean_std_over_seeds(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, std and count over axis 0 of (S, G), ignoring NaN; NaN where no seed has a value."""
-    values = np.asarray(values, dtype=float)
-    count = np.sum(~np.isnan(values), axis=0)  # (G,)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.nansum(values, axis=0) / count
-        std = np.sqrt(np.nansum((values - mean) ** 2, axis=0) / count)
-    return mean, std, count
 
 
 # --------------------------------------------------------------------------------------------------

@@ -176,7 +176,7 @@ class Variant:
 
     def configs(self) -> list:
         """The runs: the chapter's grid for these cases × agents × seeds, changed as asked."""
-        from ..train import CAR_AGENT_CONFIG
+        from .loop import CAR_AGENT_CONFIG
 
         cases = list(self.cases)
         bad = [a for a in self.agents if a not in AGENT_ALPHAS]
@@ -221,7 +221,7 @@ def run_variant(
 ) -> dict:
     """Train the variant's runs (reusing finished ones) and return their results; write them to
     ``out`` (atomically) when given. ``root``: the run cache (default: the chapter's)."""
-    from ..train import run_car_grid
+    from .loop import run_car_grid
 
     configs = variant.configs()
     root = runs_root(variant.profile) if root is None else root

@@ -1,6 +1,10 @@
-"""The offline half of the thesis: training from a fixed dataset, and the HalfCheetah results.
+"""Chapters 05–06's wing: training from a fixed dataset, and the HalfCheetah results.
 
+- :mod:`thesis_rl.offline.datasets`: D4RL HDF5 files, local Minari datasets, the thesis's stochastic
+  reward by relabelling, and D4RL-style dataset reports;
+- :mod:`thesis_rl.offline.generate`: the medium HalfCheetah dataset generated here;
 - :mod:`thesis_rl.offline.loop`: the offline training loop (O-DDACVaR and the plain offline baseline),
   the VAE pretraining run, evaluation on the risky HalfCheetah, checkpoints and the run grid;
+- :mod:`thesis_rl.offline.batch_rl`: chapter 05's batch-RL demonstrations;
 - :mod:`thesis_rl.offline.halfcheetah`: chapter 06's grid, results file, checks and figures.
 """

@@ -18,8 +18,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from ..data.datasets import OfflineDataset
 from ..plots import COLORS
+from .datasets import OfflineDataset
 from .loop import DatasetSampler
 
 
@@ -208,7 +208,7 @@ def plot_critic_estimates(
 ) -> plt.Figure:
     """Per agent: the critic's estimate of the discounted return at the evaluation start states
     (solid) against the discounted return of those 200-step episodes (dashed), mean over seeds."""
-    from ..car.results import align_metric, mean_std_over_seeds
+    from ..stats import align_metric, mean_std_over_seeds
 
     fig, ax = plt.subplots()
     last = max(r["update"] for rows in groups.values() for run in rows for r in run)

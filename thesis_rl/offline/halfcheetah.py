@@ -58,7 +58,7 @@ AGENTS: dict[str, tuple[str, float]] = {
 AGENT_COLORS = {
     "Mean": COLORS["risk_neutral"], "CVaR": COLORS["risk_averse"], "offline-td3": "#7F7F7F",
 }  # fmt: skip
-#: The finished thesis's HalfCheetah numbers (500 evaluation episodes of 200 steps, THESIS_FACTS §5).
+#: The finished thesis's HalfCheetah numbers (500 evaluation episodes of 200 steps; the finished thesis's HalfCheetah table).
 THESIS_REPORTED: dict[str, dict[str, float]] = {
     "Mean": {"mean": 220.75, "cvar_0.1": -131.77},
     "CVaR": {"mean": 238.18, "cvar_0.1": 130.63},
@@ -149,10 +149,10 @@ def runs_root(profile: str) -> Path | None:
 
 def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple[str, Any, dict]:
     """The profile's generated medium dataset: made (or reused) under ``datasets/``, loaded as an
-    :class:`~thesis_rl.data.datasets.OfflineDataset` (plain rewards) and reported as D4RL does.
+    :class:`~thesis_rl.offline.datasets.OfflineDataset` (plain rewards) and reported as D4RL does.
     Returns (dataset id, dataset, report)."""
-    from ..data.datasets import dataset_report
-    from ..data.generate import generate_medium_dataset
+    from .datasets import dataset_report
+    from .generate import generate_medium_dataset
     from .loop import load_base_dataset
 
     made = generate_medium_dataset(
@@ -294,7 +294,7 @@ def results_table(results: Mapping[str, Any]) -> str:
     """Per agent: mean return, CVaR_0.1 and speeding steps (mean ± std over seeds) beside the
     finished thesis's numbers, as a markdown table."""
 
-    from ..car.results import mean_std_text
+    from ..stats import mean_std_text
 
     def ms(rows: Sequence[Mapping], key: str) -> str:
         return mean_std_text([r[key] for r in rows])
@@ -317,7 +317,7 @@ def summary_rows(results: Mapping[str, Any]) -> list[str]:
     """Rows for the README's results table, in the Car's columns (case | exact optimum | thesis |
     this project | target met): one per agent, the exact optimum unknown ("–"), each agent's
     targets from :func:`reproduction_checks` (the offline baseline's reported as measured)."""
-    from ..car.results import mean_std_text
+    from ..stats import mean_std_text
 
     checks = reproduction_checks(results)
     verdicts = {
@@ -359,7 +359,7 @@ def plot_training_curves(
 ) -> plt.Figure:
     """A metric against gradient updates per agent: mean ± 1 std over seeds (each seed held at its
     last evaluation), with horizontal reference lines ``(y, label, colour)``."""
-    from ..car.results import align_metric, mean_std_over_seeds
+    from ..stats import align_metric, mean_std_over_seeds
 
     fig, ax = plt.subplots()
     grid = np.linspace(0.0, float(total_updates), 200)  # (G,)

@@ -19,7 +19,7 @@ A run is a pure function of its :class:`OfflineRunConfig` (the dataset's fingerp
 included) and lives in a run folder keyed by its hash (:mod:`thesis_rl.runs`): a finished run is
 returned without retraining, an interrupted one resumes from its last checkpoint and ends with the same
 metrics as an uninterrupted one, and a run whose losses become NaN or whose critic explodes stops with
-:class:`~thesis_rl.train.NonFiniteLossError`, keeping its last good checkpoint.
+:class:`~thesis_rl.runs.NonFiniteLossError`, keeping its last good checkpoint.
 """
 
 from __future__ import annotations
@@ -38,13 +38,12 @@ import torch
 from ..agents.common import speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaR, DDACVaRConfig
 from ..agents.offline import ODDACVaR, ODDACVaRConfig, vae_loss
-from ..data.datasets import OfflineDataset
-from ..data.replay import Batch
 from ..nets import VAE
 from ..quantile import quantile_midpoints
+from ..replay import Batch
 from ..risk import cvar
-from ..runs import Run, find_run, get_run, run_parallel
-from ..train import NonFiniteLossError, TrainingInterrupted
+from ..runs import NonFiniteLossError, Run, TrainingInterrupted, find_run, get_run, run_parallel
+from .datasets import OfflineDataset
 
 #: The agents by name: O-DDACVaR (VAE + perturbation actor + IQN critic) and the baseline without a
 #: behaviour model, DDACVaR's IQN critic and tanh actor with TD3's target smoothing ("offline TD3 with
@@ -67,7 +66,7 @@ class OfflineRunConfig:
     """Fingerprint of the dataset's arrays (:func:`dataset_fingerprint`); "" = filled in when the
     run starts, so runs on a regenerated dataset never reuse runs on the old one."""
     variant: str = "thesis"
-    """The stochastic fine: "thesis" (−100) or "oraac" (−70, forward reward removed) (THESIS_FACTS §4)."""
+    """The stochastic fine: "thesis" (−100) or "oraac" (−70, forward reward removed) (thesis §6.2; the O-RAAC code, Urpí et al. 2021)."""
     penalty_prob: float = 0.05
     """Probability of the fine per step above the speed limit (thesis)."""
     penalty: float | None = None
@@ -167,7 +166,7 @@ _LOADED: dict[tuple, tuple[OfflineDataset, str]] = {}
 
 def load_base_dataset(source: str) -> tuple[OfflineDataset, str]:
     """The dataset ``source`` (a Minari id or a D4RL path) and its fingerprint, loaded once per process."""
-    from ..data.datasets import load_dataset
+    from .datasets import load_dataset
 
     key = ("base", source)
     if key not in _LOADED:
@@ -181,7 +180,7 @@ def training_dataset(
     config: OfflineRunConfig, base: OfflineDataset | None = None
 ) -> OfflineDataset:
     """The dataset of ``config`` with its rewards relabelled by the run's stochastic fine."""
-    from ..data.datasets import relabel_rewards
+    from .datasets import relabel_rewards
 
     if base is None:
         base, _ = load_base_dataset(config.dataset)
@@ -452,7 +451,7 @@ def train_offline(
 
     ``base``: the dataset already loaded (else it is loaded from ``config.dataset``).
     ``checkpoint_every`` (updates, a multiple of ``eval_every``; default: every evaluation).
-    ``interrupt_after=n`` stops with :class:`~thesis_rl.train.TrainingInterrupted` after n updates
+    ``interrupt_after=n`` stops with :class:`~thesis_rl.runs.TrainingInterrupted` after n updates
     in this call (a stand-in for a killed process, for tests). ``num_threads``: torch's intra-op
     threads while training (1: a second run can use the other core); None leaves it alone.
     """

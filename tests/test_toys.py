@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.special import ndtr
 
-from thesis_rl import demos
+from thesis_rl import toys as demos
 from thesis_rl.agents import OUNoise
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.ddpg import q_actor_loss

@@ -1,7 +1,7 @@
 """A "medium" offline dataset made here: a TD3 behaviour agent trained online, then rolled out.
 
 D4RL's ``halfcheetah-medium`` holds 1M transitions of a SAC policy trained to about a third of expert
-level (return about 4770; THESIS_FACTS §4). These machines reach no dataset hub, so the offline chapter
+level (return about 4770; Fu et al. 2020). These machines reach no dataset hub, so the offline chapter
 makes its own counterpart in two stages:
 
 1. **behaviour agent** (:func:`train_behaviour`): the package's TD3 (``DDPG`` with ``td3=True``) trained
@@ -48,9 +48,9 @@ from .._io import atomic_write_json
 from ..agents.common import torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
 from ..paths import check_profile, datasets_dir
+from ..replay import ReplayBuffer
 from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_path
 from .datasets import D4RL_REF_SCORES
-from .replay import ReplayBuffer
 
 ENV_ID = "HalfCheetah-v5"
 KIND = "behaviour-td3"
@@ -320,7 +320,7 @@ def evaluate_gym_policy(
 
 
 def _check_finite(losses: dict[str, float], step: int, n_updates: int) -> None:
-    from ..train import NonFiniteLossError
+    from ..runs import NonFiniteLossError
 
     for name, value in losses.items():
         if not math.isfinite(value):
@@ -463,7 +463,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
     from tqdm import tqdm
 
     from ..agents.common import speed_setup
-    from ..train import TrainingInterrupted
+    from ..runs import TrainingInterrupted
 
     speed_setup()
     c = config

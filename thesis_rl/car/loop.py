@@ -32,13 +32,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
-from .agents.ddacvar import DDACVaR, DDACVaRConfig
-from .agents.ddpg import DDPG, DDPGConfig
-from .data.replay import ReplayBuffer
-from .envs.car import CarEnv, car_params
+from ..agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
+from ..agents.ddacvar import DDACVaR, DDACVaRConfig
+from ..agents.ddpg import DDPG, DDPGConfig
+from ..envs.car import CarEnv, car_params
+from ..replay import ReplayBuffer
+from ..runs import NonFiniteLossError, Run, TrainingInterrupted, find_run, get_run
 from .evaluate import evaluate_agent, start_obs
-from .runs import Run, find_run, get_run
 
 AGENTS = {"ddacvar": (DDACVaR, DDACVaRConfig), "ddpg": (DDPG, DDPGConfig)}
 CHECKPOINT = "checkpoint.pt"
@@ -48,20 +48,12 @@ BEST = "best.pt"
 SELECT_METRICS = (None, "eval_mean", "eval_cvar")
 
 
-class NonFiniteLossError(FloatingPointError):
-    """A training loss became NaN or infinite; the run stopped and kept its last good checkpoint."""
-
-
-class TrainingInterrupted(RuntimeError):
-    """Raised by ``train_car(..., interrupt_after=n)``: a stand-in for a killed process in tests."""
-
-
 @dataclass(frozen=True)
 class CarRunConfig:
     """One online Car run; each field names the source of its default."""
 
     preset: str = "draft"
-    """Car preset: draft (the thesis draft) or final (the finished thesis) (THESIS_FACTS §1)."""
+    """Car preset: draft (the thesis draft) or final (the finished thesis) (draft §6.1, finished thesis §5.1)."""
     penalty_prob: float = 0.2
     """P: probability of the speeding penalty per transition above v = 1 (thesis; 0.2 = risk case)."""
     max_steps: int = 400

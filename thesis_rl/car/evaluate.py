@@ -19,8 +19,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import speed
-from .envs.car import (
+from .. import speed
+from ..envs.car import (
     CarParams,
     ThresholdPolicy,
     exact_stats,
@@ -29,8 +29,8 @@ from .envs.car import (
     threshold_return_distribution,
     trajectory,
 )
-from .quantile import quantile_function, quantile_midpoints
-from .risk import cvar
+from ..quantile import quantile_function, quantile_midpoints
+from ..risk import cvar
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
