@@ -1,0 +1,40 @@
+"""The committed results name run folders by config hash: the chapters' quick grids, as the code
+builds them now, must hash to exactly those folders, or a cached run is silently retrained and the
+results files name runs the code no longer makes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from thesis_rl.car import results as cr
+from thesis_rl.offline import halfcheetah as hc
+from thesis_rl.paths import project_root
+from thesis_rl.runs import run_path
+
+
+def _recorded(name: str) -> set[str]:
+    path = project_root() / "results" / name
+    return {r["run"] for r in cr.load_results(path)["records"]}
+
+
+def test_the_car_quick_grids_name_the_committed_runs():
+    grid = [
+        *cr.car_grid("quick"),
+        *cr.static_grid("quick"),
+        *cr.nested_grid("quick"),
+        *cr.cruise_grid("quick"),
+    ]
+    names = {run_path(c.kind, c).name for c in grid}
+    assert _recorded("car.json") == names
+
+
+def test_the_halfcheetah_quick_grid_names_the_committed_runs(monkeypatch):
+    results = hc.load_results(project_root() / "results" / "halfcheetah.json")
+    fingerprint = results["dataset"]["fingerprint"]
+
+    def fill(config, base=None):  # the dataset itself is not in the repository
+        return dataclasses.replace(config, dataset_hash=fingerprint)
+
+    monkeypatch.setattr(hc, "with_fingerprint", fill)
+    names = {run_path(f"offline-{c.agent}", c).name for c in hc.halfcheetah_grid("quick")}
+    assert _recorded("halfcheetah.json") == names
