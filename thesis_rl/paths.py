@@ -56,6 +56,12 @@ def datasets_dir() -> Path:
     return Path(env).expanduser().resolve() if env else project_root() / "datasets"
 
 
+def runs_root(profile: str) -> Path | None:
+    """Where a chapter's runs are cached at ``profile``: ``build/runs`` at smoke (tests), else None,
+    which means :func:`runs_dir` (``runs/`` or ``$THESIS_RL_RUNS``)."""
+    return project_root() / "build" / "runs" if check_profile(profile) == "smoke" else None
+
+
 def runs_dir() -> Path:
     """``runs/``: training runs keyed by config hash (override with ``$THESIS_RL_RUNS``)."""
     env = os.environ.get("THESIS_RL_RUNS")
