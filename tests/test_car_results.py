@@ -411,7 +411,10 @@ def test_align_metric_holds_the_last_evaluation():
     assert np.isnan(out[2]).all()
     mean, std, count = cr.mean_std_over_seeds(out)
     assert np.allclose(mean, [np.nan, 1, 1, 3, 4, 4], equal_nan=True)
-    assert np.allclose(std[3:], [2, 1, 1]) and count.tolist() == [0, 1, 1, 2, 2, 2]
+    # sample std (ddof = 1): sqrt(((1-3)² + (5-3)²) / 1) = √8, sqrt(((3-4)² + (5-4)²) / 1) = √2;
+    # no std where fewer than two seeds have a value
+    assert np.isnan(std[:3]).all() and np.allclose(std[3:], [np.sqrt(8), np.sqrt(2), np.sqrt(2)])
+    assert count.tolist() == [0, 1, 1, 2, 2, 2]
 
 
 def test_histogram_bins_centre_the_return_lattice():

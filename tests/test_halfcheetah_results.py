@@ -46,7 +46,9 @@ def test_checks_need_enough_seeds():
 def test_tables_list_every_agent_beside_the_thesis():
     table = hc.results_table(_results())
     lines = table.splitlines()
-    assert lines[2].startswith("| Mean | 3 | 220.0 ± 0.0 | -130.0 ± 0.0 | 72.0 ± 1.6 | 220.75 |")
+    assert lines[2].startswith(
+        "| Mean | 3 | 220.0 ± 0.0 | -130.0 ± 0.0 | 72.0 ± 2.0 | 220.75 |"
+    )  # sample std of 70, 72, 74
     assert "| CVaR | 3 |" in lines[3] and "130.63" in lines[3]
     assert lines[4].startswith("| offline-td3 | 3 |") and lines[4].endswith("| – | – |")
     assert hc.checks_table(hc.reproduction_checks(_results())).count("| pass |") == 3
@@ -61,7 +63,7 @@ def test_summary_rows_use_the_car_columns_and_each_agents_own_targets():
     ]
     assert all(r.count(" | ") == 4 and r.endswith(" |") for r in rows)  # five columns
     assert "μ 220.75, CVaR -131.77" in rows[0] and "yes: 3 seeds" in rows[0]
-    assert "speeding 2.0 ± 0.8" in rows[1] and rows[1].count("CVaR agent") == 2
+    assert "speeding 2.0 ± 1.0" in rows[1] and rows[1].count("CVaR agent") == 2
     assert rows[2].endswith("| reported as measured |")
     beaten = hc.summary_rows(_results(td3_mean=250.0))
     assert "| no: 3 seeds, Mean agent's mean return" in beaten[0]
