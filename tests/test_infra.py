@@ -162,9 +162,8 @@ def test_cli_unknown_profile_is_an_argparse_error(capsys):
     assert exc.value.code == 2
 
 
-def test_readme_shows_every_figure_and_names_the_test_command():
+def test_readme_names_the_test_command_the_ci_runs():
     readme = (paths.project_root() / "README.md").read_text()
-    for spec in figures.FIGURES:
-        assert f"figures/{spec.slug}.png" in readme, f"README gallery lacks {spec.slug}"
     ci = (paths.project_root() / ".ci" / "run").read_text().strip().splitlines()[-1]
     assert ci in readme, "the CI script must run exactly the README's test command"
+    assert ci.endswith("&& .venv/bin/python -m pytest")

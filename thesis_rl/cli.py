@@ -116,6 +116,27 @@ def _dataset_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _readme(args: argparse.Namespace) -> int:
+    from . import report
+
+    try:
+        if args.check:
+            if report.readme_is_current():
+                return 0
+            print(
+                "thesis-rl readme: README.md's results table differs from results/*.json; "
+                "run `thesis-rl readme` to rewrite it",
+                file=sys.stderr,
+            )
+            return 1
+        changed = report.update_readme()
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"thesis-rl readme: {exc}", file=sys.stderr)
+        return 2
+    print(f"{report.readme_path()}: {'results table rewritten' if changed else 'up to date'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests)."""
     parser = argparse.ArgumentParser(prog="thesis-rl", description=__doc__)
@@ -212,6 +233,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed-limit", type=float, default=4.0, help="forward velocity counted as speeding"
     )
     info.set_defaults(func=_dataset_info)
+    readme = sub.add_parser(
+        "readme",
+        help="rewrite the README's results table from results/car.json and results/halfcheetah.json",
+    )
+    readme.add_argument(
+        "--check", action="store_true", help="only check: exit 1 when the README's table is stale"
+    )
+    readme.set_defaults(func=_readme)
     return parser
 
 
