@@ -1,7 +1,8 @@
 """The chapter notebooks: pairing, the parameters cell, the check cell, and the smoke figure batch.
 
 nbval itself runs every ``notebooks/*.ipynb`` at profile smoke as part of the same pytest run (see
-``[tool.pytest.ini_options]``), comparing the outputs of each final check cell.
+``[tool.pytest.ini_options]``), comparing the outputs of each final check cell; the root
+``conftest.py`` gives its kernels a temporary project root.
 """
 
 from __future__ import annotations
@@ -71,15 +72,22 @@ def test_overview_names_the_chapter_figures(py):
         assert f'"{slug}"' in "\n".join(c.source for c in nb.cells if c.cell_type == "code")
 
 
-def test_smoke_batch_produces_every_listed_figure(tmp_path):
+def test_smoke_batch_produces_every_listed_figure(tmp_path, monkeypatch, smoke_project):
+    """The batch, in a fresh temporary project root: only figures this run made can satisfy it
+    (the session's smoke runs and datasets are shared with nbval's kernels, see conftest.py)."""
+    chapters = figures.notebooks_dir()  # the checkout's chapters, run against the fresh root
+    root = smoke_project(tmp_path / "root")
+    monkeypatch.setattr(figures, "notebooks_dir", lambda: chapters)
+    out = figures_dir("smoke")
+    assert out == root / "build" / "figures" and not out.exists()
     code = figures.run_batch(profile="smoke", out_dir=tmp_path / "executed")
     assert code == 0
-    out = figures_dir("smoke")
     for spec in figures.FIGURES:
         for ext in ("pdf", "png"):
             assert (out / f"{spec.slug}.{ext}").exists(), (
                 f"smoke batch did not make {spec.slug}.{ext}"
             )
+    assert (out / "INDEX.md").exists()
     assert sorted(p.name for p in (tmp_path / "executed").glob("*.ipynb")) == [
         p.name for p in IPYNBS
     ]
