@@ -6,8 +6,6 @@ algorithm. Each budget is a frozen dataclass built with keywords, one per profil
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from .paths import check_profile
 
 # --------------------------------------------------------------------------------------------------
@@ -25,6 +23,6 @@ from .paths import check_profile
 # --------------------------------------------------------------------------------------------------
 
 
-def _lookup(table: dict, profile: str, what: str):
+def _lookup(table: dict, profile: str):
     """``table[profile]`` after checking the profile's name."""
     return table[check_profile(profile)]
