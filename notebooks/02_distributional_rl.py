@@ -41,10 +41,10 @@ import numpy as np
 import torch
 from IPython.display import display
 
-from thesis_rl import nets
 from thesis_rl import quantile as q
 from thesis_rl.display import show_source
 from thesis_rl.plots import COLORS, save_figure, use_style
+from thesis_rl.toys import distributional as dist
 
 torch.set_num_threads(1)  # reproducible CPU results, and room for other work on the machine
 use_style()
@@ -92,7 +92,7 @@ print("expected reward", round(float(dice_rewards.mean()), 2))
 # over next states and reward atoms, the shifted and scaled atoms of the successor's distribution.
 
 # %%
-show_source(q.bellman_target)
+show_source(dist.bellman_target)
 
 # %% [markdown]
 # On an episodic chain without cycles the return takes finitely many values, so dynamic programming
@@ -101,12 +101,12 @@ show_source(q.bellman_target)
 # probability ¼ and +4 otherwise.
 
 # %%
-two_step = q.chain_mdp(n_states=3, p_skip=0.0, gamma=0.5)
-z_two = q.exact_return_distribution(two_step)
+two_step = dist.chain_mdp(n_states=3, p_skip=0.0, gamma=0.5)
+z_two = dist.exact_return_distribution(two_step)
 for x in range(2):
     print(f"Z({x}): values {z_two[x][0]}, probabilities {z_two[x][1]}")
 # the exact return is a fixed point of the operator: T Z(0) has the law of Z(0)
-tz0 = q.bellman_target(two_step, 0, z_two)
+tz0 = dist.bellman_target(two_step, 0, z_two)
 print("W1(T Z(0), Z(0)) =", q.wasserstein1(tz0[0], z_two[0][0], tz0[1], z_two[0][1]))
 
 # %% [markdown]
@@ -181,7 +181,7 @@ show_source(q.quantile_projection)
 
 # %%
 MIX = dict(weights=(0.3, 0.7), means=(-2.0, 1.5), stds=(0.5, 0.7))
-mix_atoms = q.gaussian_mixture_quantile(q.quantile_midpoints(4000), **MIX)  # (4000,)
+mix_atoms = dist.gaussian_mixture_quantile(q.quantile_midpoints(4000), **MIX)  # (4000,)
 N_PROJ = 5
 theta_proj = q.quantile_projection(mix_atoms, None, N_PROJ)
 offsets = np.linspace(0.0, 1.0, 101)
@@ -196,7 +196,7 @@ w1_by_offset = {
 # %%
 fig, (ax_p, ax_w) = plt.subplots(1, 2, figsize=(8.0, 3.2))
 z_grid = np.linspace(-4.0, 4.5, 801)
-ax_p.plot(z_grid, q.gaussian_mixture_cdf(z_grid, **MIX), color=COLORS["exact"], label="$F_Z$")
+ax_p.plot(z_grid, dist.gaussian_mixture_cdf(z_grid, **MIX), color=COLORS["exact"], label="$F_Z$")
 edges = np.concatenate([[z_grid[0]], theta_proj, [z_grid[-1]]])
 ax_p.stairs(
     (np.arange(N_PROJ + 1)) / N_PROJ,
@@ -303,15 +303,15 @@ show_source(q.quantile_td_loss)
 # $\gamma = 0.9$.
 
 # %%
-display(show_source(q.projected_bellman_operator))
-show_source(q.qr_td)
+display(show_source(dist.projected_bellman_operator))
+show_source(dist.qr_td)
 
 # %%
-chain = q.chain_mdp()
+chain = dist.chain_mdp()
 N_QR = 8
-z_chain = q.exact_return_distribution(chain)  # exact law of the return at every state
-theta_star, sweeps = q.projected_fixed_point(chain, N_QR)  # the limit of QRTD
-qrtd = q.qr_td(
+z_chain = dist.exact_return_distribution(chain)  # exact law of the return at every state
+theta_star, sweeps = dist.projected_fixed_point(chain, N_QR)  # the limit of QRTD
+qrtd = dist.qr_td(
     chain,
     N_QR,
     QRTD_EPISODES,
@@ -409,15 +409,15 @@ _ = save_figure(fig, "qrtd-w1", profile=PROFILE)
 # samples as targets.
 
 # %%
-display(show_source(nets.LearnedFeatureIQN))
-show_source(q.fit_iqn_to_samples)
+display(show_source(dist.LearnedFeatureIQN))
+show_source(dist.fit_iqn_to_samples)
 
 # %%
-mix_samples = q.sample_gaussian_mixture(IQN_SAMPLES, **MIX, seed=SEED)
-iqn = q.fit_iqn_to_samples(mix_samples, n_steps=IQN_STEPS, kappa=0.0, seed=SEED)
+mix_samples = dist.sample_gaussian_mixture(IQN_SAMPLES, **MIX, seed=SEED)
+iqn = dist.fit_iqn_to_samples(mix_samples, n_steps=IQN_STEPS, kappa=0.0, seed=SEED)
 levels = q.quantile_midpoints(2000)
-iqn_q = q.iqn_quantiles(iqn.model, levels)
-exact_q = q.gaussian_mixture_quantile(levels, **MIX)
+iqn_q = dist.iqn_quantiles(iqn.model, levels)
+exact_q = dist.gaussian_mixture_quantile(levels, **MIX)
 print(f"W1(IQN, mixture) ≈ {np.mean(np.abs(iqn_q - exact_q)):.3f} after {IQN_STEPS} steps")
 
 # %%
@@ -462,7 +462,7 @@ print(
 )
 print(
     "mixture quantiles at 0.1, 0.5, 0.9:",
-    np.round(q.gaussian_mixture_quantile([0.1, 0.5, 0.9], **MIX), 4),
+    np.round(dist.gaussian_mixture_quantile([0.1, 0.5, 0.9], **MIX), 4),
 )
 print("projection of the mixture, N=5:", np.round(theta_proj, 4))
 print("chain: exact projection of Z(0):", np.round(q.quantile_projection(*z_chain[0], N_QR), 4))

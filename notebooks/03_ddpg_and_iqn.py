@@ -32,7 +32,7 @@
 #    smoothing, with a computed warning about what smoothing does at the Car's speed limit.
 #
 # Every loss, target and update shown here is a top-level function of `thesis_rl.agents`; the small
-# helpers behind the demos live in `thesis_rl.toys`.
+# helpers behind the demos live in `thesis_rl.toys.ddpg_iqn`.
 
 # %% tags=["parameters"]
 import os
@@ -51,7 +51,6 @@ from matplotlib.ticker import NullFormatter
 from torch.nn.utils import parameters_to_vector
 
 from thesis_rl import risk
-from thesis_rl import toys as demos
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, OUNoise
 from thesis_rl.agents.common import make_target, smoothed_target_action, soft_update, speed_setup
 from thesis_rl.agents.ddacvar import (
@@ -76,6 +75,7 @@ from thesis_rl.envs.car import (
 from thesis_rl.nets import Actor, IQNCritic
 from thesis_rl.plots import COLORS, save_figure, use_style
 from thesis_rl.quantile import quantile_function, quantile_midpoints
+from thesis_rl.toys import ddpg_iqn as demos
 
 torch.set_num_threads(1)  # reproducible CPU results, and room for other work on the machine
 speed_setup()

@@ -61,6 +61,7 @@ from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
 from thesis_rl.plots import save_figure, use_style
+from thesis_rl.toys import batch_rl as toy
 
 torch.set_num_threads(1)  # the runs are single-threaded; the second worker uses the other core
 speed_setup()
@@ -104,15 +105,15 @@ save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 # dataset was logged by a narrow behaviour policy around $a = -0.6$:
 
 # %%
-display(show_source(br.bandit_dataset))
+display(show_source(toy.bandit_dataset))
 GAMMA_TOY = 0.9
 TOY = dict(behaviour_mean=-0.6, behaviour_std=0.05)
-toy_data = br.bandit_dataset(n=2000, **TOY, seed=SEED)
+toy_data = toy.bandit_dataset(n=2000, **TOY, seed=SEED)
 print(
     f"{len(toy_data)} transitions; actions {toy_data.actions.mean():.3f} ± "
     f"{toy_data.actions.std():.3f}; exact value of the data's action: "
-    f"{br.bandit_value(TOY['behaviour_mean'], GAMMA_TOY):.2f}, of the best action: "
-    f"{br.bandit_value(0.0, GAMMA_TOY):.2f}"
+    f"{toy.bandit_value(TOY['behaviour_mean'], GAMMA_TOY):.2f}, of the best action: "
+    f"{toy.bandit_value(0.0, GAMMA_TOY):.2f}"
 )
 
 # %% [markdown]
@@ -124,7 +125,7 @@ print(
 # action's value, and the exact value.
 
 # %%
-display(show_source(br.extrapolation_study))
+display(show_source(toy.extrapolation_study))
 small = dict(gamma=GAMMA_TOY, critic_hidden=64, actor_hidden=(64, 64))
 toy_agents = {
     "offline-td3": lambda s: DDACVaR(1, 1, DDACVaRConfig(**small), seed=s, device="cpu"),
@@ -134,13 +135,13 @@ toy_agents = {
 }
 studies = {
     label: [
-        br.extrapolation_study(make(s), toy_data, TOY_UPDATES, max(TOY_UPDATES // 40, 1), s)
+        toy.extrapolation_study(make(s), toy_data, TOY_UPDATES, max(TOY_UPDATES // 40, 1), s)
         for s in range(SEED, SEED + TOY_SEEDS)
     ]
     for label, make in toy_agents.items()
 }
 colors = {"offline-td3": hc.AGENT_COLORS["offline-td3"], "O-DDACVaR": hc.AGENT_COLORS["Mean"]}
-fig = br.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
+fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
 save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 for label, runs in studies.items():
     for s, r in zip(range(SEED, SEED + TOY_SEEDS), runs, strict=True):
@@ -329,6 +330,6 @@ display(
 # %%
 # NBVAL_CHECK_OUTPUT
 print("toy dataset:", len(toy_data), "transitions, behaviour", TOY)
-print("exact values:", br.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
+print("exact values:", toy.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
 print("grid:", len(GRID), "runs", sorted({hc.agent_label(dataclasses.asdict(c)) for c in GRID}))
 print("KL closed form matches torch.distributions:", gap < 1e-5)

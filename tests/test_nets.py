@@ -68,15 +68,3 @@ def test_iqn_critic_gradients_reach_every_parameter():
     for name, p in critic.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
     assert act.grad is not None and act.grad.abs().sum() > 0  # the actor's DPG path
-
-
-def test_learned_feature_iqn_shape_and_gradients():
-    model = nets.LearnedFeatureIQN(feature_dim=8, n_cos=8, hidden=16)
-    z = model(torch.rand(5, 11))
-    assert z.shape == (5, 11)
-    z.sum().backward()
-    assert model.psi.grad is not None and model.psi.grad.abs().sum() > 0
-    # one shared feature: every row of the batch is the same function of τ
-    taus = torch.rand(1, 4).expand(3, 4)
-    out = model(taus)
-    torch.testing.assert_close(out, out[:1].expand(3, 4))

@@ -1,5 +1,5 @@
 """The offline loop: runs on a small real HalfCheetah dataset, reuse, resume, the NaN and explosion
-guards, the shared pretrained VAE, the dataset fingerprint, and the one-state extrapolation example."""
+guards, the shared pretrained VAE and the dataset fingerprint."""
 
 import dataclasses
 
@@ -10,11 +10,9 @@ import torch
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaRConfig
-from thesis_rl.car.loop import NonFiniteLossError, TrainingInterrupted
 from thesis_rl.offline import loop
-from thesis_rl.offline.batch_rl import bandit_dataset, bandit_value, extrapolation_study
 from thesis_rl.offline.datasets import OfflineDataset
-from thesis_rl.runs import find_run
+from thesis_rl.runs import NonFiniteLossError, TrainingInterrupted, find_run
 
 torch.set_num_threads(1)
 
@@ -198,25 +196,3 @@ def test_config_validation(bad, match):
 def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data, root):
     with pytest.raises(ValueError, match="multiple of eval_every"):
         _train(_config(), cheetah_data, root, checkpoint_every=15)
-
-
-# --- the one-state example of chapter 05 -------------------------------------------------------------
-
-
-def test_bandit_values_and_dataset():
-    assert bandit_value(0.0, 0.9) == pytest.approx(10.0)
-    assert bandit_value(1.0, 0.5) == pytest.approx(-2.0)
-    data = bandit_dataset(n=500, behaviour_mean=-0.6, behaviour_std=0.05, seed=1)
-    assert len(data) == 500 and data.obs_dim == 1 and data.act_dim == 1
-    assert abs(float(data.actions.mean()) + 0.6) < 0.01 and float(data.actions.std()) < 0.06
-    assert np.all(data.observations == 0) and np.all(data.terminals == 0)
-
-
-def test_extrapolation_study_logs_the_policy_and_the_exact_value_of_its_action():
-    from thesis_rl.agents import DDACVaR
-
-    agent = DDACVaR(1, 1, dataclasses.replace(SMALL_T, gamma=0.9), seed=0, device="cpu")
-    out = extrapolation_study(agent, bandit_dataset(n=200), updates=20, log_every=10)
-    np.testing.assert_array_equal(out["update"], [10, 20])
-    np.testing.assert_allclose(out["true"], bandit_value(out["action"], 0.9))
-    assert np.all(np.isfinite(out["estimate"]))

@@ -1,4 +1,5 @@
-"""The helpers of chapter 03 against closed forms: DPG, OU spread, Car actors, IQN evaluation, risk."""
+"""The worked examples against closed forms: chapter 02's chain MDP, QR-TD and IQN fit; chapter 03's
+DPG, OU spread, Car actors, IQN evaluation and risk; chapter 05's one-state extrapolation task."""
 
 import dataclasses
 import math
@@ -8,8 +9,8 @@ import pytest
 import torch
 from scipy.special import ndtr
 
-from thesis_rl import toys as demos
-from thesis_rl.agents import OUNoise
+from thesis_rl import quantile as q
+from thesis_rl.agents import DDACVaR, OUNoise
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.ddpg import q_actor_loss
 from thesis_rl.envs.car import (
@@ -22,6 +23,9 @@ from thesis_rl.envs.car import (
 )
 from thesis_rl.nets import Actor
 from thesis_rl.risk import Distortion, distorted_expectation
+from thesis_rl.toys import batch_rl as batch
+from thesis_rl.toys import ddpg_iqn as demos
+from thesis_rl.toys import distributional as dist
 
 torch.set_num_threads(1)
 
@@ -248,3 +252,168 @@ def test_smoothing_speeding_probability_closed_form_and_sampled():
         np.testing.assert_allclose(frac, exact, atol=0.015)
     with pytest.raises(ValueError, match="noise_std"):
         demos.smoothing_speeding_probability(0.0, 1.0, PARAMS, noise_std=-0.1)
+
+
+# --- chapter 02: finite MDPs, exact return distribution, projected operator, QR-TD ----------------
+
+
+def test_exact_return_distribution_two_step_chain_by_hand():
+    # 0 → 1 → 2 (terminal), deterministic moves, step reward in {0, 1} w.p. 1/2, final in {-6, 4}.
+    mdp = dist.chain_mdp(n_states=3, p_skip=0.0, final_probs=(0.25, 0.75), gamma=0.5)
+    z = dist.exact_return_distribution(mdp)
+    np.testing.assert_allclose(z[1][0], [-6.0, 4.0])
+    np.testing.assert_allclose(z[1][1], [0.25, 0.75])
+    # Z(0) = R_step + 0.5·Z(1): {-3, -2, 2, 3} with probs {1/8, 1/8, 3/8, 3/8}
+    np.testing.assert_allclose(z[0][0], [-3.0, -2.0, 2.0, 3.0])
+    np.testing.assert_allclose(z[0][1], [0.125, 0.125, 0.375, 0.375])
+    np.testing.assert_allclose(z[2][0], [0.0])
+
+
+def test_exact_distribution_is_fixed_point_of_bellman_operator_and_mean_matches():
+    mdp = dist.chain_mdp()
+    z = dist.exact_return_distribution(mdp)
+    # mean return by the ordinary Bellman equation V = r̄ + γ P V (solve the linear system)
+    S = mdp.n_states
+    r_bar = np.sum(mdp.P[:, :, None] * mdp.reward_values * mdp.reward_probs, axis=(1, 2))
+    live = ~mdp.terminal
+    P_live = mdp.P[np.ix_(live, live)]
+    v = np.zeros(S)
+    v[live] = np.linalg.solve(np.eye(live.sum()) - mdp.gamma * P_live, r_bar[live])
+    for x in range(S):
+        assert np.sum(z[x][0] * z[x][1]) == pytest.approx(v[x], abs=1e-12)
+        assert z[x][1].sum() == pytest.approx(1.0)
+        target = dist.bellman_target(mdp, x, z)
+        assert q.wasserstein1(target[0], z[x][0], target[1], z[x][1]) == pytest.approx(0, abs=1e-12)
+
+
+def test_cyclic_mdp_is_refused_by_enumeration():
+    P = np.array([[0.5, 0.5], [0.0, 1.0]])
+    mdp = dist.FiniteMDP(P, np.zeros((2, 2, 1)), np.ones((2, 2, 1)), np.array([False, True]), 0.9)
+    with pytest.raises(ValueError, match="cycle"):
+        dist.exact_return_distribution(mdp)
+
+
+def test_fixed_point_equals_projection_with_deterministic_moves_and_step_rewards():
+    # Only the final reward is random: Z(x) = c_x + γ^k R_final. Quantiles commute with increasing
+    # affine maps and a shifted, scaled uniform N-atom distribution is again one, so Π T^π keeps
+    # the projection exact at every state: θ*(x) = Π_W1 Z^π(x).
+    mdp = dist.chain_mdp(
+        n_states=6,
+        p_skip=0.0,
+        step_rewards=(-1.0,),
+        step_probs=(1.0,),
+        final_rewards=(-10.0, 0.0, 5.0),
+        final_probs=(0.1, 0.3, 0.6),
+        gamma=0.8,
+    )
+    z = dist.exact_return_distribution(mdp)
+    for n in (3, 5, 10):
+        theta, iters = dist.projected_fixed_point(mdp, n)
+        assert iters == mdp.n_states  # one sweep per step of the chain, plus the confirming one
+        for x in range(mdp.n_states):
+            np.testing.assert_allclose(theta[x], q.quantile_projection(*z[x], n), atol=1e-12)
+
+
+def test_fixed_point_on_stochastic_chain_exact_next_to_terminal_and_never_better_than_projection():
+    mdp = dist.chain_mdp()  # stochastic skips and step rewards
+    z = dist.exact_return_distribution(mdp)
+    n = 8
+    theta, _ = dist.projected_fixed_point(mdp, n)
+    last_live = mdp.n_states - 2  # its only successor is terminal: T^π Z_θ is the reward itself
+    np.testing.assert_allclose(theta[last_live], q.quantile_projection(*z[last_live], n))
+    gaps = []
+    for x in range(mdp.n_states - 1):
+        w_fixed = q.w1_to_atoms(*z[x], theta[x])
+        w_proj = q.w1_to_atoms(*z[x], q.quantile_projection(*z[x], n))
+        assert w_fixed >= w_proj - 1e-12  # the projection is the W1-best N-atom distribution
+        gaps.append(w_fixed - w_proj)
+    assert gaps[0] > 0.01  # at the start state the projected operator does not commute with Π
+    # and the fixed point is really fixed
+    np.testing.assert_allclose(dist.projected_bellman_operator(mdp, theta), theta, atol=1e-12)
+
+
+def test_stochastic_qr_td_converges_near_projected_fixed_point():
+    mdp = dist.chain_mdp()
+    n = 8
+    theta_star, _ = dist.projected_fixed_point(mdp, n)
+    res = dist.qr_td(mdp, n, n_episodes=4000, lr=0.2, lr_end=0.01, seed=0, eval_every=500)
+    start_gap = [q.wasserstein1(theta_star[x], np.zeros(n)) for x in range(4)]
+    end_gap = [q.wasserstein1(theta_star[x], res.theta[x]) for x in range(4)]
+    assert min(start_gap) > 2.0
+    assert max(end_gap) < 0.3  # a tenth of the smallest starting distance, or better
+    assert res.w1.shape == (len(res.episodes), mdp.n_states)
+    assert res.w1[-1, 0] < 0.25 * res.w1[0, 0]
+    # seeded: the same call gives the same atoms
+    again = dist.qr_td(mdp, n, n_episodes=50, lr=0.1, seed=0)
+    np.testing.assert_array_equal(
+        again.theta, dist.qr_td(mdp, n, n_episodes=50, lr=0.1, seed=0).theta
+    )
+
+
+# --- chapter 02: Gaussian mixture and the IQN fit -------------------------------------------------
+
+
+def test_gaussian_mixture_quantile_inverts_cdf():
+    w, mu, sd = (0.3, 0.7), (-2.0, 1.5), (0.5, 0.7)
+    levels = np.array([0.01, 0.3, 0.5, 0.99])
+    z = dist.gaussian_mixture_quantile(levels, w, mu, sd)
+    np.testing.assert_allclose(dist.gaussian_mixture_cdf(z, w, mu, sd), levels, atol=1e-10)
+    # one component: the normal quantile
+    assert dist.gaussian_mixture_quantile(0.8, (1.0,), (1.0,), (2.0,)) == pytest.approx(
+        1.0 + 2.0 * 0.8416212335729143
+    )
+
+
+def test_fit_iqn_to_samples_learns_a_point_mass_and_is_seeded():
+    torch.set_num_threads(1)
+    samples = np.full(64, 1.5)
+    fit = dist.fit_iqn_to_samples(samples, n_steps=300, batch_size=16, n_taus=8, lr=1e-2, seed=0)
+    z = dist.iqn_quantiles(fit.model, [0.1, 0.5, 0.9])
+    np.testing.assert_allclose(z, 1.5, atol=0.1)
+    assert fit.losses[-20:].mean() < fit.losses[:20].mean()
+    again = dist.fit_iqn_to_samples(samples, n_steps=5, batch_size=4, n_taus=3, seed=0)
+    same = dist.fit_iqn_to_samples(samples, n_steps=5, batch_size=4, n_taus=3, seed=0)
+    np.testing.assert_array_equal(again.losses, same.losses)
+
+
+def test_learned_feature_iqn_shape_and_gradients():
+    model = dist.LearnedFeatureIQN(feature_dim=8, n_cos=8, hidden=16)
+    z = model(torch.rand(5, 11))
+    assert z.shape == (5, 11)
+    z.sum().backward()
+    assert model.psi.grad is not None and model.psi.grad.abs().sum() > 0
+    # one shared feature: every row of the batch is the same function of τ
+    taus = torch.rand(1, 4).expand(3, 4)
+    out = model(taus)
+    torch.testing.assert_close(out, out[:1].expand(3, 4))
+
+
+def test_bad_chain_input_raises_a_clear_error():
+    with pytest.raises(ValueError, match="sum to 1"):
+        dist.chain_mdp(step_probs=(0.5, 0.4))
+
+
+# --- chapter 05: the one-state extrapolation task -------------------------------------------------
+
+
+def test_bandit_values_and_dataset():
+    assert batch.bandit_value(0.0, 0.9) == pytest.approx(10.0)
+    assert batch.bandit_value(1.0, 0.5) == pytest.approx(-2.0)
+    data = batch.bandit_dataset(n=500, behaviour_mean=-0.6, behaviour_std=0.05, seed=1)
+    assert len(data) == 500 and data.obs_dim == 1 and data.act_dim == 1
+    assert abs(float(data.actions.mean()) + 0.6) < 0.01 and float(data.actions.std()) < 0.06
+    assert np.all(data.observations == 0) and np.all(data.terminals == 0)
+
+
+def test_extrapolation_study_logs_the_policy_and_the_exact_value_of_its_action():
+    agent = DDACVaR(
+        1,
+        1,
+        DDACVaRConfig(actor_hidden=(32, 32), critic_hidden=32, batch_size=32, gamma=0.9),
+        seed=0,
+        device="cpu",
+    )
+    out = batch.extrapolation_study(agent, batch.bandit_dataset(n=200), updates=20, log_every=10)
+    np.testing.assert_array_equal(out["update"], [10, 20])
+    np.testing.assert_allclose(out["true"], batch.bandit_value(out["action"], 0.9))
+    assert np.all(np.isfinite(out["estimate"]))

@@ -245,24 +245,6 @@ class Actor(nn.Module):
         return self.max_action * torch.tanh(self.net(obs))
 
 
-class LearnedFeatureIQN(nn.Module):
-    """A state-free IQN quantile function τ ↦ Z(τ): an :class:`IQNHead` on a learned constant ψ.
-
-    Used to fit one distribution from samples (chapter 02); ``taus`` (B, N) → Z values (B, N).
-    """
-
-    def __init__(self, feature_dim: int = 16, n_cos: int = 16, hidden: int = 32):
-        super().__init__()
-        # start ψ positive, so that ψ ⊙ φ(τ) is non-zero wherever φ(τ) is
-        self.psi = nn.Parameter(torch.rand(1, feature_dim))  # (1, F)
-        self.head = IQNHead(feature_dim, n_cos, hidden)
-
-    def forward(self, taus: torch.Tensor) -> torch.Tensor:
-        """``taus`` (B, N) → quantile values (B, N)."""
-        psi = self.psi.expand(taus.shape[0], -1)  # (B, F)
-        return self.head(psi, taus)
-
-
 class VAE(nn.Module):
     """A state-conditional variational auto-encoder of the dataset's actions (thesis §5.1; the
     behaviour model of BCQ, Fujimoto et al. 2019, §4, with its sizes).

@@ -85,7 +85,7 @@ def throttle_replay(
 ) -> ReplayBuffer:
     """Transitions of clip(1 + ε, −1, 1), ε ~ N(0, noise_std²): full throttle with a little noise,
     so the replay holds some actions below 1 at every visited state."""
-    from ..toys import collect_transitions, noisy_policy
+    from ..toys.ddpg_iqn import collect_transitions, noisy_policy
 
     behaviour = noisy_policy(full_throttle, noise_std, seed=seed)
     return collect_transitions(behaviour, params, n_transitions, seed=seed)
@@ -100,7 +100,7 @@ def evaluate_throttle(
 ) -> np.ndarray:
     """The critic's quantiles Z(x0, 1; τ) at ``levels`` (m,) in reward units, after ``n_updates``
     of the DDACVaR critic update for the fixed policy a ≡ 1 (target smoothing as in ``config``)."""
-    from ..toys import ConstantActor, critic_quantiles, evaluate_policy_iqn
+    from ..toys.ddpg_iqn import ConstantActor, critic_quantiles, evaluate_policy_iqn
 
     critic, _ = evaluate_policy_iqn(buffer, ConstantActor(1.0), config, n_updates, seed)
     obs, act = np.array([[0.0, 0.0]]), np.array([[1.0]])
@@ -207,7 +207,7 @@ def _train_critic(
     a soft target update every ``policy_delay`` steps. Returns the trained online critic."""
     if n_updates < 0:
         raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
-    from ..toys import fresh_car_critic
+    from ..toys.ddpg_iqn import fresh_car_critic
 
     c = config
     critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)

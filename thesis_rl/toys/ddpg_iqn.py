@@ -22,14 +22,14 @@ import torch
 from scipy.special import ndtr
 from torch import nn
 
-from .agents.common import OUNoise, make_adam, make_target, smoothed_target_action, soft_update
-from .agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
-from .agents.ddpg import q_actor_loss
-from .envs.car import BatchedCar, CarParams, car_step
-from .nets import IQNCritic
-from .quantile import quantile_function
-from .replay import ReplayBuffer
-from .risk import as_distortion, distorted_expectation, sample_taus
+from ..agents.common import OUNoise, make_adam, make_target, smoothed_target_action, soft_update
+from ..agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
+from ..agents.ddpg import q_actor_loss
+from ..envs.car import BatchedCar, CarParams, car_step
+from ..nets import IQNCritic
+from ..quantile import quantile_function
+from ..replay import ReplayBuffer
+from ..risk import as_distortion, distorted_expectation, sample_taus
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
