@@ -41,7 +41,6 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
-import dataclasses
 
 import numpy as np
 import torch
@@ -55,11 +54,13 @@ from thesis_rl.agents.offline import (
     perturbation_actor_loss,
     vae_loss,
 )
+from thesis_rl.budgets import halfcheetah_budget
 from thesis_rl.display import show_source
 from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
+from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
 from thesis_rl.toys import batch_rl as toy
 
@@ -211,9 +212,9 @@ print(f"largest relative difference from torch.distributions over 12,000 coordin
 # %%
 DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
 GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
-BUDGET = hc.budget(PROFILE)
+BUDGET = halfcheetah_budget(PROFILE)
 vae_cfg = loop.VAERunConfig.of(next(c for c in GRID if c.agent == "oddacvar" and c.seed == SEED))
-vae_run = loop.train_vae(vae_cfg, BASE, root=hc.runs_root(PROFILE), progress=False)
+vae_run = loop.train_vae(vae_cfg, BASE, root=runs_root(PROFILE), progress=False)
 print(f"dataset {DATA_ID}: {len(BASE)} transitions; VAE run {vae_run.path.name}")
 fig = br.plot_vae_training(vae_run.metrics())
 save_figure(fig, "vae-training", profile=PROFILE)
@@ -280,9 +281,7 @@ show_source(perturbation_actor_loss)
 # the estimate with 1000-step episodes, where the missing tail is below 0.005%.
 
 # %%
-RUNS = loop.run_offline_grid(
-    GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True
-)
+RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=runs_root(PROFILE), progress=True)
 groups: dict[str, list] = {}
 for run in RUNS:
     groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())
@@ -331,5 +330,5 @@ display(
 # NBVAL_CHECK_OUTPUT
 print("toy dataset:", len(toy_data), "transitions, behaviour", TOY)
 print("exact values:", toy.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
-print("grid:", len(GRID), "runs", sorted({hc.agent_label(dataclasses.asdict(c)) for c in GRID}))
+print("grid:", len(GRID), "runs", sorted({hc.agent_label(c) for c in GRID}))
 print("KL closed form matches torch.distributions:", gap < 1e-5)

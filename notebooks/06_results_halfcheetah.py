@@ -45,16 +45,18 @@ import numpy as np
 import torch
 from IPython.display import Markdown, display
 
+from thesis_rl.budgets import halfcheetah_budget
 from thesis_rl.display import show_source
 from thesis_rl.envs.risky import RiskyVelocity, penalty_draws
 from thesis_rl.offline import generate, loop
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline.datasets import relabel_rewards
+from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
 
 torch.set_num_threads(1)  # the runs are single-threaded; the second worker uses the other core
 use_style()
-BUDGET = hc.budget(PROFILE)
+BUDGET = halfcheetah_budget(PROFILE)
 print(BUDGET)
 
 
@@ -138,11 +140,9 @@ print(
 
 # %%
 GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
-print(f"{len(GRID)} runs:", [(hc.agent_label(vars(c)), c.seed) for c in GRID])
+print(f"{len(GRID)} runs:", [(hc.agent_label(c), c.seed) for c in GRID])
 print(GRID[0].agent_config)
-RUNS = loop.run_offline_grid(
-    GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True
-)
+RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=runs_root(PROFILE), progress=True)
 groups: dict[str, list] = {}
 for run in RUNS:
     groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())

@@ -1,6 +1,7 @@
 """Generated offline data: the info convention, Minari round trip, atomic writes, the behaviour run
 (resume, reuse, target, step cap, NaN guard), dataset reuse, the command and bad settings."""
 
+import dataclasses
 import json
 import math
 import os
@@ -16,7 +17,7 @@ import torch
 
 from thesis_rl import cli
 from thesis_rl.agents import DDPG, DDPGConfig
-from thesis_rl.car.loop import NonFiniteLossError, TrainingInterrupted
+from thesis_rl.budgets import HALFCHEETAH_BUDGETS
 from thesis_rl.offline import generate as gen
 from thesis_rl.offline.datasets import D4RL_REF_SCORES, normalized_score
 from thesis_rl.offline.generate import (
@@ -32,7 +33,7 @@ from thesis_rl.offline.generate import (
     train_behaviour,
     write_minari_dataset,
 )
-from thesis_rl.runs import get_run
+from thesis_rl.runs import NonFiniteLossError, TrainingInterrupted, get_run
 
 torch.set_num_threads(1)
 
@@ -336,7 +337,8 @@ def test_non_finite_loss_stops_and_keeps_checkpoint(tmp_path, monkeypatch):
 def tiny_profile(monkeypatch):
     """The smoke profile shrunk further: a tiny behaviour run and 60 transitions."""
     monkeypatch.setattr(gen, "behaviour_config", lambda profile, seed=0: _tiny(seed=seed))
-    monkeypatch.setitem(gen.PROFILE_TRANSITIONS, "smoke", 60)
+    small = dataclasses.replace(HALFCHEETAH_BUDGETS["smoke"], dataset_transitions=60)
+    monkeypatch.setitem(HALFCHEETAH_BUDGETS, "smoke", small)
 
 
 def test_generate_reuses_matching_dataset(tiny_profile, tmp_path, monkeypatch):

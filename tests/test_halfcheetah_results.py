@@ -5,8 +5,12 @@ import json
 import numpy as np
 import pytest
 
+from thesis_rl.agents.offline import ODDACVaRConfig
+from thesis_rl.budgets import HALFCHEETAH_BUDGETS, halfcheetah_budget
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
+from thesis_rl.offline.generate import dataset_id
+from thesis_rl.paths import project_root, runs_root
 
 
 def _record(agent, seed, mean, cvar_, speeding):
@@ -89,12 +93,12 @@ def test_results_file_round_trip_and_errors(tmp_path):
 def test_the_grid_has_every_agent_and_seed_with_the_profile_budget(monkeypatch):
     monkeypatch.setattr(loop, "load_base_dataset", lambda source: (None, "f" * 16))
     grid = hc.halfcheetah_grid("quick")
-    b = hc.budget("quick")
+    b = halfcheetah_budget("quick")
     assert len(grid) == 3 * b.n_seeds
-    labels = [(hc.agent_label(vars(c)), c.seed) for c in grid]
+    labels = [(hc.agent_label(c), c.seed) for c in grid]
     assert labels == [(a, s) for a in ("Mean", "CVaR", "offline-td3") for s in range(b.n_seeds)]
     for c in grid:
-        assert c.dataset == hc.DATASETS["quick"] and c.dataset_hash == "f" * 16
+        assert c.dataset == dataset_id("quick") and c.dataset_hash == "f" * 16
         assert c.total_updates == b.total_updates and c.episode_steps == 200
         assert c.final_eval_episodes == 500 and c.eval_alpha == 0.1
         if c.agent == "oddacvar":
@@ -106,11 +110,31 @@ def test_the_grid_has_every_agent_and_seed_with_the_profile_budget(monkeypatch):
         hc.halfcheetah_grid("quick", agents=("BCQ",))
 
 
-def test_agent_labels():
-    assert hc.agent_label({"agent": "oddacvar", "alpha": 1.0}) == "Mean"
-    assert hc.agent_label({"agent": "oddacvar", "alpha": 0.1}) == "CVaR"
-    assert hc.agent_label({"agent": "offline-td3", "alpha": 1.0}) == "offline-td3"
+def test_agent_labels_read_alpha_from_the_agents_config():
+    def data(agent, alpha):
+        return {"agent": agent, "agent_config": {"alpha": alpha}}
+
+    assert hc.agent_label(data("oddacvar", 1.0)) == "Mean"
+    assert hc.agent_label(data("oddacvar", 0.1)) == "CVaR"
+    assert hc.agent_label(data("offline-td3", 1.0)) == "offline-td3"
+    cvar = loop.OfflineRunConfig(agent_config=ODDACVaRConfig(alpha=0.1))
+    assert hc.agent_label(cvar) == "CVaR" and hc.agent_alpha(cvar) == 0.1
     groups = hc.by_agent(_results()["records"])
     assert list(groups) == ["Mean", "CVaR", "offline-td3"]
     assert [r["seed"] for r in groups["CVaR"]] == [0, 1, 2]
     assert np.isnan(hc._seed_mean([], "mean"))
+
+
+def test_budgets_are_built_by_keyword_and_scale_only_sizes():
+    smoke, quick, full = (HALFCHEETAH_BUDGETS[p] for p in ("smoke", "quick", "full"))
+    assert quick.dataset_transitions == 200_000 and full.dataset_transitions == 1_000_000
+    assert quick.total_updates < full.total_updates and smoke.total_updates < quick.total_updates
+    assert halfcheetah_budget("full") is full
+    with pytest.raises(TypeError):
+        type(quick)(3, 20_000)  # keyword-only: no budget is read by position
+    with pytest.raises(ValueError, match="unknown profile"):
+        halfcheetah_budget("medium")
+
+
+def test_the_chapter_caches_runs_under_build_at_smoke():
+    assert runs_root("smoke") == project_root() / "build" / "runs" and runs_root("quick") is None

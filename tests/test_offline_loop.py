@@ -12,7 +12,14 @@ from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaRConfig
 from thesis_rl.offline import loop
 from thesis_rl.offline.datasets import OfflineDataset
-from thesis_rl.runs import NonFiniteLossError, TrainingInterrupted, find_run
+from thesis_rl.runs import (
+    NonFiniteLossError,
+    TrainingInterrupted,
+    canonical_config,
+    config_hash,
+    find_run,
+    hash_layout,
+)
 
 torch.set_num_threads(1)
 
@@ -44,12 +51,12 @@ def cheetah_data() -> OfflineDataset:
     )  # fmt: skip
 
 
-def _config(agent="oddacvar", **kw) -> loop.OfflineRunConfig:
-    base = {"oddacvar": SMALL_O, "offline-td3": SMALL_T}[agent]
+def _config(agent="oddacvar", alpha=1.0, **kw) -> loop.OfflineRunConfig:
+    base = kw.pop("agent_config", {"oddacvar": SMALL_O, "offline-td3": SMALL_T}[agent])
     fields = dict(
         dataset="test-data", agent=agent, total_updates=40, eval_every=10, eval_episodes=2,
         episode_steps=15, final_eval_episodes=4, value_episodes=1, speed_limit=0.5,
-        penalty_prob=0.5, agent_config=base,
+        penalty_prob=0.5, agent_config=dataclasses.replace(base, alpha=alpha),
     )  # fmt: skip
     fields.update(kw)
     return loop.OfflineRunConfig(**fields)
@@ -184,13 +191,25 @@ def test_the_grid_trains_configs_in_order_and_reuses_them(cheetah_data, root, mo
         ({"variant": "other"}, "variant"),
         ({"total_updates": 0}, "total_updates"),
         ({"agent_config": DDACVaRConfig()}, "needs agent_config of type ODDACVaRConfig"),
-        ({"agent_config": ODDACVaRConfig(alpha=0.5), "alpha": 0.1}, "set twice"),
     ],
 )
 def test_config_validation(bad, match):
     fields = {"agent_config": None, **bad}
     with pytest.raises(ValueError, match=match):
         loop.OfflineRunConfig(**fields)
+
+
+def test_alpha_lives_in_the_agent_config_and_the_run_hash_counts_it_where_it_was():
+    cfg = loop.OfflineRunConfig(agent_config=dataclasses.replace(SMALL_O, alpha=0.1))
+    data = canonical_config(cfg)
+    assert "alpha" not in data and "distortion" not in data
+    assert data["agent_config"]["alpha"] == 0.1
+    # the layout the hashes were defined on: α and the distortion on the run as well
+    old = {**data, "alpha": 0.1, "distortion": "cvar"}
+    assert config_hash(cfg) == config_hash(old)
+    assert config_hash(cfg) != config_hash({**old, "alpha": 1.0})
+    assert config_hash(dataclasses.replace(cfg, agent_config=SMALL_O)) != config_hash(cfg)
+    assert hash_layout(data["agent_config"]) == hash_layout(old["agent_config"])  # no other dict
 
 
 def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data, root):

@@ -47,6 +47,7 @@ import numpy as np
 from .._io import atomic_write_json
 from ..agents.common import torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
+from ..budgets import halfcheetah_budget
 from ..paths import check_profile, datasets_dir
 from ..replay import ReplayBuffer
 from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_path
@@ -60,9 +61,8 @@ AGENT_FILE = "agent.pt"
 #: The thesis's speed limit on HalfCheetah: the penalty applies above this forward velocity (§4).
 SPEED_LIMIT = 4.0
 
-#: Transitions of the generated dataset per profile (full: D4RL's 1M; quick: 200,000; smoke: a
-#: few episodes). Profiles scale only the dataset size; quick and full share one behaviour run.
-PROFILE_TRANSITIONS = {"smoke": 3_000, "quick": 200_000, "full": 1_000_000}
+#: The generated dataset of each profile. Profiles scale only its size (``dataset_transitions`` of
+#: :class:`~thesis_rl.budgets.HalfCheetahBudget`); quick and full share one behaviour run.
 DATASET_IDS = {
     "smoke": "thesis_rl/halfcheetah/medium-smoke-v0",
     "quick": "thesis_rl/halfcheetah/medium-200k-v0",
@@ -774,7 +774,7 @@ def generate_medium_dataset(
     settings = {
         "env_id": config.env_id,
         "seed": seed,
-        "n_transitions": PROFILE_TRANSITIONS[profile],
+        "n_transitions": halfcheetah_budget(profile).dataset_transitions,
         "episode_steps": config.episode_steps,
         "action_noise": float(action_noise),
         "behaviour_run": run_dir.name,

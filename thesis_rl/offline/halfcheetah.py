@@ -2,16 +2,15 @@
 
 What lives here, in the order the chapter uses it:
 
-- the dataset of each profile and the budgets (:data:`BUDGETS`); the experiment grid: O-DDACVaR with
-  α = 1 ("Mean") and α = 0.1 ("CVaR"), and the plain offline baseline ("offline-td3"), × seeds
-  (:func:`halfcheetah_grid`);
+- the experiment grid: O-DDACVaR with α = 1 ("Mean") and α = 0.1 ("CVaR"), and the plain offline
+  baseline ("offline-td3"), × seeds, on the profile's generated dataset (:func:`halfcheetah_grid`);
 - one record per finished run from its final evaluation (500 episodes of 200 steps at quick and
   full), the results file ``results/halfcheetah.json`` (``build/results/`` at smoke) and its loader;
 - the reproduction checks and the table beside the finished thesis's numbers;
 - one plotting function per figure; each returns a matplotlib Figure and writes nothing.
 
-The algorithm's settings are :data:`AGENT_CONFIG` (alpha set per run) at every profile; profiles
-change only :class:`HalfCheetahBudget` and the dataset's size.
+The algorithm's settings are :data:`AGENT_CONFIG` (α set per agent) at every profile; profiles
+change only the budget (:func:`thesis_rl.budgets.halfcheetah_budget`), the dataset's size included.
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,18 +27,17 @@ import numpy as np
 from .._io import read_results_file, write_results_file
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.offline import ODDACVaRConfig
-from ..paths import check_profile, project_root, results_dir
+from ..budgets import halfcheetah_budget
+from ..display import markdown_table
+from ..paths import check_profile, results_dir, runs_root
 from ..plots import COLORS
+from ..runs import canonical_config
+from ..stats import mean_std_text
+from .generate import dataset_id
 from .loop import OfflineRunConfig, with_fingerprint
 
 #: The CVaR level of the CVaR agent and of every reported statistic (thesis).
 ALPHA = 0.1
-#: The generated medium dataset of each profile (profiles scale only its size).
-DATASETS = {
-    "smoke": "thesis_rl/halfcheetah/medium-smoke-v0",
-    "quick": "thesis_rl/halfcheetah/medium-200k-v0",
-    "full": "thesis_rl/halfcheetah/medium-v0",
-}
 #: O-DDACVaR's settings for the chapter: the thesis's (O-RAAC's halfcheetah-medium settings, λ = 0.5),
 #: with the VAE trained first, alone, and frozen (this project): its loss involves neither the critic
 #: nor the actor, so one VAE per seed serves the Mean and the CVaR agent, and each later update is
@@ -65,45 +62,6 @@ THESIS_REPORTED: dict[str, dict[str, float]] = {
 }
 
 
-@dataclass(frozen=True)
-class HalfCheetahBudget:
-    """How much of everything one profile spends; the algorithm is the same at every profile."""
-
-    n_seeds: int
-    """Seeds per agent (the thesis reports 5)."""
-    total_updates: int
-    """Gradient updates of the critic per run (O-RAAC: 200k)."""
-    vae_updates: int
-    """Updates of the VAE, trained first and alone, then frozen."""
-    eval_every: int
-    """Evaluate every this many updates (thesis: 1000)."""
-    eval_episodes: int
-    """Episodes per evaluation during training (thesis: 5)."""
-    episode_steps: int
-    """Steps per evaluation episode (thesis: 200)."""
-    final_eval_episodes: int
-    """Episodes of the final evaluation (finished thesis: 500)."""
-    value_episodes: int
-    """1000-step episodes checking the critic's estimate against the discounted return."""
-    workers: int
-    """Processes training side by side (each single-threaded)."""
-
-
-#: smoke: every code path in seconds on the tiny dataset, results meaningless (two seeds so that the
-#: bands are drawn); quick: 20,000 updates, about what the Mean agent needs to start speeding;
-#: full: the thesis's scale (O-RAAC's 200k updates, 5 seeds, the 1M dataset).
-BUDGETS: dict[str, HalfCheetahBudget] = {
-    "smoke": HalfCheetahBudget(2, 120, 60, 40, 2, 40, 8, 1, 1),
-    "quick": HalfCheetahBudget(3, 20_000, 10_000, 1000, 5, 200, 500, 10, 2),
-    "full": HalfCheetahBudget(5, 200_000, 10_000, 1000, 5, 200, 500, 20, 2),
-}
-
-
-def budget(profile: str) -> HalfCheetahBudget:
-    """The :class:`HalfCheetahBudget` of ``profile`` (smoke, quick or full)."""
-    return BUDGETS[check_profile(profile)]
-
-
 def halfcheetah_grid(
     profile: str,
     dataset: str | None = None,
@@ -114,11 +72,11 @@ def halfcheetah_grid(
     """Every run of the chapter at ``profile``: the agents × seeds 0 … n_seeds − 1 on ``dataset``
     (default: the profile's generated dataset). ``base``: the dataset already loaded, to compute its
     fingerprint without reading it again."""
-    b = budget(profile)
+    b = halfcheetah_budget(profile)
     unknown = sorted(set(agents) - set(AGENTS))
     if unknown:
         raise ValueError(f"unknown agents {unknown}: choose from {sorted(AGENTS)}")
-    source = dataset or DATASETS[profile]
+    source = dataset or dataset_id(profile)
     configs = []
     for label in agents:
         kind, alpha = AGENTS[label]
@@ -128,7 +86,7 @@ def halfcheetah_grid(
         for s in range(b.n_seeds) if seeds is None else seeds:
             configs.append(
                 OfflineRunConfig(
-                    dataset=source, agent=kind, alpha=alpha, seed=s,
+                    dataset=source, agent=kind, seed=s,
                     total_updates=b.total_updates, eval_every=b.eval_every,
                     eval_episodes=b.eval_episodes, episode_steps=b.episode_steps,
                     final_eval_episodes=b.final_eval_episodes, eval_alpha=ALPHA,
@@ -140,11 +98,6 @@ def halfcheetah_grid(
         return configs
     first = with_fingerprint(configs[0], base)
     return [dataclasses.replace(c, dataset_hash=first.dataset_hash) for c in configs]
-
-
-def runs_root(profile: str) -> Path | None:
-    """Where the chapter's runs are cached: ``build/runs`` at smoke (tests), else ``runs/``."""
-    return project_root() / "build" / "runs" if check_profile(profile) == "smoke" else None
 
 
 def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple[str, Any, dict]:
@@ -173,12 +126,17 @@ def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple
 # --------------------------------------------------------------------------------------------------
 
 
-def agent_label(config: Mapping[str, Any]) -> str:
+def agent_alpha(config: OfflineRunConfig | Mapping[str, Any]) -> float:
+    """The actor's CVaR level α of a run (its config, or the config's data as a run folder keeps it)."""
+    return float(canonical_config(config)["agent_config"]["alpha"])
+
+
+def agent_label(config: OfflineRunConfig | Mapping[str, Any]) -> str:
     """The chapter's name of a run's agent: "Mean" / "CVaR" (O-DDACVaR with α = 1 / α < 1) or
     "offline-td3"."""
-    if config["agent"] == "offline-td3":
+    if canonical_config(config)["agent"] == "offline-td3":
         return "offline-td3"
-    return "Mean" if float(config["alpha"]) == 1.0 else "CVaR"
+    return "Mean" if agent_alpha(config) == 1.0 else "CVaR"
 
 
 def run_record(run) -> dict:
@@ -191,7 +149,7 @@ def run_record(run) -> dict:
         )
     record = {
         "agent": agent_label(cfg),
-        "alpha": cfg["alpha"],
+        "alpha": agent_alpha(cfg),
         "seed": cfg["seed"],
         "episodes": cfg["final_eval_episodes"],
         "episode_steps": cfg["episode_steps"],
@@ -283,42 +241,35 @@ def reproduction_checks(results: Mapping[str, Any], min_seeds: int = 3) -> list[
 
 def checks_table(checks: Sequence[Mapping]) -> str:
     """The checks as a markdown table: target | measured (means over seeds) | seeds | result."""
-    lines = ["| target | measured (mean over seeds) | seeds | result |", "|---|---|---|---|"]
-    for c in checks:
-        verdict = "pass" if c["passed"] else "FAIL"
-        lines.append(f"| {c['target']} | {c['measured']} | {c['seeds']} | {verdict} |")
-    return "\n".join(lines)
+    rows = [
+        (c["target"], c["measured"], c["seeds"], "pass" if c["passed"] else "FAIL") for c in checks
+    ]
+    return markdown_table(rows, ("target", "measured (mean over seeds)", "seeds", "result"))
 
 
 def results_table(results: Mapping[str, Any]) -> str:
     """Per agent: mean return, CVaR_0.1 and speeding steps (mean ± std over seeds) beside the
     finished thesis's numbers, as a markdown table."""
 
-    from ..stats import mean_std_text
-
     def ms(rows: Sequence[Mapping], key: str) -> str:
         return mean_std_text([r[key] for r in rows])
 
-    lines = [
-        "| agent | seeds | mean return | CVaR_0.1 | speeding steps / episode | thesis mean | "
-        "thesis CVaR_0.1 |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for label, rows in by_agent(results["records"]).items():
+    rows = []
+    for label, recs in by_agent(results["records"]).items():
         t = THESIS_REPORTED.get(label, {})
-        lines.append(
-            f"| {label} | {len(rows)} | {ms(rows, 'mean')} | {ms(rows, 'cvar_0.1')} | "
-            f"{ms(rows, 'speeding_steps')} | {t.get('mean', '–')} | {t.get('cvar_0.1', '–')} |"
-        )
-    return "\n".join(lines)
+        rows.append((
+            label, len(recs), ms(recs, "mean"), ms(recs, "cvar_0.1"), ms(recs, "speeding_steps"),
+            t.get("mean"), t.get("cvar_0.1"),
+        ))  # fmt: skip
+    header = ("agent", "seeds", "mean return", "CVaR_0.1", "speeding steps / episode",
+              "thesis mean", "thesis CVaR_0.1")  # fmt: skip
+    return markdown_table(rows, header)
 
 
 def summary_rows(results: Mapping[str, Any]) -> list[str]:
     """Rows for the README's results table, in the Car's columns (case | exact optimum | thesis |
     this project | target met): one per agent, the exact optimum unknown ("–"), each agent's
     targets from :func:`reproduction_checks` (the offline baseline's reported as measured)."""
-    from ..stats import mean_std_text
-
     checks = reproduction_checks(results)
     verdicts = {
         "CVaR": [checks[0], checks[1]],  # speeds half as often, higher CVaR_0.1

@@ -42,7 +42,15 @@ from ..nets import VAE
 from ..quantile import quantile_midpoints
 from ..replay import Batch
 from ..risk import cvar
-from ..runs import NonFiniteLossError, Run, TrainingInterrupted, find_run, get_run, run_parallel
+from ..runs import (
+    NonFiniteLossError,
+    Run,
+    TrainingInterrupted,
+    find_run,
+    get_run,
+    register_hash_layout,
+    run_parallel,
+)
 from .datasets import OfflineDataset
 
 #: The agents by name: O-DDACVaR (VAE + perturbation actor + IQN critic) and the baseline without a
@@ -77,10 +85,6 @@ class OfflineRunConfig:
     """Seed of the fines drawn onto the dataset's rewards (this project)."""
     agent: str = "oddacvar"
     """oddacvar (thesis) or offline-td3 (the baseline without a behaviour model)."""
-    alpha: float = 1.0
-    """CVaR level of the actor; 1 = the risk-neutral Mean agent (thesis); the baseline uses 1."""
-    distortion: str = "cvar"
-    """Risk distortion of the actor: cvar, wang, cpw or power (finished thesis §3.5)."""
     seed: int = 0
     """Seed of everything in the run (this project)."""
     total_updates: int = 200_000
@@ -99,7 +103,8 @@ class OfflineRunConfig:
     """Episodes of 1000 steps from whose start states the critic's estimate is compared with the
     discounted return obtained (this project; 0 = skip)."""
     agent_config: ODDACVaRConfig | DDACVaRConfig | None = field(default=None)
-    """The agent's hyperparameters; None = the agent's defaults with this run's alpha/distortion."""
+    """The agent's hyperparameters, its CVaR level α and distortion included; None = the agent's
+    defaults (α = 1: the risk-neutral Mean agent, thesis; the baseline uses α = 1)."""
 
     def __post_init__(self):
         if self.agent not in AGENTS:
@@ -121,18 +126,7 @@ class OfflineRunConfig:
                 f"agent {self.agent!r} needs agent_config of type {cls.__name__}, "
                 f"got {type(cfg).__name__}"
             )
-        for name in ("alpha", "distortion"):
-            mine, theirs = getattr(self, name), getattr(cfg, name)
-            if theirs != getattr(cls(), name) and theirs != mine:
-                raise ValueError(
-                    f"{name} is set twice ({mine!r} on the run, {theirs!r} in agent_config): "
-                    "set it on the OfflineRunConfig only"
-                )
-        object.__setattr__(
-            self,
-            "agent_config",
-            dataclasses.replace(cfg, alpha=self.alpha, distortion=self.distortion),
-        )
+        object.__setattr__(self, "agent_config", cfg)
 
     @property
     def kind(self) -> str:
@@ -146,6 +140,21 @@ class OfflineRunConfig:
             "variant": self.variant, "penalty_prob": self.penalty_prob, "penalty": self.penalty,
             "speed_limit": self.speed_limit,
         }  # fmt: skip
+
+
+#: The fields of an :class:`OfflineRunConfig`'s data that tell it apart from other configs' data.
+_RUN_FIELDS = frozenset({"dataset", "dataset_hash", "relabel_seed", "agent_config"})
+
+
+@register_hash_layout
+def _alpha_on_the_run(data: dict) -> dict:
+    """Offline run hashes were defined when the run's config held α and the distortion beside its
+    agent_config (kept equal to the agent's); put the agent's back there for hashing, so that
+    finished runs keep their folders."""
+    agent = data.get("agent_config")
+    if not _RUN_FIELDS <= data.keys() or "alpha" in data or not isinstance(agent, dict):
+        return data
+    return {**data, "alpha": agent["alpha"], "distortion": agent["distortion"]}
 
 
 # --- the dataset ---------------------------------------------------------------------------------
@@ -275,8 +284,9 @@ class VAERunConfig:
         """The VAE an O-DDACVaR run with ``vae_pretrain_updates > 0`` uses."""
         a = config.agent_config
         return cls(
-            config.dataset, config.dataset_hash, config.seed, a.vae_pretrain_updates, a.batch_size,
-            a.vae_lr, a.kl_weight, a.latent_dim, tuple(a.vae_hidden),
+            dataset=config.dataset, dataset_hash=config.dataset_hash, seed=config.seed,
+            updates=a.vae_pretrain_updates, batch_size=a.batch_size, vae_lr=a.vae_lr,
+            kl_weight=a.kl_weight, latent_dim=a.latent_dim, vae_hidden=tuple(a.vae_hidden),
         )  # fmt: skip
 
 
