@@ -35,13 +35,13 @@ SEED = 0
 
 # %%
 
-import matplotlib.pyplot as plt
 import numpy as np
-from scipy import integrate, special, stats
+from IPython.display import display
 
 from thesis_rl import risk
-from thesis_rl.display import show_source
-from thesis_rl.plots import COLORS, save_figure, use_style
+from thesis_rl.display import show_source, show_table
+from thesis_rl.plots import save_figure, use_style
+from thesis_rl.toys import cvar as examples
 
 use_style()
 
@@ -65,12 +65,15 @@ options = {
     "a door (1000 or 0)": (np.array([1000.0, 0.0]), np.array([0.5, 0.5])),
     "the sure 500": (np.array([500.0]), np.array([1.0])),
 }
-print(f"{'option':22s} {'mean':>8s} {'VaR_0.1':>8s} {'CVaR_0.1':>9s} {'CVaR_0.5':>9s}")
-for name, (values, probs) in options.items():
-    print(
-        f"{name:22s} {risk.expectation(values, probs):8.1f} {risk.var(values, 0.1, probs):8.1f}"
-        f" {risk.cvar(values, 0.1, probs):9.1f} {risk.cvar(values, 0.5, probs):9.1f}"
-    )
+show_table(
+    [
+        (name, *(f"{v:.1f}" for v in (risk.expectation(z, p), risk.var(z, 0.1, p),
+                                       risk.cvar(z, 0.1, p), risk.cvar(z, 0.5, p))))
+        for name, (z, p) in options.items()
+    ],
+    ("option", "mean", "VaR_0.1", "CVaR_0.1", "CVaR_0.5"),
+    "lrrrr",
+)  # fmt: skip
 
 # %% [markdown]
 # **A dice game** (thesis §4.1.1). Two dice are rolled; on a "3" the player goes to prison and pays
@@ -92,11 +95,16 @@ dice = np.where(prison, -2000.0, 200.0)  # (36,)
 sum_three = np.where(rolls.sum(axis=1) == 3, -2000.0, 200.0)
 print(f"mean (double three) = {risk.expectation(dice):.2f} CHF")
 print(f"mean (sum of three) = {risk.expectation(sum_three):.2f} CHF")
-print(f"{'alpha':>6s} {'VaR':>8s} {'CVaR':>9s}")
-for alpha in [0.01, 1 / 36, 0.05, 0.1, 0.5, 1.0]:
-    print(f"{alpha:6.3f} {risk.var(dice, alpha):8.1f} {risk.cvar(dice, alpha):9.2f}")
 dice_mean = risk.expectation(dice)
 dice_var, dice_cvar = risk.var(dice, 0.1), risk.cvar(dice, 0.1)
+show_table(
+    [
+        (f"{alpha:.3f}", f"{risk.var(dice, alpha):.1f}", f"{risk.cvar(dice, alpha):.2f}")
+        for alpha in [0.01, 1 / 36, 0.05, 0.1, 0.5, 1.0]
+    ],
+    ("alpha", "VaR", "CVaR"),
+    "rrr",
+)
 
 # %% [markdown]
 # ## 2. VaR and CVaR
@@ -150,21 +158,10 @@ print(
 
 # %%
 SHIFT, SIGMA = 4.0, 0.8
-
-
-def quantile(u):
-    """F^{-1}(u) of the running example Z = SHIFT - LogNormal(0, SIGMA^2)."""
-    return SHIFT - np.exp(-SIGMA * special.ndtri(u))
-
-
-def cvar_exact(alpha):
-    """Closed-form lower-tail CVaR of the running example."""
-    return SHIFT - np.exp(SIGMA**2 / 2) * special.ndtr(SIGMA + special.ndtri(alpha)) / alpha
-
-
-density = lambda z: stats.lognorm.pdf(SHIFT - z, s=SIGMA)  # noqa: E731
+example = examples.SkewedReward(SHIFT, SIGMA)
+quantile = example.quantile
 samples = SHIFT - rng.lognormal(0.0, SIGMA, size=N_SAMPLES)  # the seeded sample used below
-
+display(show_source(examples.SkewedReward))
 show_source(risk.cvar_of_quantile_fn)
 
 # %%
@@ -172,27 +169,12 @@ ALPHA = 0.1
 z_mean = risk.distorted_expectation_of_quantile_fn(quantile, "neutral")
 z_var = quantile(ALPHA)
 z_cvar = risk.cvar_of_quantile_fn(quantile, ALPHA)
-print(f"mean     = {z_mean:.4f}  (closed form {SHIFT - np.exp(SIGMA**2 / 2):.4f})")
+print(f"mean     = {z_mean:.4f}  (closed form {example.mean():.4f})")
 print(f"VaR_0.1  = {z_var:.4f}")
-print(f"CVaR_0.1 = {z_cvar:.4f}  (closed form {cvar_exact(ALPHA):.4f})")
+print(f"CVaR_0.1 = {z_cvar:.4f}  (closed form {example.cvar(ALPHA):.4f})")
 
-fig, ax = plt.subplots(figsize=(6.0, 3.4))
-grid = np.linspace(quantile(0.003), SHIFT, 800)
-ax.plot(grid, density(grid), color="0.2", lw=1.4, label="density of $Z$")
-tail = grid[grid <= z_var]
-ax.fill_between(tail, density(tail), color=COLORS["cvar"], alpha=0.25, label="worst 10%")
-top = density(grid).max() * 1.08
-for x, name, color, style in [
-    (z_mean, "mean", COLORS["mean"], "-"),
-    (z_var, r"VaR$_{0.1}$", COLORS["var"], "--"),
-    (z_cvar, r"CVaR$_{0.1}$", COLORS["cvar"], "-."),
-]:
-    ax.axvline(x, color=color, ls=style, lw=1.6, label=f"{name} = {x:.2f}")
-ax.set_ylim(0, top)
-ax.set_xlabel("reward $z$")
-ax.set_ylabel("density")
-ax.set_title(r"The mean looks fine; CVaR$_{0.1}$ reports the average of the worst 10%")
-ax.legend(loc="upper left")
+# %%
+fig = examples.plot_cvar_why(example, ALPHA)
 save_figure(fig, "cvar-why", profile=PROFILE)
 
 # %% [markdown]
@@ -223,24 +205,17 @@ show_source(risk.cvar_rockafellar_uryasev)
 # distribution up to sampling error.
 
 # %%
+display(show_source(examples.cvar_six_ways))
 ALPHAS = [0.01, 0.05, 0.1, 0.25, 0.5, 1.0]
-print(
-    f"{'alpha':>5s} | {'closed':>8s} {'E[Z|tail]':>9s} {'quantile':>9s} |"
-    f" {'tail wts':>9s} {'RU (2.3)':>9s} {'LP (2.4)':>9s}"
-)
-forms_gap = 0.0
-for alpha in ALPHAS:
-    tail_int, _ = integrate.quad(lambda z: z * density(z), -np.inf, quantile(alpha), limit=200)
-    row_dist = [cvar_exact(alpha), tail_int / alpha, risk.cvar_of_quantile_fn(quantile, alpha)]
-    row_samp = [
-        risk.cvar(samples, alpha),
-        risk.cvar_rockafellar_uryasev(samples, alpha),
-        risk.cvar_dual_lp(samples, alpha)[0],
-    ]
-    forms_gap = max(forms_gap, np.ptp(row_samp))
-    cells = " ".join(f"{v:9.4f}" for v in row_dist[1:])
-    print(f"{alpha:5.2f} | {row_dist[0]:8.4f} {cells} | " + " ".join(f"{v:9.4f}" for v in row_samp))
+forms = {alpha: examples.cvar_six_ways(example, samples, alpha) for alpha in ALPHAS}
+SAMPLE_FORMS = ("tail weights", "Rockafellar–Uryasev", "dual LP")
+forms_gap = max(np.ptp([f[k] for k in SAMPLE_FORMS]) for f in forms.values())
 print(f"largest disagreement between the three sample forms: {forms_gap:.1e}")
+show_table(
+    [(f"{alpha:.2f}", *(f"{v:.4f}" for v in f.values())) for alpha, f in forms.items()],
+    ("alpha", *forms[ALPHAS[0]]),
+    "r" * 7,
+)
 forms_01 = [
     risk.cvar(samples, 0.1),
     risk.cvar_rockafellar_uryasev(samples, 0.1),
@@ -254,27 +229,7 @@ forms_01 = [
 # kinks at the two outcomes.
 
 # %%
-fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.3))
-nus = np.linspace(quantile(0.002), SHIFT, 600)
-for alpha, color in [(0.1, COLORS["cvar"]), (0.3, COLORS["mean"])]:
-    value, nu_star = risk.cvar_rockafellar_uryasev(samples, alpha, return_nu=True)
-    axes[0].plot(nus, risk.ru_objective(samples, nus, alpha), color=color, label=f"alpha = {alpha}")
-    axes[0].axvline(risk.var(samples, alpha), color=color, ls=":", lw=1.2)
-    axes[0].plot([nu_star], [value], "o", color=color, ms=5)
-axes[0].set_ylim(quantile(0.002), SHIFT)
-axes[0].set_xlabel(r"$\nu$")
-axes[0].set_ylabel(r"$\nu + \alpha^{-1}\,\mathbb{E}[(Z-\nu)^-]$")
-axes[0].set_title("running example (seeded sample)")
-axes[0].legend(title="dotted: VaR; dot: max = CVaR", loc="upper left")
-nus_dice = np.linspace(-2600.0, 600.0, 641)
-for alpha, color in [(0.1, COLORS["cvar"]), (0.05, COLORS["mean"])]:
-    axes[1].plot(nus_dice, risk.ru_objective(dice, nus_dice, alpha), color=color, label=f"{alpha}")
-    axes[1].plot([risk.var(dice, alpha)], [risk.cvar(dice, alpha)], "o", color=color, ms=5)
-axes[1].set_ylim(-2700, 300)
-axes[1].set_xlabel(r"$\nu$ (CHF)")
-axes[1].set_title("dice game: maximum at VaR = 200")
-axes[1].legend(title="alpha", loc="upper left")
-fig.tight_layout()
+fig = examples.plot_rockafellar_uryasev(example, samples, dice)
 save_figure(fig, "cvar-rockafellar-uryasev", profile=PROFILE)
 
 # %% [markdown]
@@ -306,23 +261,8 @@ print(
     f"E_P[xi] = {np.dot(small_p, xi):.6f}, max xi = {xi.max():.4f} (1/alpha = {1 / ALPHA_LP:.4f})"
 )
 
-fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.2))
-idx = np.arange(len(small))
-axes[0].bar(idx, xi, color=COLORS["cvar"], alpha=0.8)
-axes[0].axhline(1 / ALPHA_LP, color="0.3", ls="--", lw=1.2, label=r"$1/\alpha$")
-axes[0].set_xticks(idx, [f"{v:.1f}" for v in small], rotation=60)
-axes[0].set_xlabel("outcome $z$ (sorted)")
-axes[0].set_ylabel(r"worst-case density $\xi$")
-axes[0].set_title(rf"worst-case density, $\alpha$ = {ALPHA_LP}")
-axes[0].legend(loc="center right")
-axes[1].bar(idx - 0.2, small_p, width=0.4, color="0.6", label=r"$P$")
-axes[1].bar(idx + 0.2, xi * small_p, width=0.4, color=COLORS["cvar"], label=r"$\xi P$")
-axes[1].set_xticks(idx, [f"{v:.1f}" for v in small], rotation=60)
-axes[1].set_xlabel("outcome $z$ (sorted)")
-axes[1].set_ylabel("probability")
-axes[1].set_title(rf"$\mathbb{{E}}_{{\xi P}}[Z]$ = {lp_value:.3f} = CVaR$_{{{ALPHA_LP}}}$")
-axes[1].legend(loc="upper right")
-fig.tight_layout()
+# %%
+fig = examples.plot_dual_envelope(small, small_p, ALPHA_LP)
 save_figure(fig, "cvar-dual-envelope", profile=PROFILE)
 
 # %% [markdown]
@@ -350,9 +290,12 @@ bonds = {
     "VaR_0.05": (risk.var(bond, 0.05, bond_p), risk.var(pair, 0.05, pair_p)),
     "CVaR_0.05": (risk.cvar(bond, 0.05, bond_p), risk.cvar(pair, 0.05, pair_p)),
 }
-print(f"{'':10s} {'one bond':>9s} {'sum of two':>11s} {'two bonds':>10s}  superadditive?")
-for name, (one, two) in bonds.items():
-    print(f"{name:10s} {one:9.2f} {2 * one:11.2f} {two:10.2f}  {two >= 2 * one}")
+show_table(
+    [(name, f"{one:.2f}", f"{2 * one:.2f}", f"{two:.2f}", two >= 2 * one)
+     for name, (one, two) in bonds.items()],
+    ("", "one bond", "sum of two", "two bonds", "superadditive?"),
+    "lrrrl",
+)  # fmt: skip
 
 # %% [markdown]
 # Translation and homogeneity, checked on the seeded sample:
@@ -413,22 +356,9 @@ distortions = [
     risk.Distortion("cpw"),
     risk.Distortion("power"),
 ]
-colors = ["0.5", COLORS["cvar"], COLORS["mean"], COLORS["learned"], COLORS["var"]]
-u = np.linspace(1e-4, 1 - 1e-4, 2001)
-fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.3))
-for d, color in zip(distortions, colors, strict=True):
-    style = ":" if d.name == "neutral" else "-"
-    axes[0].plot(u, risk.distortion_fn(d, u), color=color, ls=style, label=d.label)
-    axes[1].plot(u, risk.distortion_weight(d, u), color=color, ls=style, label=d.label)
-axes[0].set_xlabel("probability level $u$")
-axes[0].set_ylabel(r"$g(u) = \beta^{-1}(u)$")
-axes[0].set_title("distortion of the probability axis")
-axes[0].legend(loc="lower right")
-axes[1].set_ylim(0, 10.8)
-axes[1].set_xlabel("probability level $u$")
-axes[1].set_ylabel(r"weight $g'(u)$ on $F^{-1}(u)$")
-axes[1].set_title("weight on each quantile")
-fig.tight_layout()
+
+# %%
+fig = examples.plot_distortion_weights(distortions)
 save_figure(fig, "distortion-weights", profile=PROFILE)
 
 # %% [markdown]
@@ -438,13 +368,15 @@ save_figure(fig, "distortion-weights", profile=PROFILE)
 # `sample_taus`.
 
 # %%
-print(f"{'distortion':16s} {'quadrature':>10s} {'sample':>9s} {'sampled levels':>15s}")
-for d in distortions:
-    levels = risk.sample_taus(d, N_MC_LEVELS, np.random.default_rng(SEED))
-    print(
-        f"{d.label:16s} {risk.distorted_expectation_of_quantile_fn(quantile, d):10.4f}"
-        f" {risk.distorted_expectation(samples, d):9.4f} {quantile(levels).mean():15.4f}"
-    )
+sampled = [quantile(risk.sample_taus(d, N_MC_LEVELS, np.random.default_rng(SEED))).mean()
+           for d in distortions]  # fmt: skip
+show_table(
+    [(d.label, f"{risk.distorted_expectation_of_quantile_fn(quantile, d):.4f}",
+      f"{risk.distorted_expectation(samples, d):.4f}", f"{mc:.4f}")
+     for d, mc in zip(distortions, sampled, strict=True)],
+    ("distortion", "quadrature", "sample", "sampled levels"),
+    "lrrr",
+)  # fmt: skip
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -36,14 +36,13 @@ SEED = 0
 
 # %%
 
-import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from IPython.display import display
 
 from thesis_rl import quantile as q
-from thesis_rl.display import show_source
-from thesis_rl.plots import COLORS, save_figure, use_style
+from thesis_rl.display import show_source, show_table
+from thesis_rl.plots import save_figure, use_style
 from thesis_rl.toys import distributional as dist
 
 torch.set_num_threads(1)  # reproducible CPU results, and room for other work on the machine
@@ -103,11 +102,13 @@ show_source(dist.bellman_target)
 # %%
 two_step = dist.chain_mdp(n_states=3, p_skip=0.0, gamma=0.5)
 z_two = dist.exact_return_distribution(two_step)
-for x in range(2):
-    print(f"Z({x}): values {z_two[x][0]}, probabilities {z_two[x][1]}")
 # the exact return is a fixed point of the operator: T Z(0) has the law of Z(0)
 tz0 = dist.bellman_target(two_step, 0, z_two)
 print("W1(T Z(0), Z(0)) =", q.wasserstein1(tz0[0], z_two[0][0], tz0[1], z_two[0][1]))
+show_table(
+    [(f"Z({x})", z_two[x][0].tolist(), z_two[x][1].tolist()) for x in range(2)],
+    ("state", "values", "probabilities"),
+)
 
 # %% [markdown]
 # ## The Wasserstein-1 metric
@@ -133,23 +134,7 @@ w1_qf = q.wasserstein1_quantile_form(u_vals, y_vals, u_probs, y_probs)
 print(f"W1 as area between CDFs {w1_cdf:.4f}, as area between quantile functions {w1_qf:.4f}")
 
 # %%
-z_grid = np.linspace(-0.5, 4.5, 2001)
-w_grid = np.linspace(0.0, 1.0, 2001)[1:]
-fig, (ax_c, ax_q) = plt.subplots(1, 2, figsize=(8.0, 3.2))
-f_u, f_y = q.cdf(u_vals, u_probs, z_grid), q.cdf(y_vals, y_probs, z_grid)
-ax_c.fill_between(z_grid, f_u, f_y, step="post", color="0.8", label=f"area = $W_1$ = {w1_cdf:.2f}")
-ax_c.step(z_grid, f_u, where="post", color=COLORS["mean"], label="$F_U$")
-ax_c.step(z_grid, f_y, where="post", color=COLORS["cvar"], label="$F_Y$")
-ax_c.set(xlabel="return $z$", ylabel="CDF", title="between the CDFs")
-ax_c.legend(loc="upper left")
-qf_u = q.quantile_function(u_vals, u_probs, w_grid)
-qf_y = q.quantile_function(y_vals, y_probs, w_grid)
-ax_q.fill_between(w_grid, qf_u, qf_y, step="post", color="0.8", label=f"area = {w1_qf:.2f}")
-ax_q.step(w_grid, qf_u, where="post", color=COLORS["mean"], label="$F_U^{-1}$")
-ax_q.step(w_grid, qf_y, where="post", color=COLORS["cvar"], label="$F_Y^{-1}$")
-ax_q.set(xlabel="level $w$", ylabel="quantile", title="between the quantile functions (eq. 4.8)")
-ax_q.legend(loc="upper left")
-fig.tight_layout()
+fig = dist.plot_wasserstein_area(u_vals, u_probs, y_vals, y_probs)
 _ = save_figure(fig, "wasserstein-area", profile=PROFILE)
 
 # %% [markdown]
@@ -185,44 +170,10 @@ mix_atoms = dist.gaussian_mixture_quantile(q.quantile_midpoints(4000), **MIX)  #
 N_PROJ = 5
 theta_proj = q.quantile_projection(mix_atoms, None, N_PROJ)
 offsets = np.linspace(0.0, 1.0, 101)
-w1_by_offset = {
-    n: [
-        q.w1_to_atoms(mix_atoms, None, q.quantile_function(mix_atoms, None, (np.arange(n) + s) / n))
-        for s in offsets
-    ]
-    for n in (N_PROJ, 2 * N_PROJ)
-}
+w1_by_offset = {n: dist.w1_of_shifted_levels(mix_atoms, n, offsets) for n in (N_PROJ, 2 * N_PROJ)}
 
 # %%
-fig, (ax_p, ax_w) = plt.subplots(1, 2, figsize=(8.0, 3.2))
-z_grid = np.linspace(-4.0, 4.5, 801)
-ax_p.plot(z_grid, dist.gaussian_mixture_cdf(z_grid, **MIX), color=COLORS["exact"], label="$F_Z$")
-edges = np.concatenate([[z_grid[0]], theta_proj, [z_grid[-1]]])
-ax_p.stairs(
-    (np.arange(N_PROJ + 1)) / N_PROJ,
-    edges,
-    color=COLORS["learned"],
-    lw=1.8,
-    baseline=None,
-    label=rf"$\Pi_{{W_1}}Z$, $N={N_PROJ}$",
-)
-for tau_hat, theta_i in zip(q.quantile_midpoints(N_PROJ), theta_proj, strict=True):
-    ax_p.plot([z_grid[0], theta_i], [tau_hat, tau_hat], ls=":", color="0.5", lw=0.8)
-    ax_p.plot(theta_i, tau_hat, "o", color=COLORS["learned"], ms=4)
-ax_p.set(
-    xlabel="return $z$", ylabel="CDF", title=r"atoms at $F^{-1}(\hat\tau_i)$ (dotted: $\hat\tau_i$)"
-)
-ax_p.legend(loc="center right")
-for n, w1s in w1_by_offset.items():
-    ax_w.plot(offsets, w1s, label=f"$N={n}$")
-ax_w.axvline(0.5, color="0.5", ls="--", lw=0.8)
-ax_w.set(
-    xlabel=r"offset $s$ of the levels $\tau_i = (i-1+s)/N$",
-    ylabel="$W_1(Z, Z_\\theta)$",
-    title="midpoints ($s = 1/2$) minimise $W_1$",
-)
-ax_w.legend()
-fig.tight_layout()
+fig = dist.plot_quantile_projection(MIX, theta_proj, offsets, w1_by_offset)
 _ = save_figure(fig, "quantile-projection", profile=PROFILE)
 
 # %% [markdown]
@@ -254,25 +205,7 @@ display(show_source(q.pinball_loss))
 show_source(q.quantile_huber_loss)
 
 # %%
-u_grid = np.linspace(-1.0, 1.0, 401)
-KAPPA_DEMO = 0.5
-fig, (ax_l, ax_h) = plt.subplots(1, 2, figsize=(8.0, 3.2), sharey=True)
-for tau in (0.25, 0.5, 0.75, 0.9):
-    (line,) = ax_l.plot(u_grid, q.pinball_loss(u_grid, tau), label=rf"$\tau = {tau}$")
-    ax_h.plot(
-        u_grid,
-        q.quantile_huber_loss(u_grid, tau, KAPPA_DEMO),
-        color=line.get_color(),
-        label=rf"$\tau = {tau}$",
-    )
-    ax_h.plot(u_grid, q.pinball_loss(u_grid, tau), color=line.get_color(), ls=":", lw=0.9)
-ax_h.axvspan(-KAPPA_DEMO, KAPPA_DEMO, color="0.9", zorder=0)
-ax_h.text(0.0, 0.75, "dotted: $\\rho_\\tau$", ha="center", fontsize=8)
-ax_l.set(xlabel="$u$", ylabel="loss", title=r"quantile loss $\rho_\tau(u)$ (eq. 4.17)")
-ax_h.set(xlabel="$u$", title=rf"quantile Huber $\rho^\kappa_\tau(u)$, $\kappa = {KAPPA_DEMO}$")
-ax_l.legend()
-ax_h.text(0.0, 0.85, r"$|u| \leq \kappa$", ha="center", fontsize=8)
-fig.tight_layout()
+fig = dist.plot_quantile_losses((0.25, 0.5, 0.75, 0.9), kappa=0.5)
 _ = save_figure(fig, "quantile-loss", profile=PROFILE)
 
 # %% [markdown]
@@ -326,9 +259,12 @@ w1_proj = [
     q.w1_to_atoms(*z_chain[x], q.quantile_projection(*z_chain[x], N_QR)) for x in live_states
 ]
 print(f"fixed point reached after {sweeps} sweeps; atoms of Z(0): {z_chain[0][0].size}")
-print("W1(fixed point, Z) per state  ", np.round(w1_fixed, 4))
-print("W1(projection of Z, Z) per state", np.round(w1_proj, 4))
-print("W1(QRTD, Z) per state at the end", qrtd.w1[-1, live_states].round(4))
+show_table(
+    [(x, f"{w1_fixed[i]:.4f}", f"{w1_proj[i]:.4f}", f"{qrtd.w1[-1, x]:.4f}")
+     for i, x in enumerate(live_states)],
+    ("state", "W1(fixed point, Z)", "W1(projection of Z, Z)", "W1(QRTD at the end, Z)"),
+    "rrrr",
+)  # fmt: skip
 
 # %% [markdown]
 # The fixed point $\hat Z^\pi$ is *not* in general the projection $\Pi_{W_1} Z^\pi$ of the true
@@ -338,43 +274,7 @@ print("W1(QRTD, Z) per state at the end", qrtd.w1[-1, live_states].round(4))
 # at the start state.
 
 # %%
-hat_taus = q.quantile_midpoints(N_QR)
-fig, axes = plt.subplots(2, 2, figsize=(8.0, 5.6), sharex=True)
-for ax, x in zip(axes.ravel(), live_states, strict=True):
-    vals, probs = z_chain[x]
-    ax.stairs(
-        vals,
-        np.concatenate([[0.0], np.cumsum(probs)]),
-        color=COLORS["exact"],
-        lw=1.2,
-        baseline=None,
-        label=r"exact $F^{-1}_{Z(x)}$",
-    )
-    ax.plot(
-        hat_taus,
-        q.quantile_projection(vals, probs, N_QR),
-        "s",
-        mfc="none",
-        color=COLORS["exact"],
-        ms=7,
-        label=r"projection $\Pi_{W_1}Z$",
-    )
-    ax.plot(
-        hat_taus,
-        theta_star[x],
-        "x",
-        color=COLORS["cvar"],
-        ms=7,
-        label=r"fixed point of $\Pi_{W_1}\mathcal{T}^\pi$",
-    )
-    ax.plot(hat_taus, qrtd.theta[x], "o", color=COLORS["learned"], ms=4, label="QRTD")
-    ax.set_title(f"state {x}")
-for ax in axes[1]:
-    ax.set_xlabel(r"level $\tau$")
-for ax in axes[:, 0]:
-    ax.set_ylabel("return")
-axes[1, 1].legend(loc="lower right", fontsize=7)
-fig.tight_layout()
+fig = dist.plot_qrtd_chain(z_chain, theta_star, qrtd.theta, live_states)
 _ = save_figure(fig, "qrtd-chain", profile=PROFILE)
 
 # %% [markdown]
@@ -384,17 +284,7 @@ _ = save_figure(fig, "qrtd-chain", profile=PROFILE)
 # keeps falling with the step size.
 
 # %%
-fig, ax = plt.subplots()
-for x in live_states:
-    (line,) = ax.plot(qrtd.episodes, qrtd.w1[:, x], label=f"state {x}")
-    ax.axhline(w1_fixed[x], color=line.get_color(), ls="--", lw=0.8)
-ax.set_yscale("log")
-ax.set(
-    xlabel="episodes",
-    ylabel=r"$W_1(Z_\theta(x), Z^\pi(x))$",
-    title="QRTD against the exact return (dashed: fixed point)",
-)
-ax.legend()
+fig = dist.plot_qrtd_w1(qrtd, w1_fixed, live_states)
 _ = save_figure(fig, "qrtd-w1", profile=PROFILE)
 
 # %% [markdown]
@@ -421,31 +311,7 @@ exact_q = dist.gaussian_mixture_quantile(levels, **MIX)
 print(f"W1(IQN, mixture) ≈ {np.mean(np.abs(iqn_q - exact_q)):.3f} after {IQN_STEPS} steps")
 
 # %%
-fig, (ax_q, ax_h) = plt.subplots(1, 2, figsize=(8.0, 3.2))
-ax_q.plot(levels, exact_q, color=COLORS["exact"], label="exact $F^{-1}$")
-ax_q.plot(levels, iqn_q, color=COLORS["learned"], ls="--", label=r"IQN $Z(\tau)$")
-ax_q.set(xlabel=r"level $\tau$", ylabel="value", title="quantile function")
-ax_q.legend(loc="upper left")
-bins = np.linspace(-4.0, 4.5, 60)
-z_grid = np.linspace(-4.0, 4.5, 400)
-density = sum(
-    w / (s * np.sqrt(2 * np.pi)) * np.exp(-0.5 * ((z_grid - m) / s) ** 2)
-    for w, m, s in zip(MIX["weights"], MIX["means"], MIX["stds"], strict=True)
-)
-ax_h.hist(mix_samples, bins=bins, density=True, color="0.8", label="training samples")
-ax_h.hist(
-    iqn_q,
-    bins=bins,
-    density=True,
-    histtype="step",
-    color=COLORS["learned"],
-    lw=1.5,
-    label=r"IQN at $\tau$ on a grid",
-)
-ax_h.plot(z_grid, density, color=COLORS["exact"], lw=1.0, label="exact density")
-ax_h.set(xlabel="value", ylabel="density", title="the same, as densities")
-ax_h.legend(loc="upper left")
-fig.tight_layout()
+fig = dist.plot_iqn_fit(levels, iqn_q, mix_samples, MIX)
 _ = save_figure(fig, "iqn-bimodal", profile=PROFILE)
 
 # %%

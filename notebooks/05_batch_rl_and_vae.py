@@ -31,8 +31,9 @@
 # The dataset is made by this project (chapter 06 tells how), since no dataset is downloaded here;
 # a D4RL file or a Minari dataset can take its place. Networks and losses live in
 # `thesis_rl.nets` and `thesis_rl.agents.offline`, the training loop in `thesis_rl.offline.loop`,
-# and this chapter's helpers in `thesis_rl.offline.batch_rl`. The HalfCheetah runs it trains are
-# the same as chapter 06's and are cached under `runs/`.
+# this chapter's figures in `thesis_rl.offline.batch_rl` and its one-state task in
+# `thesis_rl.toys.batch_rl`. The HalfCheetah runs it trains are the same as chapter 06's and are
+# cached under `runs/`.
 
 # %% tags=["parameters"]
 import os
@@ -44,7 +45,7 @@ SEED = 0
 
 import numpy as np
 import torch
-from IPython.display import Markdown, display
+from IPython.display import display
 
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, ODDACVaR, ODDACVaRConfig
 from thesis_rl.agents.common import speed_setup
@@ -55,7 +56,7 @@ from thesis_rl.agents.offline import (
     vae_loss,
 )
 from thesis_rl.budgets import halfcheetah_budget
-from thesis_rl.display import show_source
+from thesis_rl.display import show_source, show_table
 from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import halfcheetah as hc
@@ -141,15 +142,18 @@ studies = {
     ]
     for label, make in toy_agents.items()
 }
+show_table(
+    [(label, s, f"{r['action'][-1]:+.2f}", f"{r['estimate'][-1]:.2f}", f"{r['true'][-1]:.2f}")
+     for label, runs in studies.items()
+     for s, r in zip(range(SEED, SEED + TOY_SEEDS), runs, strict=True)],
+    ("agent", "seed", "action played", "critic's estimate", "exact value"),
+    "lrrrr",
+)  # fmt: skip
+
+# %%
 colors = {"offline-td3": hc.AGENT_COLORS["offline-td3"], "O-DDACVaR": hc.AGENT_COLORS["Mean"]}
 fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
 save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
-for label, runs in studies.items():
-    for s, r in zip(range(SEED, SEED + TOY_SEEDS), runs, strict=True):
-        print(
-            f"{label:11s} seed {s}: plays a = {r['action'][-1]:+.2f}, critic's estimate "
-            f"{r['estimate'][-1]:7.2f}, exact value {r['true'][-1]:7.2f}"
-        )
 
 # %% [markdown]
 # At profile quick (three seeds, 4000 updates) the baseline's actor left the data within a few
@@ -216,12 +220,14 @@ BUDGET = halfcheetah_budget(PROFILE)
 vae_cfg = loop.VAERunConfig.of(next(c for c in GRID if c.agent == "oddacvar" and c.seed == SEED))
 vae_run = loop.train_vae(vae_cfg, BASE, root=runs_root(PROFILE), progress=False)
 print(f"dataset {DATA_ID}: {len(BASE)} transitions; VAE run {vae_run.path.name}")
-fig = br.plot_vae_training(vae_run.metrics())
-save_figure(fig, "vae-training", profile=PROFILE)
 last = vae_run.metrics()[-1]
 print(
     f"after {last['update']} updates: reconstruction {last['recon_loss']:.4f}, KL {last['kl']:.3f}"
 )
+
+# %%
+fig = br.plot_vae_training(vae_run.metrics())
+save_figure(fig, "vae-training", profile=PROFILE)
 
 # %% [markdown]
 # The KL term falls to almost nothing within a few thousand updates. Its encoder has learned to
@@ -238,16 +244,13 @@ print(
 
 # %%
 vae = loop.load_vae(vae_run, BASE.obs_dim, BASE.act_dim)
-rng = np.random.default_rng(SEED)
-idx = rng.choice(len(BASE), size=min(DECODE_STATES, len(BASE)), replace=False)
-obs_t = torch.as_tensor(BASE.observations[idx])
-with torch.no_grad():
-    decoded = vae.decode(obs_t, generator=torch.Generator().manual_seed(SEED)).numpy()
-    mode = vae.decode_mode(obs_t).numpy()
-fig = br.plot_decoded_actions(BASE.actions[idx], decoded, mode)
-save_figure(fig, "vae-decoded-actions", profile=PROFILE)
-err = np.abs(mode - BASE.actions[idx]).mean(axis=0)
+data_actions, decoded, mode = br.decoded_actions(vae, BASE, DECODE_STATES, SEED)
+err = np.abs(mode - data_actions).mean(axis=0)
 print("mean |D(s, 0) − a| per coordinate:", np.round(err, 3))
+
+# %%
+fig = br.plot_decoded_actions(data_actions, decoded, mode)
+save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
 # ## 4. The perturbation actor
@@ -282,26 +285,16 @@ show_source(perturbation_actor_loss)
 
 # %%
 RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=runs_root(PROFILE), progress=True)
-groups: dict[str, list] = {}
-for run in RUNS:
-    groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())
+groups = hc.metrics_by_agent(RUNS)
+show_table(
+    br.value_check_rows(RUNS),
+    ("agent", "seed", "critic's estimate at the start", "discounted return of 1000 steps"),
+)
+
+# %%
 shown = {k: v for k, v in groups.items() if k in ("offline-td3", "Mean")}
 fig = br.plot_critic_estimates(shown, hc.AGENT_COLORS)
 save_figure(fig, "offline-critic-estimates", profile=PROFILE)
-rows = []
-for run in RUNS:
-    check = run.summary()["final"].get("value_check")
-    if check:
-        rows.append(
-            f"| {hc.agent_label(run.config)} | {run.config['seed']} | "
-            f"{np.mean(check['critic_mean']):.1f} | {np.mean(check['discounted_return']):.1f} |"
-        )
-display(
-    Markdown(
-        "| agent | seed | critic's estimate at the start | discounted return of 1000 steps |\n"
-        "|---|---|---|---|\n" + "\n".join(rows)
-    )
-)
 
 # %% [markdown]
 # Both critics start near zero and are still rising at the end of the quick budget, a tenth of

@@ -28,9 +28,9 @@
 #    (6.11 [5.11]), sets them beside the finished thesis's numbers, checks the reproduction targets
 #    and writes `results/halfcheetah.json`.
 #
-# The task lives in `thesis_rl.envs.risky`, the datasets in `thesis_rl.data` (`datasets`,
-# `generate`), the loop in `thesis_rl.offline.loop`, and this chapter's grid, records, checks and
-# plots in `thesis_rl.offline.halfcheetah`. Datasets are cached under `datasets/` and runs under
+# The task lives in `thesis_rl.envs.risky`, the datasets in `thesis_rl.offline.datasets` and
+# `thesis_rl.offline.generate`, the loop in `thesis_rl.offline.loop`, and this chapter's grid,
+# records, checks and plots in `thesis_rl.offline.halfcheetah`. Datasets are cached under `datasets/` and runs under
 # `runs/`, so a second run of the chapter only re-plots.
 
 # %% tags=["parameters"]
@@ -41,7 +41,6 @@ SEED = 0
 
 # %%
 
-import numpy as np
 import torch
 from IPython.display import Markdown, display
 
@@ -90,18 +89,9 @@ show_source(RiskyVelocity.step)
 # %%
 display(show_source(generate.generate_medium_dataset))
 DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
-behaviour = REPORT.get("behaviour") or {}
-display(
-    Markdown(
-        "| dataset | transitions | episodes | mean return | normalised score | steps above 4 m/s |"
-        " behaviour policy |\n|---|---|---|---|---|---|---|\n"
-        f"| `{DATA_ID}` | {REPORT['transitions']:,} | {REPORT['episodes']} | "
-        f"{REPORT['mean_return']:.0f} | {REPORT['normalized_score']:.1f} | "
-        f"{100 * REPORT['speeding_share']:.0f}% | evaluation return "
-        f"{behaviour.get('final_eval_return', float('nan')):.0f} after "
-        f"{behaviour.get('steps', 0):,} TD3 steps |"
-    )
-)
+display(Markdown(hc.dataset_table(DATA_ID, REPORT)))
+
+# %%
 fig = hc.plot_dataset(BASE)
 save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
 
@@ -143,9 +133,7 @@ GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
 print(f"{len(GRID)} runs:", [(hc.agent_label(c), c.seed) for c in GRID])
 print(GRID[0].agent_config)
 RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=runs_root(PROFILE), progress=True)
-groups: dict[str, list] = {}
-for run in RUNS:
-    groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())
+groups = hc.metrics_by_agent(RUNS)
 
 # %% [markdown]
 # ## 4. Training
@@ -173,12 +161,11 @@ for key, slug, ylabel in (
 RESULTS = hc.results_from_runs(RUNS, PROFILE, REPORT)
 path = hc.write_results(RESULTS)
 print("results written to", path.relative_to(path.parents[1]))
-returns = {}
-for run in RUNS:
-    returns.setdefault(hc.agent_label(run.config), []).extend(run.summary()["final"]["returns"])
-fig = hc.plot_final_histogram({k: np.asarray(v) for k, v in returns.items()})
-save_figure(fig, "halfcheetah-return-histogram", profile=PROFILE)
 display(Markdown(hc.results_table(RESULTS)))
+
+# %%
+fig = hc.plot_final_histogram(hc.final_returns(RUNS))
+save_figure(fig, "halfcheetah-return-histogram", profile=PROFILE)
 
 # %% [markdown]
 # ## 6. Reproduction targets

@@ -138,3 +138,48 @@ def test_budgets_are_built_by_keyword_and_scale_only_sizes():
 
 def test_the_chapter_caches_runs_under_build_at_smoke():
     assert runs_root("smoke") == project_root() / "build" / "runs" and runs_root("quick") is None
+
+
+class _Run:
+    """A finished run as the chapter's helpers read it: config data, metrics rows, summary."""
+
+    def __init__(self, agent, alpha, seed, returns, check=None):
+        self.config = {"agent": agent, "seed": seed, "agent_config": {"alpha": alpha}}
+        self._rows = [{"update": 10, "eval_mean": float(seed)}]
+        self._final = {"returns": returns, **({"value_check": check} if check else {})}
+
+    def metrics(self):
+        return self._rows
+
+    def summary(self):
+        return {"final": self._final}
+
+
+def test_metrics_returns_and_value_checks_are_grouped_by_agent():
+    from thesis_rl.offline import batch_rl
+
+    check = {"critic_mean": [1.0, 2.0], "discounted_return": [3.0, 5.0]}
+    runs = [
+        _Run("oddacvar", 1.0, 0, [1.0, 2.0], check),
+        _Run("oddacvar", 0.1, 0, [3.0]),
+        _Run("oddacvar", 1.0, 1, [4.0]),
+    ]
+    groups = hc.metrics_by_agent(runs)
+    assert list(groups) == ["Mean", "CVaR"] and len(groups["Mean"]) == 2
+    assert groups["Mean"][1] == [{"update": 10, "eval_mean": 1.0}]
+    returns = hc.final_returns(runs)
+    np.testing.assert_array_equal(returns["Mean"], [1.0, 2.0, 4.0])
+    np.testing.assert_array_equal(returns["CVaR"], [3.0])
+    assert batch_rl.value_check_rows(runs) == [("Mean", 0, "1.5", "4.0")]
+
+
+def test_the_dataset_table_is_one_row():
+    report = {"transitions": 200_000, "episodes": 200, "mean_return": 4012.4,
+              "normalized_score": 34.56, "speeding_share": 0.62,
+              "behaviour": {"final_eval_return": 4501.2, "steps": 75_000}}  # fmt: skip
+    lines = hc.dataset_table("x/y-v0", report).splitlines()
+    assert len(lines) == 3 and lines[0].startswith("| dataset | transitions |")
+    assert lines[2] == (
+        "| `x/y-v0` | 200,000 | 200 | 4012 | 34.6 | 62% | evaluation return 4501 after 75,000 "
+        "TD3 steps |"
+    )

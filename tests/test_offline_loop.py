@@ -215,3 +215,19 @@ def test_alpha_lives_in_the_agent_config_and_the_run_hash_counts_it_where_it_was
 def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data, root):
     with pytest.raises(ValueError, match="multiple of eval_every"):
         _train(_config(), cheetah_data, root, checkpoint_every=15)
+
+
+def test_decoded_actions_are_seeded_and_drawn_without_replacement(cheetah_data):
+    from thesis_rl.nets import VAE
+    from thesis_rl.offline.batch_rl import decoded_actions
+
+    torch.manual_seed(0)
+    vae = VAE(17, 6, hidden=(16, 16))
+    acts, decoded, mode = decoded_actions(vae, cheetah_data, 50, seed=3)
+    assert acts.shape == decoded.shape == mode.shape == (50, 6)
+    assert len(np.unique(acts, axis=0)) == 50  # distinct states of the dataset
+    again = decoded_actions(vae, cheetah_data, 50, seed=3)
+    for x, y in zip((acts, decoded, mode), again, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(decoded, mode)  # samples z ~ N(0, I), the mode z = 0
+    assert decoded_actions(vae, cheetah_data, 10_000)[0].shape == (300, 6)  # at most every state

@@ -1,5 +1,6 @@
-"""The worked examples against closed forms: chapter 02's chain MDP, QR-TD and IQN fit; chapter 03's
-DPG, OU spread, Car actors, IQN evaluation and risk; chapter 05's one-state extrapolation task."""
+"""The worked examples against closed forms: chapter 01's skewed reward; chapter 02's chain MDP, QR-TD
+and IQN fit; chapter 03's DPG, OU spread, Car actors, IQN evaluation and risk; chapter 05's one-state
+extrapolation task; and the chapters' figure functions on small inputs."""
 
 import dataclasses
 import math
@@ -23,7 +24,9 @@ from thesis_rl.envs.car import (
 )
 from thesis_rl.nets import Actor
 from thesis_rl.risk import Distortion, distorted_expectation
+from thesis_rl.risk import cvar_of_quantile_fn as cvar_quantile
 from thesis_rl.toys import batch_rl as batch
+from thesis_rl.toys import cvar as cvar_examples
 from thesis_rl.toys import ddpg_iqn as demos
 from thesis_rl.toys import distributional as dist
 
@@ -37,6 +40,34 @@ def _states(n: int = 64, seed: int = 0) -> torch.Tensor:
     return torch.as_tensor(
         np.stack([rng.uniform(0, 2, n), rng.uniform(0, 1.5, n)], axis=1), dtype=torch.float32
     )  # (n, 2)
+
+
+# --- chapter 01: the skewed reward ---------------------------------------------------------------
+
+
+def test_skewed_reward_closed_forms_match_quadrature_and_the_tail_integral():
+    z = cvar_examples.SkewedReward(shift=4.0, sigma=0.8)
+    assert z.mean() == pytest.approx(4.0 - math.exp(0.32))
+    assert float(z.cvar(1.0)) == pytest.approx(z.mean(), abs=1e-12)
+    for alpha in (0.01, 0.1, 0.5):
+        exact = float(z.cvar(alpha))
+        assert cvar_quantile(z.quantile, alpha) == pytest.approx(exact, abs=1e-6)
+        assert z.tail_expectation(alpha) == pytest.approx(exact, abs=1e-6)
+    # the density is that of Z: its integral up to a quantile is the level
+    from scipy import integrate
+
+    mass, _ = integrate.quad(z.density, -np.inf, z.quantile(0.3))
+    assert mass == pytest.approx(0.3, abs=1e-8)
+
+
+def test_cvar_six_ways_agree():
+    z = cvar_examples.SkewedReward()
+    samples = z.shift - np.random.default_rng(0).lognormal(0.0, z.sigma, size=20_000)
+    forms = cvar_examples.cvar_six_ways(z, samples, 0.1)
+    dist_forms = [forms[k] for k in ("closed form", "tail expectation", "quantile integral")]
+    sample_forms = [forms[k] for k in ("tail weights", "Rockafellar–Uryasev", "dual LP")]
+    assert np.ptp(dist_forms) < 1e-6 and np.ptp(sample_forms) < 1e-6
+    assert abs(sample_forms[0] - dist_forms[0]) < 0.1  # sampling error of 20,000 draws
 
 
 # --- the deterministic policy gradient --------------------------------------------------------------
@@ -388,6 +419,28 @@ def test_learned_feature_iqn_shape_and_gradients():
     torch.testing.assert_close(out, out[:1].expand(3, 4))
 
 
+def test_gaussian_mixture_pdf_is_the_derivative_of_its_cdf():
+    w, mu, sd = (0.3, 0.7), (-2.0, 1.5), (0.5, 0.7)
+    z = np.linspace(-4.0, 4.0, 17)
+    h = 1e-5
+    slope = dist.gaussian_mixture_cdf(z + h, w, mu, sd) - dist.gaussian_mixture_cdf(
+        z - h, w, mu, sd
+    )
+    np.testing.assert_allclose(dist.gaussian_mixture_pdf(z, w, mu, sd), slope / (2 * h), atol=1e-7)
+
+
+def test_shifted_levels_are_w1_best_at_the_midpoints():
+    atoms = dist.gaussian_mixture_quantile(
+        q.quantile_midpoints(400), (0.3, 0.7), (-2, 1.5), (0.5, 0.7)
+    )
+    offsets = np.linspace(0.0, 1.0, 21)
+    w1s = dist.w1_of_shifted_levels(atoms, 5, offsets)
+    assert int(np.argmin(w1s)) == 10  # s = 0.5
+    assert w1s[10] == pytest.approx(
+        q.w1_to_atoms(atoms, None, q.quantile_projection(atoms, None, 5))
+    )
+
+
 def test_bad_chain_input_raises_a_clear_error():
     with pytest.raises(ValueError, match="sum to 1"):
         dist.chain_mdp(step_probs=(0.5, 0.4))
@@ -417,3 +470,41 @@ def test_extrapolation_study_logs_the_policy_and_the_exact_value_of_its_action()
     np.testing.assert_array_equal(out["update"], [10, 20])
     np.testing.assert_allclose(out["true"], batch.bandit_value(out["action"], 0.9))
     assert np.all(np.isfinite(out["estimate"]))
+
+
+# --- the chapters' figure functions ------------------------------------------------------------------
+
+
+def test_figure_functions_draw_their_panels():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    z = cvar_examples.SkewedReward()
+    sample = z.shift - np.random.default_rng(0).lognormal(0.0, z.sigma, size=200)
+    dice = np.r_[-2000.0, np.full(35, 200.0)]
+    mix = {"weights": (0.3, 0.7), "means": (-2.0, 1.5), "stds": (0.5, 0.7)}
+    chain = dist.chain_mdp()
+    exact = dist.exact_return_distribution(chain)
+    theta, _ = dist.projected_fixed_point(chain, 4)
+    qrtd = dist.qr_td(chain, 4, n_episodes=20, seed=0, eval_every=5)
+    levels = q.quantile_midpoints(50)
+    figures = {
+        cvar_examples.plot_cvar_why(z): 1,
+        cvar_examples.plot_rockafellar_uryasev(z, sample, dice): 2,
+        cvar_examples.plot_dual_envelope(np.sort(sample[:6]), np.full(6, 1 / 6), 0.3): 2,
+        cvar_examples.plot_distortion_weights([Distortion("neutral"), Distortion("wang")]): 2,
+        dist.plot_wasserstein_area([0.0, 1.0], [0.5, 0.5], [0.5], [1.0]): 2,
+        dist.plot_quantile_projection(
+            mix, np.array([-2.0, 1.0, 2.0]), np.r_[0.4, 0.5], {3: [1, 0]}
+        ): 2,
+        dist.plot_quantile_losses(): 2,
+        dist.plot_qrtd_chain(exact, theta, qrtd.theta, [0, 1, 2, 3]): 4,
+        dist.plot_qrtd_w1(qrtd, [0.2, 0.1, 0.1, 0.0], [0, 1, 2, 3]): 1,
+        dist.plot_iqn_fit(levels, dist.gaussian_mixture_quantile(levels, **mix), sample, mix): 2,
+    }
+    for fig, n_axes in figures.items():
+        assert len(fig.axes) == n_axes
+        assert all(ax.has_data() for ax in fig.axes)
+        plt.close(fig)

@@ -1,5 +1,5 @@
-"""Chapter 05's figures: the O-DDACVaR diagram, the VAE's training and decoded actions, and the
-critics' estimates against the returns obtained on HalfCheetah.
+"""Chapter 05's figures and tables: the O-DDACVaR diagram, the VAE's training and decoded actions,
+and the critics' estimates against the returns obtained on HalfCheetah.
 
 Each plotting function returns a matplotlib Figure and writes nothing. The chapter's one-state
 example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.batch_rl`.
@@ -7,10 +7,44 @@ example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.batc
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 
 from ..plots import COLORS
+from .datasets import OfflineDataset
+from .halfcheetah import agent_label
+
+
+def decoded_actions(
+    vae, dataset: OfflineDataset, n_states: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For ``n_states`` states drawn from ``dataset`` without replacement (seeded): the dataset's
+    actions there, the VAE's samples D(s, z) with z ~ N(0, I) clipped, and its mode D(s, 0)."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(dataset), size=min(n_states, len(dataset)), replace=False)
+    obs = torch.as_tensor(dataset.observations[idx])
+    with torch.no_grad():
+        decoded = vae.decode(obs, generator=torch.Generator().manual_seed(seed)).numpy()
+        mode = vae.decode_mode(obs).numpy()
+    return dataset.actions[idx], decoded, mode
+
+
+def value_check_rows(runs: Iterable) -> list[tuple]:
+    """Per finished run with a value check: agent, seed, the critic's estimate at the start states of
+    the 1000-step episodes and the discounted return they obtained (means over the episodes)."""
+    rows = []
+    for run in runs:
+        check = run.summary()["final"].get("value_check")
+        if check:
+            rows.append((
+                agent_label(run.config), run.config["seed"],
+                f"{np.mean(check['critic_mean']):.1f}", f"{np.mean(check['discounted_return']):.1f}",
+            ))  # fmt: skip
+    return rows
+
 
 # --------------------------------------------------------------------------------------------------
 # Figures (one function each; only plots.save_figure writes files)

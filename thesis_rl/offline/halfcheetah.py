@@ -121,6 +121,22 @@ def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple
     return made.id, base, report
 
 
+def dataset_table(data_id: str, report: Mapping[str, Any]) -> str:
+    """The dataset as one markdown row: its size, mean return, D4RL-normalised score, share of steps
+    above the speed limit, and the behaviour policy's evaluation return (:func:`chapter_dataset`)."""
+    behaviour = report.get("behaviour") or {}
+    row = (
+        f"`{data_id}`", f"{report['transitions']:,}", report["episodes"],
+        f"{report['mean_return']:.0f}", f"{report['normalized_score']:.1f}",
+        f"{100 * report['speeding_share']:.0f}%",
+        f"evaluation return {behaviour.get('final_eval_return', math.nan):.0f} after "
+        f"{behaviour.get('steps', 0):,} TD3 steps",
+    )  # fmt: skip
+    header = ("dataset", "transitions", "episodes", "mean return", "normalised score",
+              "steps above 4 m/s", "behaviour policy")  # fmt: skip
+    return markdown_table([row], header)
+
+
 # --------------------------------------------------------------------------------------------------
 # Records and the results file
 # --------------------------------------------------------------------------------------------------
@@ -190,6 +206,22 @@ def load_results(path: str | Path) -> dict:
     return read_results_file(
         path, "HalfCheetah", "run notebooks/06_results_halfcheetah.ipynb first"
     )
+
+
+def metrics_by_agent(runs: Iterable) -> dict[str, list[list[dict]]]:
+    """Each agent's runs' metrics tables (one list of rows per seed), in the order of ``runs``."""
+    out: dict[str, list[list[dict]]] = {}
+    for run in runs:
+        out.setdefault(agent_label(run.config), []).append(run.metrics())
+    return out
+
+
+def final_returns(runs: Iterable) -> dict[str, np.ndarray]:
+    """Each agent's returns of the final evaluation, pooled over its seeds."""
+    out: dict[str, list[float]] = {}
+    for run in runs:
+        out.setdefault(agent_label(run.config), []).extend(run.summary()["final"]["returns"])
+    return {label: np.asarray(r, dtype=float) for label, r in out.items()}
 
 
 def by_agent(records: Iterable[Mapping]) -> dict[str, list[dict]]:

@@ -10,7 +10,9 @@ to solve exactly, in the order the chapter uses them:
 - the projected operator Π_W1 T^π iterated to its fixed point, and stochastic quantile-regression
   TD (eqs. 4.19–4.21; Dabney et al. 2018b);
 - a Gaussian mixture with an exact CDF and quantile function, and an IQN quantile function
-  (Dabney et al. 2018a) fitted to its samples by quantile regression.
+  (Dabney et al. 2018a) fitted to its samples by quantile regression;
+- one plotting function per figure of the chapter (W1, the projection, the losses, QR-TD, the IQN
+  fit); each returns a matplotlib Figure and writes nothing.
 
 Distributions are ``(values, probs)`` pairs of 1-D numpy arrays, as in :mod:`thesis_rl.quantile`.
 """
@@ -20,21 +22,29 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from scipy.special import ndtr
 from torch import nn
 
 from ..nets import IQNHead
+from ..plots import COLORS
 from ..quantile import (
     _check_kappa,
     _check_levels,
     as_distribution,
+    cdf,
     merge_atoms,
+    pinball_loss,
+    quantile_function,
+    quantile_huber_loss,
     quantile_midpoints,
     quantile_projection,
     quantile_td_loss,
     w1_to_atoms,
+    wasserstein1,
+    wasserstein1_quantile_form,
 )
 
 # --------------------------------------------------------------------------------------------------
@@ -461,3 +471,172 @@ def iqn_quantiles(model: torch.nn.Module, levels) -> np.ndarray:
     taus = torch.as_tensor(np.asarray(levels, dtype=np.float32)).reshape(1, -1)  # (1, L)
     with torch.no_grad():
         return model(taus).squeeze(0).numpy().astype(float)  # (L,)
+
+
+def gaussian_mixture_pdf(z, weights, means, stds) -> np.ndarray:
+    """f(z) = Σ_k w_k φ((z − μ_k)/σ_k)/σ_k of a 1-D Gaussian mixture."""
+    weights, means, stds = _check_mixture(weights, means, stds)
+    z = np.asarray(z, dtype=float)
+    u = (z[..., None] - means) / stds
+    return np.sum(weights / (stds * np.sqrt(2 * np.pi)) * np.exp(-0.5 * u**2), axis=-1)
+
+
+def w1_of_shifted_levels(atoms: np.ndarray, n: int, offsets: Sequence[float]) -> list[float]:
+    """W1 between the equally weighted ``atoms`` and their N-atom approximations at the shifted
+    levels τ_i = (i − 1 + s)/N, one per offset s (s = ½: the midpoints, the quantile projection)."""
+    return [
+        w1_to_atoms(atoms, None, quantile_function(atoms, None, (np.arange(n) + s) / n))
+        for s in offsets
+    ]
+
+
+# --------------------------------------------------------------------------------------------------
+# Figures (one function each; only plots.save_figure writes files)
+# --------------------------------------------------------------------------------------------------
+
+
+def plot_wasserstein_area(
+    u_vals, u_probs, y_vals, y_probs, z_range: tuple[float, float] = (-0.5, 4.5)
+) -> plt.Figure:
+    """W1 of two atom distributions U and Y as the area between their CDFs and as the area between
+    their quantile functions (eq. 4.8)."""
+    w1_cdf = wasserstein1(u_vals, y_vals, u_probs, y_probs)
+    w1_qf = wasserstein1_quantile_form(u_vals, y_vals, u_probs, y_probs)
+    z_grid = np.linspace(*z_range, 2001)
+    w_grid = np.linspace(0.0, 1.0, 2001)[1:]
+    fig, (ax_c, ax_q) = plt.subplots(1, 2, figsize=(8.0, 3.2))
+    f_u, f_y = cdf(u_vals, u_probs, z_grid), cdf(y_vals, y_probs, z_grid)
+    ax_c.fill_between(z_grid, f_u, f_y, step="post", color="0.8",
+                      label=f"area = $W_1$ = {w1_cdf:.2f}")  # fmt: skip
+    ax_c.step(z_grid, f_u, where="post", color=COLORS["mean"], label="$F_U$")
+    ax_c.step(z_grid, f_y, where="post", color=COLORS["cvar"], label="$F_Y$")
+    ax_c.set(xlabel="return $z$", ylabel="CDF", title="between the CDFs")
+    ax_c.legend(loc="upper left")
+    qf_u = quantile_function(u_vals, u_probs, w_grid)
+    qf_y = quantile_function(y_vals, y_probs, w_grid)
+    ax_q.fill_between(w_grid, qf_u, qf_y, step="post", color="0.8", label=f"area = {w1_qf:.2f}")
+    ax_q.step(w_grid, qf_u, where="post", color=COLORS["mean"], label="$F_U^{-1}$")
+    ax_q.step(w_grid, qf_y, where="post", color=COLORS["cvar"], label="$F_Y^{-1}$")
+    ax_q.set(
+        xlabel="level $w$", ylabel="quantile", title="between the quantile functions (eq. 4.8)"
+    )
+    ax_q.legend(loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def plot_quantile_projection(
+    mixture: dict, theta: np.ndarray, offsets: np.ndarray, w1_by_offset: dict[int, Sequence[float]]
+) -> plt.Figure:
+    """Left: the CDF of a Gaussian ``mixture`` (keywords weights, means, stds) and its quantile
+    projection ``theta`` onto N atoms at the midpoint levels. Right: W1 of the N-atom approximation
+    against the offset of its levels, one line per N (:func:`w1_of_shifted_levels`)."""
+    n = len(theta)
+    fig, (ax_p, ax_w) = plt.subplots(1, 2, figsize=(8.0, 3.2))
+    z_grid = np.linspace(-4.0, 4.5, 801)
+    ax_p.plot(z_grid, gaussian_mixture_cdf(z_grid, **mixture), color=COLORS["exact"],
+              label="$F_Z$")  # fmt: skip
+    edges = np.concatenate([[z_grid[0]], theta, [z_grid[-1]]])
+    ax_p.stairs(np.arange(n + 1) / n, edges, color=COLORS["learned"], lw=1.8, baseline=None,
+                label=rf"$\Pi_{{W_1}}Z$, $N={n}$")  # fmt: skip
+    for tau_hat, theta_i in zip(quantile_midpoints(n), theta, strict=True):
+        ax_p.plot([z_grid[0], theta_i], [tau_hat, tau_hat], ls=":", color="0.5", lw=0.8)
+        ax_p.plot(theta_i, tau_hat, "o", color=COLORS["learned"], ms=4)
+    ax_p.set(xlabel="return $z$", ylabel="CDF",
+             title=r"atoms at $F^{-1}(\hat\tau_i)$ (dotted: $\hat\tau_i$)")  # fmt: skip
+    ax_p.legend(loc="center right")
+    for n_atoms, w1s in w1_by_offset.items():
+        ax_w.plot(offsets, w1s, label=f"$N={n_atoms}$")
+    ax_w.axvline(0.5, color="0.5", ls="--", lw=0.8)
+    ax_w.set(xlabel=r"offset $s$ of the levels $\tau_i = (i-1+s)/N$",
+             ylabel="$W_1(Z, Z_\\theta)$", title="midpoints ($s = 1/2$) minimise $W_1$")  # fmt: skip
+    ax_w.legend()
+    fig.tight_layout()
+    return fig
+
+
+def plot_quantile_losses(
+    taus: Sequence[float] = (0.25, 0.5, 0.75, 0.9), kappa: float = 0.5
+) -> plt.Figure:
+    """The pinball loss ρ_τ (eq. 4.17) and its Huber variant ρ^κ_τ (Dabney et al. 2018b, eq. 10)
+    for a few levels τ, the pinball loss dotted beside the Huber one."""
+    u_grid = np.linspace(-1.0, 1.0, 401)
+    fig, (ax_l, ax_h) = plt.subplots(1, 2, figsize=(8.0, 3.2), sharey=True)
+    for tau in taus:
+        (line,) = ax_l.plot(u_grid, pinball_loss(u_grid, tau), label=rf"$\tau = {tau}$")
+        ax_h.plot(u_grid, quantile_huber_loss(u_grid, tau, kappa), color=line.get_color(),
+                  label=rf"$\tau = {tau}$")  # fmt: skip
+        ax_h.plot(u_grid, pinball_loss(u_grid, tau), color=line.get_color(), ls=":", lw=0.9)
+    ax_h.axvspan(-kappa, kappa, color="0.9", zorder=0)
+    ax_h.text(0.0, 0.75, "dotted: $\\rho_\\tau$", ha="center", fontsize=8)
+    ax_l.set(xlabel="$u$", ylabel="loss", title=r"quantile loss $\rho_\tau(u)$ (eq. 4.17)")
+    ax_h.set(xlabel="$u$", title=rf"quantile Huber $\rho^\kappa_\tau(u)$, $\kappa = {kappa}$")
+    ax_l.legend()
+    ax_h.text(0.0, 0.85, r"$|u| \leq \kappa$", ha="center", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_qrtd_chain(
+    exact: Sequence[Distribution], theta_star: np.ndarray, theta_qrtd: np.ndarray, states
+) -> plt.Figure:
+    """Per state of ``states`` (four): the exact quantile function of the return, its quantile
+    projection, the fixed point of Π_W1 T^π and the atoms learned by QR-TD, at the midpoints."""
+    n = theta_star.shape[1]
+    hat_taus = quantile_midpoints(n)
+    fig, axes = plt.subplots(2, 2, figsize=(8.0, 5.6), sharex=True)
+    for ax, x in zip(axes.ravel(), states, strict=True):
+        vals, probs = exact[x]
+        ax.stairs(vals, np.concatenate([[0.0], np.cumsum(probs)]), color=COLORS["exact"], lw=1.2,
+                  baseline=None, label=r"exact $F^{-1}_{Z(x)}$")  # fmt: skip
+        ax.plot(hat_taus, quantile_projection(vals, probs, n), "s", mfc="none",
+                color=COLORS["exact"], ms=7, label=r"projection $\Pi_{W_1}Z$")  # fmt: skip
+        ax.plot(hat_taus, theta_star[x], "x", color=COLORS["cvar"], ms=7,
+                label=r"fixed point of $\Pi_{W_1}\mathcal{T}^\pi$")  # fmt: skip
+        ax.plot(hat_taus, theta_qrtd[x], "o", color=COLORS["learned"], ms=4, label="QRTD")
+        ax.set_title(f"state {x}")
+    for ax in axes[1]:
+        ax.set_xlabel(r"level $\tau$")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("return")
+    axes[1, 1].legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def plot_qrtd_w1(result: QRTDResult, w1_fixed: Sequence[float], states) -> plt.Figure:
+    """QR-TD's W1 error per state over the episodes (log scale), with the W1 of the fixed point of
+    Π_W1 T^π dashed (``w1_fixed[i]`` belongs to ``states[i]``)."""
+    fig, ax = plt.subplots()
+    for x, floor in zip(states, w1_fixed, strict=True):
+        (line,) = ax.plot(result.episodes, result.w1[:, x], label=f"state {x}")
+        ax.axhline(floor, color=line.get_color(), ls="--", lw=0.8)
+    ax.set_yscale("log")
+    ax.set(xlabel="episodes", ylabel=r"$W_1(Z_\theta(x), Z^\pi(x))$",
+           title="QRTD against the exact return (dashed: fixed point)")  # fmt: skip
+    ax.legend()
+    return fig
+
+
+def plot_iqn_fit(
+    levels: np.ndarray, fitted: np.ndarray, samples: np.ndarray, mixture: dict
+) -> plt.Figure:
+    """An IQN quantile function ``fitted`` at ``levels`` beside the exact one of the Gaussian
+    ``mixture``, and the same as densities beside the training ``samples``."""
+    exact_q = gaussian_mixture_quantile(levels, **mixture)
+    fig, (ax_q, ax_h) = plt.subplots(1, 2, figsize=(8.0, 3.2))
+    ax_q.plot(levels, exact_q, color=COLORS["exact"], label="exact $F^{-1}$")
+    ax_q.plot(levels, fitted, color=COLORS["learned"], ls="--", label=r"IQN $Z(\tau)$")
+    ax_q.set(xlabel=r"level $\tau$", ylabel="value", title="quantile function")
+    ax_q.legend(loc="upper left")
+    bins = np.linspace(-4.0, 4.5, 60)
+    z_grid = np.linspace(-4.0, 4.5, 400)
+    ax_h.hist(samples, bins=bins, density=True, color="0.8", label="training samples")
+    ax_h.hist(fitted, bins=bins, density=True, histtype="step", color=COLORS["learned"], lw=1.5,
+              label=r"IQN at $\tau$ on a grid")  # fmt: skip
+    ax_h.plot(z_grid, gaussian_mixture_pdf(z_grid, **mixture), color=COLORS["exact"], lw=1.0,
+              label="exact density")  # fmt: skip
+    ax_h.set(xlabel="value", ylabel="density", title="the same, as densities")
+    ax_h.legend(loc="upper left")
+    fig.tight_layout()
+    return fig
