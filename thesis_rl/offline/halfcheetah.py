@@ -38,11 +38,12 @@ from .loop import OfflineRunConfig, with_fingerprint
 
 #: The CVaR level of the CVaR agent and of every reported statistic (thesis).
 ALPHA = 0.1
-#: O-DDACVaR's settings for the chapter: the thesis's (O-RAAC's halfcheetah-medium settings, λ = 0.5),
-#: with the VAE trained first, alone, and frozen (this project): its loss involves neither the critic
-#: nor the actor, so one VAE per seed serves the Mean and the CVaR agent, and each later update is
-#: about three times cheaper than one that also trains the 750-750 VAE.
-AGENT_CONFIG = ODDACVaRConfig(vae_pretrain_updates=10_000)
+#: O-DDACVaR's settings for the chapter: the thesis's (O-RAAC's halfcheetah-medium settings, λ = 0.5).
+#: The grid trains the VAE first, alone, for the budget's ``vae_updates`` and freezes it (this
+#: project): its loss involves neither the critic nor the actor, so one VAE per seed serves the Mean
+#: and the CVaR agent, and each later update is about three times cheaper than one that also trains
+#: the 750-750 VAE.
+AGENT_CONFIG = ODDACVaRConfig()
 #: The plain offline baseline: DDACVaR's IQN critic and tanh actor with TD3's target smoothing,
 #: risk-neutral, and no behaviour model.
 BASELINE_CONFIG = DDACVaRConfig()
@@ -55,7 +56,7 @@ AGENTS: dict[str, tuple[str, float]] = {
 AGENT_COLORS = {
     "Mean": COLORS["risk_neutral"], "CVaR": COLORS["risk_averse"], "offline-td3": "#7F7F7F",
 }  # fmt: skip
-#: The finished thesis's HalfCheetah numbers (500 evaluation episodes of 200 steps; the finished thesis's HalfCheetah table).
+#: The finished thesis's HalfCheetah numbers (its §5.2: 500 evaluation episodes of 200 steps).
 THESIS_REPORTED: dict[str, dict[str, float]] = {
     "Mean": {"mean": 220.75, "cvar_0.1": -131.77},
     "CVaR": {"mean": 238.18, "cvar_0.1": 130.63},
