@@ -1,4 +1,6 @@
-"""The helpers of chapter 03 against closed forms: DPG, OU spread, Car actors, IQN evaluation, risk."""
+"""The worked examples against closed forms: chapter 01's skewed reward; chapter 02's chain MDP, QR-TD
+and IQN fit; chapter 03's DPG, OU spread, Car actors, IQN evaluation and risk; chapter 05's one-state
+extrapolation task; and the chapters' figure functions on small inputs."""
 
 import dataclasses
 import math
@@ -8,8 +10,8 @@ import pytest
 import torch
 from scipy.special import ndtr
 
-from thesis_rl import toys as demos
-from thesis_rl.agents import OUNoise
+from thesis_rl import quantile as q
+from thesis_rl.agents import DDACVaR, OUNoise
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.ddpg import q_actor_loss
 from thesis_rl.envs.car import (
@@ -22,6 +24,11 @@ from thesis_rl.envs.car import (
 )
 from thesis_rl.nets import Actor
 from thesis_rl.risk import Distortion, distorted_expectation
+from thesis_rl.risk import cvar_of_quantile_fn as cvar_quantile
+from thesis_rl.toys import batch_rl as batch
+from thesis_rl.toys import cvar as cvar_examples
+from thesis_rl.toys import ddpg_iqn as demos
+from thesis_rl.toys import distributional as dist
 
 torch.set_num_threads(1)
 
@@ -33,6 +40,34 @@ def _states(n: int = 64, seed: int = 0) -> torch.Tensor:
     return torch.as_tensor(
         np.stack([rng.uniform(0, 2, n), rng.uniform(0, 1.5, n)], axis=1), dtype=torch.float32
     )  # (n, 2)
+
+
+# --- chapter 01: the skewed reward ---------------------------------------------------------------
+
+
+def test_skewed_reward_closed_forms_match_quadrature_and_the_tail_integral():
+    z = cvar_examples.SkewedReward(shift=4.0, sigma=0.8)
+    assert z.mean() == pytest.approx(4.0 - math.exp(0.32))
+    assert float(z.cvar(1.0)) == pytest.approx(z.mean(), abs=1e-12)
+    for alpha in (0.01, 0.1, 0.5):
+        exact = float(z.cvar(alpha))
+        assert cvar_quantile(z.quantile, alpha) == pytest.approx(exact, abs=1e-6)
+        assert z.tail_expectation(alpha) == pytest.approx(exact, abs=1e-6)
+    # the density is that of Z: its integral up to a quantile is the level
+    from scipy import integrate
+
+    mass, _ = integrate.quad(z.density, -np.inf, z.quantile(0.3))
+    assert mass == pytest.approx(0.3, abs=1e-8)
+
+
+def test_cvar_six_ways_agree():
+    z = cvar_examples.SkewedReward()
+    samples = z.shift - np.random.default_rng(0).lognormal(0.0, z.sigma, size=20_000)
+    forms = cvar_examples.cvar_six_ways(z, samples, 0.1)
+    dist_forms = [forms[k] for k in ("closed form", "tail expectation", "quantile integral")]
+    sample_forms = [forms[k] for k in ("tail weights", "Rockafellar–Uryasev", "dual LP")]
+    assert np.ptp(dist_forms) < 1e-6 and np.ptp(sample_forms) < 1e-6
+    assert abs(sample_forms[0] - dist_forms[0]) < 0.1  # sampling error of 20,000 draws
 
 
 # --- the deterministic policy gradient --------------------------------------------------------------
@@ -248,3 +283,228 @@ def test_smoothing_speeding_probability_closed_form_and_sampled():
         np.testing.assert_allclose(frac, exact, atol=0.015)
     with pytest.raises(ValueError, match="noise_std"):
         demos.smoothing_speeding_probability(0.0, 1.0, PARAMS, noise_std=-0.1)
+
+
+# --- chapter 02: finite MDPs, exact return distribution, projected operator, QR-TD ----------------
+
+
+def test_exact_return_distribution_two_step_chain_by_hand():
+    # 0 → 1 → 2 (terminal), deterministic moves, step reward in {0, 1} w.p. 1/2, final in {-6, 4}.
+    mdp = dist.chain_mdp(n_states=3, p_skip=0.0, final_probs=(0.25, 0.75), gamma=0.5)
+    z = dist.exact_return_distribution(mdp)
+    np.testing.assert_allclose(z[1][0], [-6.0, 4.0])
+    np.testing.assert_allclose(z[1][1], [0.25, 0.75])
+    # Z(0) = R_step + 0.5·Z(1): {-3, -2, 2, 3} with probs {1/8, 1/8, 3/8, 3/8}
+    np.testing.assert_allclose(z[0][0], [-3.0, -2.0, 2.0, 3.0])
+    np.testing.assert_allclose(z[0][1], [0.125, 0.125, 0.375, 0.375])
+    np.testing.assert_allclose(z[2][0], [0.0])
+
+
+def test_exact_distribution_is_fixed_point_of_bellman_operator_and_mean_matches():
+    mdp = dist.chain_mdp()
+    z = dist.exact_return_distribution(mdp)
+    # mean return by the ordinary Bellman equation V = r̄ + γ P V (solve the linear system)
+    S = mdp.n_states
+    r_bar = np.sum(mdp.P[:, :, None] * mdp.reward_values * mdp.reward_probs, axis=(1, 2))
+    live = ~mdp.terminal
+    P_live = mdp.P[np.ix_(live, live)]
+    v = np.zeros(S)
+    v[live] = np.linalg.solve(np.eye(live.sum()) - mdp.gamma * P_live, r_bar[live])
+    for x in range(S):
+        assert np.sum(z[x][0] * z[x][1]) == pytest.approx(v[x], abs=1e-12)
+        assert z[x][1].sum() == pytest.approx(1.0)
+        target = dist.bellman_target(mdp, x, z)
+        assert q.wasserstein1(target[0], z[x][0], target[1], z[x][1]) == pytest.approx(0, abs=1e-12)
+
+
+def test_cyclic_mdp_is_refused_by_enumeration():
+    P = np.array([[0.5, 0.5], [0.0, 1.0]])
+    mdp = dist.FiniteMDP(P, np.zeros((2, 2, 1)), np.ones((2, 2, 1)), np.array([False, True]), 0.9)
+    with pytest.raises(ValueError, match="cycle"):
+        dist.exact_return_distribution(mdp)
+
+
+def test_fixed_point_equals_projection_with_deterministic_moves_and_step_rewards():
+    # Only the final reward is random: Z(x) = c_x + γ^k R_final. Quantiles commute with increasing
+    # affine maps and a shifted, scaled uniform N-atom distribution is again one, so Π T^π keeps
+    # the projection exact at every state: θ*(x) = Π_W1 Z^π(x).
+    mdp = dist.chain_mdp(
+        n_states=6,
+        p_skip=0.0,
+        step_rewards=(-1.0,),
+        step_probs=(1.0,),
+        final_rewards=(-10.0, 0.0, 5.0),
+        final_probs=(0.1, 0.3, 0.6),
+        gamma=0.8,
+    )
+    z = dist.exact_return_distribution(mdp)
+    for n in (3, 5, 10):
+        theta, iters = dist.projected_fixed_point(mdp, n)
+        assert iters == mdp.n_states  # one sweep per step of the chain, plus the confirming one
+        for x in range(mdp.n_states):
+            np.testing.assert_allclose(theta[x], q.quantile_projection(*z[x], n), atol=1e-12)
+
+
+def test_fixed_point_on_stochastic_chain_exact_next_to_terminal_and_never_better_than_projection():
+    mdp = dist.chain_mdp()  # stochastic skips and step rewards
+    z = dist.exact_return_distribution(mdp)
+    n = 8
+    theta, _ = dist.projected_fixed_point(mdp, n)
+    last_live = mdp.n_states - 2  # its only successor is terminal: T^π Z_θ is the reward itself
+    np.testing.assert_allclose(theta[last_live], q.quantile_projection(*z[last_live], n))
+    gaps = []
+    for x in range(mdp.n_states - 1):
+        w_fixed = q.w1_to_atoms(*z[x], theta[x])
+        w_proj = q.w1_to_atoms(*z[x], q.quantile_projection(*z[x], n))
+        assert w_fixed >= w_proj - 1e-12  # the projection is the W1-best N-atom distribution
+        gaps.append(w_fixed - w_proj)
+    assert gaps[0] > 0.01  # at the start state the projected operator does not commute with Π
+    # and the fixed point is really fixed
+    np.testing.assert_allclose(dist.projected_bellman_operator(mdp, theta), theta, atol=1e-12)
+
+
+def test_stochastic_qr_td_converges_near_projected_fixed_point():
+    mdp = dist.chain_mdp()
+    n = 8
+    theta_star, _ = dist.projected_fixed_point(mdp, n)
+    res = dist.qr_td(mdp, n, n_episodes=4000, lr=0.2, lr_end=0.01, seed=0, eval_every=500)
+    start_gap = [q.wasserstein1(theta_star[x], np.zeros(n)) for x in range(4)]
+    end_gap = [q.wasserstein1(theta_star[x], res.theta[x]) for x in range(4)]
+    assert min(start_gap) > 2.0
+    assert max(end_gap) < 0.3  # a tenth of the smallest starting distance, or better
+    assert res.w1.shape == (len(res.episodes), mdp.n_states)
+    assert res.w1[-1, 0] < 0.25 * res.w1[0, 0]
+    # seeded: the same call gives the same atoms
+    again = dist.qr_td(mdp, n, n_episodes=50, lr=0.1, seed=0)
+    np.testing.assert_array_equal(
+        again.theta, dist.qr_td(mdp, n, n_episodes=50, lr=0.1, seed=0).theta
+    )
+
+
+# --- chapter 02: Gaussian mixture and the IQN fit -------------------------------------------------
+
+
+def test_gaussian_mixture_quantile_inverts_cdf():
+    w, mu, sd = (0.3, 0.7), (-2.0, 1.5), (0.5, 0.7)
+    levels = np.array([0.01, 0.3, 0.5, 0.99])
+    z = dist.gaussian_mixture_quantile(levels, w, mu, sd)
+    np.testing.assert_allclose(dist.gaussian_mixture_cdf(z, w, mu, sd), levels, atol=1e-10)
+    # one component: the normal quantile
+    assert dist.gaussian_mixture_quantile(0.8, (1.0,), (1.0,), (2.0,)) == pytest.approx(
+        1.0 + 2.0 * 0.8416212335729143
+    )
+
+
+def test_fit_iqn_to_samples_learns_a_point_mass_and_is_seeded():
+    torch.set_num_threads(1)
+    samples = np.full(64, 1.5)
+    fit = dist.fit_iqn_to_samples(samples, n_steps=300, batch_size=16, n_taus=8, lr=1e-2, seed=0)
+    z = dist.iqn_quantiles(fit.model, [0.1, 0.5, 0.9])
+    np.testing.assert_allclose(z, 1.5, atol=0.1)
+    assert fit.losses[-20:].mean() < fit.losses[:20].mean()
+    again = dist.fit_iqn_to_samples(samples, n_steps=5, batch_size=4, n_taus=3, seed=0)
+    same = dist.fit_iqn_to_samples(samples, n_steps=5, batch_size=4, n_taus=3, seed=0)
+    np.testing.assert_array_equal(again.losses, same.losses)
+
+
+def test_learned_feature_iqn_shape_and_gradients():
+    model = dist.LearnedFeatureIQN(feature_dim=8, n_cos=8, hidden=16)
+    z = model(torch.rand(5, 11))
+    assert z.shape == (5, 11)
+    z.sum().backward()
+    assert model.psi.grad is not None and model.psi.grad.abs().sum() > 0
+    # one shared feature: every row of the batch is the same function of τ
+    taus = torch.rand(1, 4).expand(3, 4)
+    out = model(taus)
+    torch.testing.assert_close(out, out[:1].expand(3, 4))
+
+
+def test_gaussian_mixture_pdf_is_the_derivative_of_its_cdf():
+    w, mu, sd = (0.3, 0.7), (-2.0, 1.5), (0.5, 0.7)
+    z = np.linspace(-4.0, 4.0, 17)
+    h = 1e-5
+    slope = dist.gaussian_mixture_cdf(z + h, w, mu, sd) - dist.gaussian_mixture_cdf(
+        z - h, w, mu, sd
+    )
+    np.testing.assert_allclose(dist.gaussian_mixture_pdf(z, w, mu, sd), slope / (2 * h), atol=1e-7)
+
+
+def test_shifted_levels_are_w1_best_at_the_midpoints():
+    atoms = dist.gaussian_mixture_quantile(
+        q.quantile_midpoints(400), (0.3, 0.7), (-2, 1.5), (0.5, 0.7)
+    )
+    offsets = np.linspace(0.0, 1.0, 21)
+    w1s = dist.w1_of_shifted_levels(atoms, 5, offsets)
+    assert int(np.argmin(w1s)) == 10  # s = 0.5
+    assert w1s[10] == pytest.approx(
+        q.w1_to_atoms(atoms, None, q.quantile_projection(atoms, None, 5))
+    )
+
+
+def test_bad_chain_input_raises_a_clear_error():
+    with pytest.raises(ValueError, match="sum to 1"):
+        dist.chain_mdp(step_probs=(0.5, 0.4))
+
+
+# --- chapter 05: the one-state extrapolation task -------------------------------------------------
+
+
+def test_bandit_values_and_dataset():
+    assert batch.bandit_value(0.0, 0.9) == pytest.approx(10.0)
+    assert batch.bandit_value(1.0, 0.5) == pytest.approx(-2.0)
+    data = batch.bandit_dataset(n=500, behaviour_mean=-0.6, behaviour_std=0.05, seed=1)
+    assert len(data) == 500 and data.obs_dim == 1 and data.act_dim == 1
+    assert abs(float(data.actions.mean()) + 0.6) < 0.01 and float(data.actions.std()) < 0.06
+    assert np.all(data.observations == 0) and np.all(data.terminals == 0)
+
+
+def test_extrapolation_study_logs_the_policy_and_the_exact_value_of_its_action():
+    agent = DDACVaR(
+        1,
+        1,
+        DDACVaRConfig(actor_hidden=(32, 32), critic_hidden=32, batch_size=32, gamma=0.9),
+        seed=0,
+        device="cpu",
+    )
+    out = batch.extrapolation_study(agent, batch.bandit_dataset(n=200), updates=20, log_every=10)
+    np.testing.assert_array_equal(out["update"], [10, 20])
+    np.testing.assert_allclose(out["true"], batch.bandit_value(out["action"], 0.9))
+    assert np.all(np.isfinite(out["estimate"]))
+
+
+# --- the chapters' figure functions ------------------------------------------------------------------
+
+
+def test_figure_functions_draw_their_panels():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    z = cvar_examples.SkewedReward()
+    sample = z.shift - np.random.default_rng(0).lognormal(0.0, z.sigma, size=200)
+    dice = np.r_[-2000.0, np.full(35, 200.0)]
+    mix = {"weights": (0.3, 0.7), "means": (-2.0, 1.5), "stds": (0.5, 0.7)}
+    chain = dist.chain_mdp()
+    exact = dist.exact_return_distribution(chain)
+    theta, _ = dist.projected_fixed_point(chain, 4)
+    qrtd = dist.qr_td(chain, 4, n_episodes=20, seed=0, eval_every=5)
+    levels = q.quantile_midpoints(50)
+    figures = {
+        cvar_examples.plot_cvar_why(z): 1,
+        cvar_examples.plot_rockafellar_uryasev(z, sample, dice): 2,
+        cvar_examples.plot_dual_envelope(np.sort(sample[:6]), np.full(6, 1 / 6), 0.3): 2,
+        cvar_examples.plot_distortion_weights([Distortion("neutral"), Distortion("wang")]): 2,
+        dist.plot_wasserstein_area([0.0, 1.0], [0.5, 0.5], [0.5], [1.0]): 2,
+        dist.plot_quantile_projection(
+            mix, np.array([-2.0, 1.0, 2.0]), np.r_[0.4, 0.5], {3: [1, 0]}
+        ): 2,
+        dist.plot_quantile_losses(): 2,
+        dist.plot_qrtd_chain(exact, theta, qrtd.theta, [0, 1, 2, 3]): 4,
+        dist.plot_qrtd_w1(qrtd, [0.2, 0.1, 0.1, 0.0], [0, 1, 2, 3]): 1,
+        dist.plot_iqn_fit(levels, dist.gaussian_mixture_quantile(levels, **mix), sample, mix): 2,
+    }
+    for fig, n_axes in figures.items():
+        assert len(fig.axes) == n_axes
+        assert all(ax.has_data() for ax in fig.axes)
+        plt.close(fig)
