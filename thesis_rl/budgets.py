@@ -6,6 +6,8 @@ algorithm. Each budget is a frozen dataclass built with keywords, one per profil
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from .paths import check_profile
 
 # --------------------------------------------------------------------------------------------------
