@@ -80,6 +80,9 @@ def halfcheetah_budget(profile: str) -> HalfCheetahBudget:
 # --------------------------------------------------------------------------------------------------
 
 
-def _lookup(table: dict, profile: str):
-    """``table[profile]`` after checking the profile's name."""
-    return table[check_profile(profile)]
+def _lookup(table: dict, profile: str, what: str):
+    """``table[profile]`` after checking the profile's name; ``what`` names the chapter's budget."""
+    profile = check_profile(profile)
+    if profile not in table:
+        raise KeyError(f"no {what} budget for profile {profile!r}")
+    return table[profile]
