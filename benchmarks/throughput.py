@@ -373,7 +373,7 @@ def measure_compile(steps: int = 200) -> dict:
 
 def measure_allocator(repeats: int = 4) -> dict:
     """The reference Car update in fresh processes with glibc's default allocator settings and with
-    :func:`thesis_rl.agents.common.keep_freed_memory`, alternating (a process setting, so it cannot
+    :func:`thesis_rl.speed.keep_freed_memory`, alternating (a process setting, so it cannot
     be switched inside one process like the implementations)."""
     rates = {"default": [], "keep_freed_memory": []}
     for r in range(repeats):
@@ -447,7 +447,7 @@ def _child_allocator(name: str) -> None:
     with speed.reference():
         speed_setup()  # denormals only: the reference leaves the allocator alone
         if name == "keep_freed_memory":
-            from thesis_rl.agents.common import keep_freed_memory
+            from thesis_rl.speed import keep_freed_memory
 
             keep_freed_memory()
         step = car_ddacvar()

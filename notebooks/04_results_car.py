@@ -283,7 +283,7 @@ for preset, opt in STATIC_OPT.items():
 #
 # **This project's additions**, each trained beside the recipe with the same budget:
 #
-# - `static`: the static-CVaR agent (`DDACVaRConfig(objective="static")`, section 8) on the risk
+# - `static`: the static-CVaR agent (`StaticCVaRConfig`, section 8) on the risk
 #   case of both Cars;
 # - `nested`: the iterated-CVaR target (`target="nested"`, section 8) on the draft's risk case;
 # - `cruise`: the safe cruise at $P = 1$ (`search_candidates=16`, `critic_features=64`,
@@ -623,12 +623,12 @@ display(Markdown(cr.results_table(RESULTS, cases=[("final", 0.2)])))
 #   tree of fines (`threshold_return_distribution`).
 
 # %%
-from thesis_rl.agents import ddacvar
+from thesis_rl.agents import static
 
-show_source(ddacvar.shortfall_actor_loss)
+show_source(static.shortfall_actor_loss)
 
 # %%
-show_source(ddacvar.DDACVaR._update_static)
+show_source(static.StaticCVaR.update)
 
 # %% [markdown]
 # The exact values of the two plans that matter under each reading (draft preset, $P = 0.2$): the

@@ -1,28 +1,51 @@
-"""Agents: losses and updates of DDACVaR and DDPG on hand-made batches, targets, noise, configs."""
+"""Agents: losses and updates of DDACVaR and DDPG on hand-made batches, targets, noise, configs;
+this project's options and the factory that builds the agent a config asks for."""
 
 import copy
+import inspect
 
 import numpy as np
 import pytest
 import torch
 
-from thesis_rl.agents import DDPG, DDACVaR, DDACVaRConfig, DDPGConfig, OUNoise
+from thesis_rl.agents import (
+    DDPG,
+    DDACVaR,
+    DDACVaRConfig,
+    DDACVaROptions,
+    DDACVaROptionsConfig,
+    DDPGConfig,
+    ODDACVaR,
+    ODDACVaRConfig,
+    OUNoise,
+    StaticCVaR,
+    StaticCVaRConfig,
+    build_agent,
+    config_from_data,
+    ddacvar_config,
+)
 from thesis_rl.agents.common import actor_action, make_target, smoothed_target_action, soft_update
 from thesis_rl.agents.ddacvar import (
     actor_taus,
-    candidate_actions,
     iqn_critic_loss,
     iqn_td_target,
     risk_actor_loss,
-    risk_levels,
-    search_actions,
-    search_actor_loss,
     uniform_taus,
 )
 from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
+from thesis_rl.agents.factory import config_fields
+from thesis_rl.agents.options import nested_td_target
+from thesis_rl.agents.search import (
+    candidate_actions,
+    candidate_values,
+    risk_levels,
+    search_actions,
+    search_actor_loss,
+)
 from thesis_rl.nets import Actor, IQNCritic, ScalarCritic
 from thesis_rl.replay import Batch
 from thesis_rl.risk import Distortion
+from thesis_rl.runs import canonical_config, config_hash
 
 SMALL = {"actor_hidden": (32, 32)}
 
@@ -164,16 +187,18 @@ def test_nested_target_is_reward_plus_the_tail_mean():
     critic, actor, critic_targ, actor_targ = _iqn_pair()
     batch = _batch(8)
     tau_primes = actor_taus(8, 32, Distortion("cvar", alpha=0.1), torch.Generator().manual_seed(2))
-    full = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.9, 0.0)  # (B, N')
-    nested = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.9, 0.0, nested=True)
-    assert nested.shape == (8, 1)
+    next_act = actor_targ(batch.next_obs)  # (B, 1)
+    full = iqn_td_target(critic_targ, actor_targ, batch, tau_primes, 0.9, next_act=next_act)
+    nested = nested_td_target(critic_targ, batch, next_act, tau_primes, 0.9)
+    assert full.shape == (8, 32) and nested.shape == (8, 1) and not nested.requires_grad
     torch.testing.assert_close(nested[:, 0], full.mean(dim=1))
-    agent = DDACVaR(2, 1, DDACVaRConfig(alpha=0.1, target="nested", critic_hidden=32, **SMALL))
+    cfg = DDACVaROptionsConfig(alpha=0.1, target="nested", critic_hidden=32, **SMALL)
+    agent = DDACVaROptions(2, 1, cfg)
     for i in range(2):
         out = agent.update(_batch(16, seed=i))
     assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
     with pytest.raises(ValueError, match="target"):
-        DDACVaRConfig(target="dynamic")
+        DDACVaROptionsConfig(target="dynamic")
 
 
 def test_iqn_critic_loss_finite_grad_only_into_critic_and_decreases():
@@ -356,7 +381,7 @@ def test_candidate_values_equal_the_critic_on_every_pair():
     torch.manual_seed(0)
     critic = IQNCritic(2, 1, hidden=16, feature_dim=8)
     obs, cands, levels = torch.randn(5, 2), torch.rand(7, 1) * 2 - 1, torch.rand(1, 4)
-    z = critic.candidate_values(obs, cands, levels)  # (5, 7, 4)
+    z = candidate_values(critic, obs, cands, levels)  # (5, 7, 4)
     assert z.shape == (5, 7, 4)
     for m in range(7):
         ref = critic(obs, cands[m].expand(5, 1), levels.expand(5, -1))  # (5, 4)
@@ -411,8 +436,8 @@ def test_search_actor_loss_pulls_a_saturated_actor_straight_through_tanh():
 
 
 def test_ddacvar_update_with_the_action_search():
-    cfg = DDACVaRConfig(alpha=0.1, search_candidates=8, critic_hidden=32, **SMALL)
-    a, b = DDACVaR(2, 1, cfg, seed=3), DDACVaR(2, 1, cfg, seed=3)
+    cfg = DDACVaROptionsConfig(alpha=0.1, search_candidates=8, critic_hidden=32, **SMALL)
+    a, b = DDACVaROptions(2, 1, cfg, seed=3), DDACVaROptions(2, 1, cfg, seed=3)
     batch = _batch(32)
     out = [a.update(batch) for _ in range(4)]
     assert "search_loss" in out[1] and torch.isfinite(out[1]["search_loss"])
@@ -428,10 +453,10 @@ def test_the_searched_target_action_is_not_smoothed():
     batch = _batch(32)
 
     def losses(search: int, noise: float) -> list[dict]:
-        cfg = DDACVaRConfig(
+        cfg = DDACVaROptionsConfig(
             alpha=0.1, search_candidates=search, target_noise=noise, critic_hidden=32, **SMALL
         )
-        agent = DDACVaR(2, 1, cfg, seed=5)
+        agent = DDACVaROptions(2, 1, cfg, seed=5)
         return [agent.update(batch) for _ in range(4)]
 
     assert losses(8, 0.0) == losses(8, 0.3)
@@ -440,11 +465,15 @@ def test_the_searched_target_action_is_not_smoothed():
 
 def test_search_config_validation():
     with pytest.raises(ValueError, match="search_candidates"):
-        DDACVaRConfig(search_candidates=-1)
+        DDACVaROptionsConfig(search_candidates=-1)
     with pytest.raises(ValueError, match="search_candidates"):
-        DDACVaRConfig(search_candidates=2.5)
+        DDACVaROptionsConfig(search_candidates=2.5)
     with pytest.raises(ValueError, match="search_weight"):
-        DDACVaRConfig(search_candidates=4, search_weight=-0.1)
+        DDACVaROptionsConfig(search_candidates=4, search_weight=-0.1)
+    with pytest.raises(ValueError, match="actor_gradient"):
+        DDACVaROptionsConfig(actor_gradient="sigmoid")
+    with pytest.raises(TypeError):  # the thesis's config has no options
+        DDACVaRConfig(search_candidates=4)
 
 
 def test_action_quantiles_are_the_critic_at_the_given_actions_in_return_units():
@@ -462,3 +491,140 @@ def test_action_quantiles_are_the_critic_at_the_given_actions_in_return_units():
     np.testing.assert_allclose(got, manual.numpy() / 0.01, rtol=1e-6)
     # without actions it is the critic at the actor's own action
     np.testing.assert_allclose(agent.action_quantiles(obs, None, taus), agent.quantiles(obs, taus))
+
+
+# --- the thesis's update, this project's options and the factory ---------------------------------
+
+
+def test_the_thesis_update_reads_on_one_screen_and_knows_no_option():
+    source = inspect.getsource(DDACVaR.update)
+    assert len(source.splitlines()) <= 50
+    for word in ("static", "search", "nested", "straight", "threshold", "if c."):
+        assert word not in source, word
+
+
+def test_options_at_their_defaults_are_the_thesis_agent_bit_for_bit():
+    cfg = DDACVaRConfig(alpha=0.1, critic_hidden=32, reward_scale=0.01, **SMALL)
+    thesis = DDACVaR(2, 1, cfg, seed=7, device="cpu")
+    opts = DDACVaROptions(2, 1, DDACVaROptionsConfig(**vars(cfg)), seed=7, device="cpu")
+    for i in range(4):
+        batch = _batch(32, seed=i)
+        assert thesis.update(batch) == opts.update(batch)
+    for p, q in zip(thesis.critic.parameters(), opts.critic.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_ddacvar_config_picks_the_class_the_settings_need():
+    base = DDACVaRConfig(reward_scale=0.01)
+    assert type(ddacvar_config(base)) is DDACVaRConfig and ddacvar_config(base) == base
+    nested = ddacvar_config(base, target="nested")
+    assert type(nested) is DDACVaROptionsConfig and nested.reward_scale == 0.01
+    cruise = ddacvar_config(base, search_candidates=16, critic_features=64)
+    assert type(cruise) is DDACVaROptionsConfig and cruise.critic_features == 64
+    static = ddacvar_config(base, objective="static", threshold_init=5.0)
+    assert type(static) is StaticCVaRConfig and static.threshold_init == 5.0
+    assert type(ddacvar_config(nested, target="distribution")) is DDACVaRConfig
+    with pytest.raises(ValueError, match="static objective"):
+        ddacvar_config(base, threshold_low=-50.0)  # a static setting without the static objective
+    with pytest.raises(ValueError, match="distribution target"):
+        ddacvar_config(base, objective="static", target="nested")
+    with pytest.raises(ValueError, match="objective"):
+        ddacvar_config(objective="dynamic")
+    with pytest.raises(ValueError, match="no setting"):
+        ddacvar_config(base, searches=3)
+    assert {"search_candidates", "threshold_low", "kappa"} <= set(config_fields(DDACVaRConfig))
+    assert set(config_fields(DDPGConfig)) == {
+        f.name for f in DDPGConfig.__dataclass_fields__.values()
+    }
+
+
+def test_build_agent_makes_the_agent_each_config_asks_for():
+    small = {"critic_hidden": 32, **SMALL}
+    cases = [
+        (DDACVaRConfig(**small), DDACVaR),
+        (DDACVaROptionsConfig(search_candidates=4, **small), DDACVaROptions),
+        (StaticCVaRConfig(alpha=0.1, **small), StaticCVaR),
+        (DDPGConfig(critic_hidden=(32,), **SMALL), DDPG),
+        (ODDACVaRConfig(vae_hidden=(16, 16), **small), ODDACVaR),
+    ]
+    for config, cls in cases:
+        assert type(build_agent(config, 2, 1, seed=0, device="cpu")) is cls
+    with pytest.raises(ValueError, match="no agent"):
+        build_agent({"alpha": 0.1}, 2, 1)
+
+
+def test_options_configs_keep_the_run_hashes_of_the_single_config_they_replace():
+    """Before the split every option was a field of one config; a config without an option's field
+    hashes (and is stored and loaded back) as that config did with the option at its default."""
+    old_fields = {
+        "target": "distribution", "search_candidates": 0, "search_weight": 1.0,
+        "actor_gradient": "tanh", "objective": "thesis", "threshold_low": -100.0,
+        "threshold_high": 300.0, "threshold_init": 0.0, "threshold_update": True,
+    }  # fmt: skip
+    thesis = DDACVaRConfig(alpha=0.1, reward_scale=0.01)
+    old_layout = {**canonical_config(thesis), **old_fields}
+    assert config_hash(thesis) == config_hash(old_layout)
+    for config, changes in [
+        (ddacvar_config(thesis, target="nested"), {"target": "nested"}),
+        (ddacvar_config(thesis, search_candidates=16, critic_features=64),
+         {"search_candidates": 16, "critic_features": 64}),
+        (ddacvar_config(thesis, objective="static"), {"objective": "static"}),
+    ]:  # fmt: skip
+        old = {**old_layout, **changes}
+        assert config_hash(config) == config_hash(old)
+        assert config_from_data(DDACVaRConfig, old) == config  # a config file written before
+        assert config_from_data(DDACVaRConfig, canonical_config(config)) == config  # and after
+
+
+# --- pinned against the code before the options moved out of DDACVaR ----------------------------
+
+#: Two updates of each agent on the batches of :func:`_pinned_run`, recorded with the single
+#: DDACVaR class that dispatched over the options (before they moved into agents of their own):
+#: the losses of both updates and float64 sums of the networks' parameters afterwards. On the
+#: machine that recorded them the new agents reproduce them bit for bit; the tolerance only allows
+#: for another CPU's rounding in matrix products.
+PINNED = {
+    "thesis": {'critic_loss': 11.255712509155273, 'actor_loss': -0.013385755941271782, 'critic_loss_0': 11.24096965789795, 'actor_sum': 11.870516189395858, 'critic_sum': 6.193324168852996, 'critic_targ_sum': 6.221256553719286},
+    "nested": {'critic_loss': 11.279552459716797, 'actor_loss': -0.013420081697404385, 'critic_loss_0': 11.237271308898926, 'actor_sum': 11.870514777045173, 'critic_sum': 6.190162338112714, 'critic_targ_sum': 6.22124073721352},
+    "search": {'critic_loss': 11.3358736038208, 'search_loss': 0.30471304059028625, 'actor_loss': 0.29128745198249817, 'critic_loss_0': 11.23964786529541, 'actor_sum': 11.871515914594056, 'critic_sum': 6.221116664353758, 'critic_targ_sum': 6.221395529340953},
+    "cruise": {'critic_loss': 11.115241050720215, 'search_loss': 0.46456608176231384, 'actor_loss': 0.3582368493080139, 'critic_loss_0': 11.057371139526367, 'actor_sum': 11.86719964142685, 'critic_sum': 3.5886657795090287, 'critic_targ_sum': 3.7259827881844103},
+    "static": {'critic_loss': 10.939492225646973, 'actor_loss': 0.9375852346420288, 'critic_loss_0': 11.0571928024292, 'actor_sum': 10.589613890246255, 'critic_sum': 2.9856968329986557, 'critic_targ_sum': 2.9748003182321554},
+    "static_search": {'critic_loss': 10.381549835205078, 'search_loss': 0.15616093575954437, 'actor_loss': 1.0116971731185913, 'critic_loss_0': 11.049790382385254, 'actor_sum': 10.588242740312126, 'critic_sum': 2.9840939026908018, 'critic_targ_sum': 2.974792354609235},
+}  # fmt: skip
+PINNED_SETTINGS = {
+    "thesis": ({}, DDACVaR),
+    "nested": ({"target": "nested", "actor_gradient": "straight_through"}, DDACVaROptions),
+    "search": ({"search_candidates": 8}, DDACVaROptions),
+    "cruise": ({"alpha": 1.0, "search_candidates": 16, "critic_features": 64}, DDACVaROptions),
+    "static": ({"objective": "static"}, StaticCVaR),
+    "static_search": ({"objective": "static", "search_candidates": 8}, StaticCVaR),
+}
+
+
+def _pinned_batch(seed: int) -> Batch:
+    rng = np.random.default_rng(seed)
+    return Batch.from_arrays(
+        rng.normal(size=(32, 2)), rng.uniform(-1, 1, size=(32, 1)),
+        rng.choice([-10.0, -30.0, 260.0], size=32), rng.normal(size=(32, 2)),
+        (rng.random(32) < 0.3).astype(float),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_each_agent_reproduces_the_single_class_it_replaces(name):
+    settings, cls = PINNED_SETTINGS[name]
+    base = DDACVaRConfig(alpha=0.1, reward_scale=0.01, actor_hidden=(32, 32), critic_hidden=32)
+    agent = build_agent(ddacvar_config(base, **settings), 2, 1, seed=4, device="cpu")
+    assert type(agent) is cls
+    out = [agent.update(_pinned_batch(i)) for i in range(2)]
+    got = {k: float(v) for k, v in out[1].items()}
+    got["critic_loss_0"] = float(out[0]["critic_loss"])
+    for key, net in (
+        ("actor_sum", "actor"),
+        ("critic_sum", "critic"),
+        ("critic_targ_sum", "critic_targ"),
+    ):
+        got[key] = float(sum(p.detach().double().sum() for p in getattr(agent, net).parameters()))
+    assert got.keys() == PINNED[name].keys()
+    for key, want in PINNED[name].items():
+        assert got[key] == pytest.approx(want, rel=1e-6, abs=1e-9), key

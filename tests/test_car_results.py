@@ -146,11 +146,10 @@ def test_records_and_the_results_file_round_trip(tmp_path):
 
 
 def test_a_run_with_a_selected_checkpoint_gives_two_records(tmp_path):
-    from thesis_rl.agents import DDACVaRConfig
+    from thesis_rl.agents import StaticCVaRConfig
 
     cfg = CarRunConfig(
-        penalty_prob=1.0, select_metric="eval_mean",
-        agent_config=DDACVaRConfig(objective="static"),
+        penalty_prob=1.0, select_metric="eval_mean", agent_config=StaticCVaRConfig()
     )  # fmt: skip
     run = get_run(cfg.kind, cfg, tmp_path)
     best = {**_final(10.0, 10.0, 0.0, 26.0), "episode": 40, "step": 3000, "score": 10.0}

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
+from thesis_rl.agents.static import StaticCVaRConfig
 from thesis_rl.car import variants as cv
 from thesis_rl.car.loop import CAR_AGENT_CONFIG, CarRunConfig
 from thesis_rl.car.results import budget, car_grid
@@ -132,7 +133,7 @@ def test_car_command_trains_the_static_agent_and_lists_one_selection(tmp_path, c
     assert "| best |" not in printed.split("\n\n")[0]  # only the final policies are listed
     assert "draft, P = 0.2, CVaR (static)" in printed  # scored against the static target
     configs = cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), objective="static").configs()
-    assert all(c.agent_config.objective == "static" for c in configs)
+    assert all(isinstance(c.agent_config, StaticCVaRConfig) for c in configs)
     with pytest.raises(ValueError, match="CVaR agent"):
         cv.Variant("smoke", (("draft", 0.2),), objective="static").configs()
     with pytest.raises(ValueError, match="objective"):

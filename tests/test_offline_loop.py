@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
-from thesis_rl.agents.offline import ODDACVaRConfig
+from thesis_rl.agents.offline import ODDACVaR, ODDACVaRConfig
 from thesis_rl.car.loop import NonFiniteLossError, TrainingInterrupted
 from thesis_rl.offline import loop
 from thesis_rl.offline.batch_rl import bandit_dataset, bandit_value, extrapolation_study
@@ -105,13 +105,13 @@ def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(
     cheetah_data, root, monkeypatch
 ):
     cfg = _config()
-    original = loop.ODDACVaR.update
+    original = ODDACVaR.update
 
     def poisoned(self, batch):
         out = original(self, batch)
         return {**out, "critic_loss": float("nan")} if self.n_updates == 23 else out
 
-    monkeypatch.setattr(loop.ODDACVaR, "update", poisoned)
+    monkeypatch.setattr(ODDACVaR, "update", poisoned)
     with pytest.raises(NonFiniteLossError, match="critic_loss became nan at update 23"):
         _train(cfg, cheetah_data, root)
     run = loop.get_run(cfg.kind, loop.with_fingerprint(cfg, cheetah_data), root)

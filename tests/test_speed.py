@@ -1,11 +1,12 @@
-"""The optimised building blocks against their plain reference implementations (thesis_rl.speed).
+"""The optimised kernels of thesis_rl.speed against the plain formulas they compute.
 
-At the agents' shapes the optimised update computes bit for bit what the reference computes, so the
+At the agents' shapes the optimised update computes bit for bit what the formulas compute, so the
 comparisons are exact (``torch.equal``); where a shape sends elements through a kernel's scalar tail
 (sizes that are not a multiple of the CPU's vector width) they agree to float rounding.
 """
 
 import copy
+import inspect
 import platform
 
 import numpy as np
@@ -14,13 +15,9 @@ import torch
 from torch import nn
 
 from thesis_rl import speed
-from thesis_rl.agents import DDPG, DDACVaR, DDACVaRConfig, DDPGConfig
+from thesis_rl.agents import DDPG, DDACVaRConfig, DDPGConfig, build_agent, ddacvar_config
 from thesis_rl.agents.common import (
-    LeanAdam,
     first_nonfinite,
-    flat_parameters,
-    flatten_parameters,
-    keep_freed_memory,
     loss_floats,
     make_adam,
     make_target,
@@ -29,9 +26,17 @@ from thesis_rl.agents.common import (
 )
 from thesis_rl.car.evaluate import evaluate_policy
 from thesis_rl.envs.car import car_params
-from thesis_rl.nets import Actor, IQNCritic, IQNHeadFunction
-from thesis_rl.quantile import QuantileHuberTD, pinball_loss, quantile_td_loss
+from thesis_rl.nets import Actor, IQNCritic, IQNHead
+from thesis_rl.quantile import huber, pinball_loss, quantile_td_loss
 from thesis_rl.replay import Batch
+from thesis_rl.speed import (
+    IQNHeadFunction,
+    LeanAdam,
+    QuantileHuberTD,
+    flat_parameters,
+    flatten_parameters,
+    keep_freed_memory,
+)
 
 torch.set_num_threads(1)
 
@@ -67,7 +72,26 @@ def test_reference_mode_nests_and_restores():
             assert not speed.use_reference()
         assert speed.use_reference()
     assert not speed.use_reference()
-    assert speed.resolve(True) and not speed.resolve(None)
+
+
+def test_every_marked_formula_has_its_kernel_and_shows_only_the_formula():
+    marked = {
+        "huber": huber, "quantile_td_loss": quantile_td_loss, "IQNHead.forward": IQNHead.forward,
+        "IQNCritic.features": IQNCritic.features, "soft_update": soft_update,
+        "make_target": make_target, "make_adam": make_adam, "noise_free_action": noise_free_action,
+    }  # fmt: skip
+    assert set(speed.KERNELS) == set(marked)
+    for name, fn in marked.items():
+        assert fn.formula.__qualname__ == name
+        source = inspect.getsource(fn)  # what show_source displays: the formula, nothing else
+        assert "speed.optimised" in source
+        for word in ("use_reference", "Function.apply", "flat_parameters", "LeanAdam"):
+            assert word not in source, (name, word)
+    with pytest.raises(KeyError, match="no optimised kernel"):
+
+        @speed.optimised
+        def not_registered():
+            pass
 
 
 # --- the quantile-Huber TD loss ------------------------------------------------------------------
@@ -75,8 +99,9 @@ def test_reference_mode_nests_and_restores():
 
 def _loss_and_grad(pred, target, taus, kappa, reference):
     pred = pred.clone().requires_grad_(True)
-    loss = quantile_td_loss(pred, target, taus, kappa, reference=reference)
-    (grad,) = torch.autograd.grad(loss, pred)
+    with speed.reference(reference):
+        loss = quantile_td_loss(pred, target, taus, kappa)
+        (grad,) = torch.autograd.grad(loss, pred)
     return loss, grad
 
 
@@ -111,18 +136,34 @@ def test_fused_quantile_td_loss_scales_an_upstream_gradient_and_falls_back():
     pred = torch.randn(8, 4, generator=gen, requires_grad=True)
     target, taus = torch.randn(8, 6, generator=gen), torch.rand(8, 4, generator=gen)
     (3.0 * QuantileHuberTD.apply(pred, target, taus, 1.0)).backward()
-    (ref,) = torch.autograd.grad(3.0 * quantile_td_loss(pred, target, taus, reference=True), pred)
+    with speed.reference():
+        (ref,) = torch.autograd.grad(3.0 * quantile_td_loss(pred, target, taus), pred)
     torch.testing.assert_close(pred.grad, ref, rtol=1e-6, atol=1e-9)
-    # κ = 0 is the pinball loss, computed by the reference path
+    # κ = 0 is the pinball loss, computed by the formula
     pinball = pinball_loss(target.unsqueeze(1) - pred.unsqueeze(2), taus.unsqueeze(2))
     expected = pinball.mean(dim=2).sum(dim=1).mean()
     torch.testing.assert_close(quantile_td_loss(pred, target, taus, 0.0), expected)
-    # levels that take a gradient go through autograd's reference path
+    # levels that take a gradient go through the formula, differentiated by autograd
     taus_g = taus.clone().requires_grad_(True)
     quantile_td_loss(pred, target, taus_g).backward()
     assert taus_g.grad is not None
     with pytest.raises(ValueError, match="shape"):
         quantile_td_loss(pred, target, taus[:, :3])
+
+
+@pytest.mark.parametrize("kappa", [0.01, 1.0, 5.0])
+def test_fused_huber_is_the_formula_bit_for_bit(kappa):
+    gen = torch.Generator().manual_seed(5)
+    u = torch.randn(128 * 32 * 32 + 3, generator=gen) * 3 * kappa
+    u[:3] = torch.tensor([kappa, -kappa, 0.0])  # where the two pieces meet, and zero
+    u.requires_grad_(True)
+    fast = huber(u, kappa)
+    (fast_grad,) = torch.autograd.grad(fast.sum(), u)
+    with speed.reference():
+        plain = huber(u, kappa)
+        (plain_grad,) = torch.autograd.grad(plain.sum(), u)
+    assert torch.equal(fast, plain) and torch.equal(fast_grad, plain_grad)
+    np.testing.assert_array_equal(huber(u.detach().numpy(), kappa), plain.detach().numpy())
 
 
 # --- the IQN critic ------------------------------------------------------------------------------
@@ -245,14 +286,18 @@ def _run(make, batches, reference: bool):
         {"alpha": 0.1, "search_candidates": 8},
         {"alpha": 0.1, "target": "nested", "actor_gradient": "straight_through"},
         {"alpha": 0.1, "objective": "static", "reward_scale": 0.01},
+        {"alpha": 0.1, "objective": "static", "reward_scale": 0.01, "search_candidates": 8},
+        {"alpha": 1.0, "search_candidates": 16, "critic_features": 64, "reward_scale": 0.01},
     ],
 )
 def test_optimised_ddacvar_update_is_the_reference_bit_for_bit(overrides):
-    config = DDACVaRConfig(**SMALL, **overrides)
+    """The thesis's agent and each of this project's options (search, nested, straight-through,
+    static with and without the search, the cruise)."""
+    config = ddacvar_config(DDACVaRConfig(**SMALL), **overrides)
     batches = [_batch(128, seed=i) for i in range(6)]
 
     def make():
-        return DDACVaR(2, 1, config, seed=3, device="cpu")
+        return build_agent(config, 2, 1, seed=3, device="cpu")
 
     fast, fast_losses = _run(make, batches, reference=False)
     plain, plain_losses = _run(make, batches, reference=True)
@@ -300,9 +345,9 @@ def test_optimised_oddacvar_update_is_the_reference_bit_for_bit(frozen_vae):
 def test_checkpoints_move_between_the_two_implementations():
     config = DDACVaRConfig(**SMALL)
     batches = [_batch(128, seed=i) for i in range(3)]
-    fast, _ = _run(lambda: DDACVaR(2, 1, config, seed=0, device="cpu"), batches, False)
+    fast, _ = _run(lambda: build_agent(config, 2, 1, seed=0, device="cpu"), batches, False)
     with speed.reference():
-        plain = DDACVaR(2, 1, config, seed=9, device="cpu")
+        plain = build_agent(config, 2, 1, seed=9, device="cpu")
         plain.load_state_dict(copy.deepcopy(fast.state_dict()))
         plain_next = plain.update(_batch(128, seed=10))
     fast_next = fast.update(_batch(128, seed=10))
@@ -316,7 +361,7 @@ def test_ddacvar_on_cuda_matches_its_reference():
     batches = [_batch(128, seed=i).to("cuda") for i in range(4)]
 
     def make():
-        return DDACVaR(2, 1, config, seed=0, device="cuda")
+        return build_agent(config, 2, 1, seed=0, device="cuda")
 
     fast, fast_losses = _run(make, batches, reference=False)
     plain, plain_losses = _run(make, batches, reference=True)
@@ -360,7 +405,7 @@ def test_noise_free_action_by_layers_is_the_module_call(rows):
 
 def test_fast_evaluation_returns_exactly_the_reference_results():
     torch.manual_seed(0)
-    agent = DDACVaR(2, 1, DDACVaRConfig(**SMALL), seed=0, device="cpu")
+    agent = build_agent(DDACVaRConfig(**SMALL), 2, 1, seed=0, device="cpu")
     params = car_params("draft", penalty_prob=0.2)
     fast = evaluate_policy(agent.act, params, 300, seed=5)
     with speed.reference():

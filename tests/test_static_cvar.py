@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_rl.agents.ddacvar import (
-    DDACVaR,
-    DDACVaRConfig,
+from thesis_rl.agents import DDACVaRConfig, build_agent, ddacvar_config
+from thesis_rl.agents.static import (
+    StaticCVaR,
+    StaticCVaRConfig,
     augment_obs,
     draw_thresholds,
     search_shortfall_actions,
@@ -202,11 +203,11 @@ def test_static_optimum_validation():
 
 
 def _static_agent(**kw):
-    cfg = DDACVaRConfig(
-        alpha=0.1, objective="static", batch_size=16, critic_hidden=16, actor_hidden=(16,),
-        reward_scale=0.01, search_candidates=4, **kw,
+    cfg = StaticCVaRConfig(
+        alpha=0.1, batch_size=16, critic_hidden=16, actor_hidden=(16,), reward_scale=0.01,
+        search_candidates=4, **kw,
     )  # fmt: skip
-    return DDACVaR(2, 1, cfg, seed=0, device="cpu")
+    return StaticCVaR(2, 1, cfg, seed=0, device="cpu")
 
 
 def test_augmented_inputs_clip_and_scale_the_threshold():
@@ -293,9 +294,26 @@ def test_the_static_agent_acts_on_its_threshold_and_learns():
 
 
 def test_static_config_validation():
-    with pytest.raises(ValueError, match="objective must be one of"):
-        DDACVaRConfig(objective="dynamic")
+    with pytest.raises(ValueError, match="objective must be"):
+        ddacvar_config(objective="dynamic")
     with pytest.raises(ValueError, match="distribution target"):
-        DDACVaRConfig(objective="static", target="nested")
+        ddacvar_config(objective="static", target="nested")
     with pytest.raises(ValueError, match="threshold_low"):
-        DDACVaRConfig(objective="static", threshold_low=5.0, threshold_high=5.0)
+        StaticCVaRConfig(threshold_low=5.0, threshold_high=5.0)
+    with pytest.raises(ValueError, match="distortion='cvar'"):
+        StaticCVaRConfig(distortion="wang")
+    with pytest.raises(ValueError, match="search_candidates"):
+        StaticCVaRConfig(search_candidates=-2)
+
+
+def test_the_static_agent_sees_the_threshold_and_the_thesis_agent_does_not():
+    """The static agent's networks take [x, v, c]; its checkpoints carry b, the thesis's do not."""
+    agent = _static_agent(threshold_init=5.0)
+    assert agent.actor.net[0].in_features == 3 and agent.critic.obs_net[0].in_features == 3
+    assert agent.state_dict()["threshold"] == 5.0 and agent.static
+    obs = np.array([[0.0, 0.0, 5.0]], dtype=np.float32)
+    q = agent.quantiles(obs, np.array([0.1, 0.9]))
+    np.testing.assert_array_equal(q, agent.quantiles(obs[:, :2], np.array([0.1, 0.9])))
+    thesis = build_agent(DDACVaRConfig(alpha=0.1, critic_hidden=16, actor_hidden=(16,)), 2, 1)
+    assert thesis.actor.net[0].in_features == 2 and not getattr(thesis, "static", False)
+    assert "threshold" not in thesis.state_dict()

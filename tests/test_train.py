@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from thesis_rl import speed
-from thesis_rl.agents import DDACVaR, DDACVaRConfig, DDPGConfig
+from thesis_rl.agents import DDACVaR, DDACVaRConfig, DDPGConfig, StaticCVaRConfig
 from thesis_rl.car import loop as train
 from thesis_rl.car.loop import (
     CHECKPOINT,
@@ -235,9 +235,7 @@ def test_the_curriculum_fines_every_speeding_step_first():
 
 
 def test_a_static_agent_run_tracks_its_threshold(tmp_path):
-    agent_cfg = DDACVaRConfig(
-        batch_size=32, critic_hidden=32, actor_hidden=(32, 32), objective="static"
-    )
+    agent_cfg = StaticCVaRConfig(batch_size=32, critic_hidden=32, actor_hidden=(32, 32))
     run = train_car(_config(agent_config=agent_cfg), progress=False, root=tmp_path)
     rows = run.metrics()
     assert all("threshold" in r for r in rows)

@@ -1,8 +1,13 @@
 """Networks: MLPs, the cosine τ embedding, the IQN head and critic, a scalar critic, actors, and the
 offline agent's behaviour model (a conditional VAE) and perturbation actor.
 
-Architectures follow the sizes of the O-RAAC code (Urpí, Curi and Krause 2021) that the thesis uses (§3.3): the IQN critic computes a state-action
-feature ψ(x, a) once per sample and broadcasts it over the τ's, which is what makes it cheap.
+Architectures follow the sizes of the O-RAAC code (Urpí, Curi and Krause 2021) that the thesis uses
+(§3.3): the IQN critic computes a state-action feature ψ(x, a) once per sample and broadcasts it over
+the τ's, which is what makes it cheap.
+
+Every network is written as its formula. The two marked ``@speed.optimised`` (the IQN head and the
+critic's features) are computed during training by fused kernels in :mod:`thesis_rl.speed`, bit for
+bit the same; inside ``speed.reference()`` the code below runs as written.
 """
 
 from __future__ import annotations
@@ -57,112 +62,18 @@ class IQNHead(nn.Module):
         self.embed = CosineTauEmbedding(n_cos, feature_dim)
         self.out = mlp([feature_dim, hidden, 1])
 
+    @speed.optimised
     def forward(self, psi: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
         """``psi`` (B, F), ``taus`` (B, N) → quantile values (B, N)."""
-        if not speed.use_reference() and not taus.requires_grad:
-            first, last = self.out[0], self.out[2]
-            return IQNHeadFunction.apply(
-                psi, taus, self.embed.freqs, self.embed.linear.weight, self.embed.linear.bias,
-                first.weight, first.bias, last.weight, last.bias,
-            )  # fmt: skip
         phi = self.embed(taus)  # (B, N, F)
         h = psi.unsqueeze(1) * phi  # (B, N, F): ψ computed once, broadcast over the τ's
         return self.out(h).squeeze(-1)  # (B, N)
 
 
-class IQNHeadFunction(torch.autograd.Function):
-    """The IQN head Z = W₂·ReLU(W₁(ψ ⊙ φ(τ)) + b₁) + b₂, φ(τ) = ReLU(W_e·cos(π·i·τ) + b_e), as one
-    autograd node with a hand-written backward (Dabney et al. 2018a, eq. 4).
-
-    It runs the same matrix products as :class:`IQNHead`'s plain forward and the ones autograd
-    would run backwards, so values and gradients agree bit for bit; what it saves is autograd's
-    bookkeeping of a dozen nodes over (B·N, ·) tensors, the in-place ReLUs, and the gradient of the
-    last layer's input as an outer product instead of a matrix product of inner size 1. Gradients
-    that are not needed (the weights while the critic is frozen for the actor's loss) are skipped.
-    """
-
-    @staticmethod
-    def forward(ctx, psi, taus, freqs, w_embed, b_embed, w_first, b_first, w_last, b_last):
-        """``psi`` (B, F), ``taus`` (B, N) and the head's weights → Z values (B, N)."""
-        b, n = taus.shape
-        f = psi.shape[1]
-        cos = torch.cos(taus.reshape(-1, 1) * freqs)  # (B·N, n_cos)
-        phi = torch.addmm(b_embed, cos, w_embed.t()).relu_()  # (B·N, F)
-        h = (phi.view(b, n, f) * psi.unsqueeze(1)).view(b * n, f)  # (B·N, F) ψ ⊙ φ
-        hidden = torch.addmm(b_first, h, w_first.t()).relu_()  # (B·N, hidden)
-        z = torch.addmm(b_last, hidden, w_last.t())  # (B·N, 1)
-        ctx.save_for_backward(psi, cos, phi, h, hidden, w_first, w_last)
-        return z.view(b, n)
-
-    @staticmethod
-    def backward(ctx, grad_z):
-        """Gradients of ψ and of the weights that need them, from ∂loss/∂Z (B, N)."""
-        psi, cos, phi, h, hidden, w_first, w_last = ctx.saved_tensors
-        need = ctx.needs_input_grad
-        b, f = psi.shape
-        n = grad_z.shape[1]
-        grads = [None] * 9
-        dz = grad_z.reshape(-1, 1)  # (B·N, 1)
-        if need[7] or need[8]:
-            grads[7], grads[8] = dz.t().mm(hidden), dz.sum(0)  # (1, hidden), (1,)
-        d_hidden = torch.ops.aten.threshold_backward(dz * w_last, hidden, 0)  # (B·N, hidden)
-        if need[5] or need[6]:
-            grads[5], grads[6] = d_hidden.t().mm(h), d_hidden.sum(0)  # (hidden, F), (hidden,)
-        d_h = d_hidden.mm(w_first).view(b, n, f)  # (B, N, F)
-        if need[0]:
-            grads[0] = (d_h * phi.view(b, n, f)).sum(1)  # (B, F)
-        if need[3] or need[4]:
-            d_phi = (d_h * psi.unsqueeze(1)).view(b * n, f)  # (B·N, F)
-            d_phi = torch.ops.aten.threshold_backward(d_phi, phi, 0)
-            grads[3], grads[4] = d_phi.t().mm(cos), d_phi.sum(0)  # (F, n_cos), (F,)
-        return tuple(grads)
-
-
-class IQNFeaturesFunction(torch.autograd.Function):
-    """ψ(x, a) = ReLU(W_j·[ReLU(W_x·x + b_x), ReLU(W_a·a + b_a)] + b_j) as one autograd node with a
-    hand-written backward (the critic's state and action branches).
-
-    The same products as :meth:`IQNCritic.features` forwards and as autograd's backward, so the
-    values and gradients agree bit for bit; it saves autograd's nodes for the two branches, the
-    concatenation and the joint layer, and skips what is not needed: while the critic is frozen
-    for the actor's loss only the gradient of the action is computed.
-    """
-
-    @staticmethod
-    def forward(ctx, obs, act, w_obs, b_obs, w_act, b_act, w_joint, b_joint):
-        """``obs`` (B, obs_dim), ``act`` (B, act_dim) and the weights → ψ (B, F)."""
-        h_obs = torch.addmm(b_obs, obs, w_obs.t()).relu_()  # (B, hidden)
-        h_act = torch.addmm(b_act, act, w_act.t()).relu_()  # (B, hidden)
-        h = torch.cat([h_obs, h_act], dim=-1)  # (B, 2·hidden)
-        psi = torch.addmm(b_joint, h, w_joint.t()).relu_()  # (B, F)
-        ctx.save_for_backward(obs, act, h, psi, w_act, w_joint)
-        return psi
-
-    @staticmethod
-    def backward(ctx, grad_psi):
-        """Gradients of the action and of the weights that need them, from ∂loss/∂ψ (B, F)."""
-        obs, act, h, psi, w_act, w_joint = ctx.saved_tensors
-        need = ctx.needs_input_grad
-        grads = [None] * 8
-        d_pre = torch.ops.aten.threshold_backward(grad_psi, psi, 0)  # (B, F)
-        if need[6] or need[7]:
-            grads[6], grads[7] = d_pre.t().mm(h), d_pre.sum(0)  # (F, 2·hidden), (F,)
-        if not any(need[1:6]):
-            return tuple(grads)
-        d_h = torch.ops.aten.threshold_backward(d_pre.mm(w_joint), h, 0)  # (B, 2·hidden)
-        hidden = h.shape[1] // 2
-        d_obs, d_act = d_h[:, :hidden], d_h[:, hidden:]  # (B, hidden) each
-        if need[2] or need[3]:
-            grads[2], grads[3] = d_obs.t().mm(obs), d_obs.sum(0)  # (hidden, obs_dim), (hidden,)
-        if need[4] or need[5]:
-            grads[4], grads[5] = d_act.t().mm(act), d_act.sum(0)  # (hidden, act_dim), (hidden,)
-        if need[1]:
-            grads[1] = d_act.mm(w_act)  # (B, act_dim)
-        return tuple(grads)
-
-
 class IQNCritic(nn.Module):
-    """Implicit quantile critic Z(x, a; τ) for continuous actions (thesis §3.2–3.3; the O-RAAC code's sizes)."""
+    """Implicit quantile critic Z(x, a; τ) = f(ψ(x, a) ⊙ φ(τ)) for continuous actions (thesis
+    §3.1.2; Dabney et al. 2018a, eq. 4), with ψ(x, a) = ReLU(W_j·[ReLU(W_x·x), ReLU(W_a·a)]) (biases
+    left out) and the sizes of the O-RAAC code."""
 
     def __init__(
         self,
@@ -179,39 +90,15 @@ class IQNCritic(nn.Module):
         self.joint = nn.Sequential(nn.Linear(2 * hidden, feature_dim), nn.ReLU())
         self.head = IQNHead(feature_dim, n_cos, head_hidden)
 
+    @speed.optimised
     def features(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """ψ(x, a) of shape (B, feature_dim)."""
-        if not speed.use_reference() and not obs.requires_grad:
-            o, a, j = self.obs_net[0], self.act_net[0], self.joint[0]
-            return IQNFeaturesFunction.apply(
-                obs, act, o.weight, o.bias, a.weight, a.bias, j.weight, j.bias
-            )
         h = torch.cat([self.obs_net(obs), self.act_net(act)], dim=-1)  # (B, 2·hidden)
         return self.joint(h)  # (B, F)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor, taus: torch.Tensor) -> torch.Tensor:
         """``obs`` (B, obs_dim), ``act`` (B, act_dim), ``taus`` (B, N) → Z values (B, N)."""
         return self.head(self.features(obs, act), taus)
-
-    def candidate_values(
-        self, obs: torch.Tensor, candidates: torch.Tensor, levels: torch.Tensor
-    ) -> torch.Tensor:
-        """Z(x_b, c_m; τ_k) for M candidate actions shared by all B states and K levels shared by
-        all pairs: ``obs`` (B, obs_dim), ``candidates`` (M, act_dim), ``levels`` (1, K) → (B, M, K).
-
-        Equal to calling the critic on every (x_b, c_m) pair, but cheaper: the joint layer is split
-        into its state and action blocks, so the state branch runs once per state, the action branch
-        once per candidate and φ(τ) once in all.
-        """
-        hidden = self.obs_net[0].out_features
-        joint = self.joint[0]
-        w_obs, w_act = joint.weight[:, :hidden], joint.weight[:, hidden:]  # (F, H) each
-        s = self.obs_net(obs) @ w_obs.T + joint.bias  # (B, F)
-        a = self.act_net(candidates) @ w_act.T  # (M, F)
-        psi = torch.relu(s.unsqueeze(1) + a.unsqueeze(0))  # (B, M, F)
-        phi = self.head.embed(levels)  # (1, K, F)
-        h = psi.unsqueeze(2) * phi.unsqueeze(1)  # (B, M, K, F)
-        return self.head.out(h).squeeze(-1)  # (B, M, K)
 
 
 class ScalarCritic(nn.Module):

@@ -228,13 +228,12 @@ def pinball_loss(u: Array, taus: Array) -> Array:
     return u * (taus - below)
 
 
+@speed.optimised
 def huber(u: Array, kappa: float = 1.0) -> Array:
     """Huber_κ(u) = u²/2 if |u| ≤ κ else κ(|u| − κ/2) (Dabney et al. 2018b, eq. 9); needs κ > 0."""
     kappa = _check_kappa(kappa)
     if kappa == 0:
         raise ValueError("the Huber loss needs kappa > 0; use abs(u) for the kappa -> 0 limit")
-    if isinstance(u, torch.Tensor):  # the same formula as one fused kernel: ~3x faster on CPU
-        return torch.nn.functional.huber_loss(u, torch.zeros_like(u), reduction="none", delta=kappa)
     abs_u = abs(u)
     where = torch.where if isinstance(u, torch.Tensor) else np.where
     return where(abs_u <= kappa, 0.5 * u * u, kappa * (abs_u - 0.5 * kappa))
@@ -257,73 +256,8 @@ def quantile_huber_loss(u: Array, taus: Array, kappa: float = 1.0) -> Array:
     return weight * huber(u, kappa) / kappa
 
 
-class QuantileHuberTD(torch.autograd.Function):
-    """The quantile-Huber TD loss and its gradient in one pass (Dabney et al. 2018b, eq. 10).
-
-    The same value and gradient as :func:`quantile_td_loss` with ``reference=True``, bit for bit,
-    from the positive and negative parts of the errors u = u⁺ + u⁻ (u⁺ = max(u, 0), u⁻ = min(u, 0),
-    one of them zero): the weight |τ − 1{u<0}| is τ on u⁺ and 1 − τ on u⁻, so
-
-        ρ^κ_τ(u) = [τ·Huber_κ(u⁺) + (1 − τ)·Huber_κ(u⁻)]/κ,
-        ∂ρ^κ_τ(u)/∂u = [τ·clip(u⁺, 0, κ) + (1 − τ)·clip(u⁻, −κ, 0)]/κ,
-
-    since Huber_κ'(u) = clip(u, −κ, κ). Each sum adds an exact zero to the product the plain form
-    computes, and the reductions are the plain form's, so nothing changes but the work: no mask or
-    weight tensor of shape (B, N, N'), no autograd graph over it, and the (B, N) gradient computed
-    in the forward pass (for the usual backward from the loss itself, whose upstream gradient is 1).
-    Bit for bit on the CPU where B·N·N' fills whole vector registers (every agent's shape); at other
-    sizes torch's kernels treat the last few elements differently and the two agree to rounding.
-    """
-
-    @staticmethod
-    def forward(ctx, pred, target, taus, kappa: float):
-        """The loss (0-d); the (B, N) gradient is computed here and kept for backward."""
-        b, n = pred.shape
-        m = target.shape[1]
-        parts = pred.new_empty(2, b, n, m)  # (2, B, N, N'): u⁺ and u⁻
-        torch.sub(target.unsqueeze(1), pred.unsqueeze(2), out=parts[0])  # u_ij = y_j − Z_i
-        torch.clamp(parts[0], max=0.0, out=parts[1])
-        parts[0].clamp_(min=0.0)
-        zero = parts.new_zeros(()).expand_as(parts)
-        huber = torch.nn.functional.huber_loss(parts, zero, reduction="none", delta=kappa)
-        tau = taus.unsqueeze(2)  # (B, N, 1)
-        rho = huber[0].mul_(tau).addcmul_(huber[1], 1.0 - tau)  # (B, N, N') |τ − 1{u<0}|·Huber
-        if kappa != 1.0:
-            rho.div_(kappa)
-        loss = rho.mean(dim=2).sum(dim=1).mean()
-        if ctx.needs_input_grad[0]:
-            # the plain backward's chain: d loss / d ρ_ij = ((1/B)/N')/κ, times the weight
-            scale = pred.new_ones(()).div(b).div(m).div(kappa)
-            slope = parts.clamp_(-kappa, kappa)  # (2, B, N, N') Huber_κ'(u⁺), Huber_κ'(u⁻)
-            d_u = slope[0].mul_(scale * tau).addcmul_(slope[1], scale * (1.0 - tau))  # (B, N, N')
-            ctx.save_for_backward(d_u.sum(dim=2).neg_())  # (B, N): ∂loss/∂Z_i
-        return loss
-
-    @staticmethod
-    def backward(ctx, grad_loss):
-        """The kept gradient times the upstream one (1 for ``loss.backward()``)."""
-        (grad,) = ctx.saved_tensors
-        return grad * grad_loss, None, None, None
-
-
-def quantile_td_loss(
-    pred: torch.Tensor,
-    target: torch.Tensor,
-    taus: torch.Tensor,
-    kappa: float = 1.0,
-    reference: bool | None = None,
-) -> torch.Tensor:
-    """Quantile-Huber TD loss: sum over i, mean over j and over the batch (Dabney et al. 2018a, the IQN convention).
-
-    ``pred`` (B, N) are Z(x, a; τ_i) at the levels ``taus`` (B, N); ``target`` (B, N') are the
-    samples r + γ(1 − done)·Z'(x', a'; τ'_j), detached here so no gradient reaches the target net.
-    The pairwise errors are δ_ij = target_j − pred_i; ``kappa=0`` gives the pinball loss.
-
-    ``reference=True`` computes it from the elementwise :func:`quantile_huber_loss` and lets
-    autograd differentiate it (the plain form, and the one that checks that the levels lie in
-    [0, 1]); otherwise, for κ > 0 and levels that take no gradient, :class:`QuantileHuberTD`
-    computes the same value and gradient in one pass. None follows :mod:`thesis_rl.speed`.
-    """
+def _check_td_shapes(pred: torch.Tensor, target: torch.Tensor, taus: torch.Tensor) -> None:
+    """Raise ``ValueError`` unless pred (B, N), target (B, N') and taus (B, N) fit together."""
     if pred.dim() != 2 or target.dim() != 2:
         raise ValueError(
             f"pred and target must be 2-D (B, N) and (B, N'), got shapes {tuple(pred.shape)} "
@@ -337,10 +271,22 @@ def quantile_td_loss(
         raise ValueError(
             f"taus must have the shape of pred {tuple(pred.shape)}, got {tuple(taus.shape)}"
         )
-    kappa = _check_kappa(kappa)
-    if not speed.resolve(reference) and kappa > 0 and not taus.requires_grad:
-        return QuantileHuberTD.apply(pred, target.detach(), taus, kappa)
-    u = target.detach().unsqueeze(1) - pred.unsqueeze(2)  # (B, N, N')
+
+
+@speed.optimised
+def quantile_td_loss(
+    pred: torch.Tensor, target: torch.Tensor, taus: torch.Tensor, kappa: float = 1.0
+) -> torch.Tensor:
+    """Quantile-Huber TD loss Σ_i mean_j ρ^κ_{τ_i}(y_j − Z_i), averaged over the batch (thesis
+    eq. 3.3 with the Huber variant of Dabney et al. 2018b, eq. 10). Eq. 3.3 divides the double sum
+    by N, IQN (Dabney et al. 2018a) by N'; this follows IQN, and with N = N' the two agree.
+
+    ``pred`` (B, N) are Z(x, a; τ_i) at the levels ``taus`` (B, N); ``target`` (B, N') are the
+    samples r + γ(1 − done)·Z'(x', a'; τ'_j), detached here so no gradient reaches the target net.
+    The pairwise errors are δ_ij = target_j − pred_i; ``kappa=0`` gives the pinball loss.
+    """
+    _check_td_shapes(pred, target, taus)
+    u = target.detach().unsqueeze(1) - pred.unsqueeze(2)  # (B, N, N'): δ_ij = y_j − Z_i
     loss = quantile_huber_loss(u, taus.unsqueeze(2), kappa)  # (B, N, N')
     return loss.mean(dim=2).sum(dim=1).mean()
 

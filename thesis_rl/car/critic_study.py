@@ -12,7 +12,7 @@ critic's errors cannot be blamed on exploration or on a moving policy:
 * **the speed cliff** (:func:`cliff_study`): the critic learns, from transitions at uniformly
   drawn states and actions (many of them at the speed limit), the law of "this action, then the
   best action under the critic's own CVaR" (the action search of
-  :func:`thesis_rl.agents.ddacvar.search_actions` in the target). Its CVaR_α over the action at the
+  :func:`thesis_rl.agents.search.search_actions` in the target). Its CVaR_α over the action at the
   state one cruising step before the goal is compared with the exact step function
   (:func:`cliff_values`): a fine for any a > 0, none at a = 0, one more transition for a < 0.
   The same study with the fine made certain (P = 1) shows whether the critic can learn the cliff at
@@ -37,15 +37,8 @@ import numpy as np
 import torch
 
 from ..agents.common import gradient_step, soft_update
-from ..agents.ddacvar import (
-    DDACVaRConfig,
-    candidate_actions,
-    iqn_critic_loss,
-    iqn_td_target,
-    risk_levels,
-    search_actions,
-    uniform_taus,
-)
+from ..agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
+from ..agents.search import candidate_actions, risk_levels, search_actions
 from ..envs.car import BatchedCar, CarParams, car_step, full_throttle, safe_policy
 from ..nets import IQNCritic
 from ..paths import check_profile

@@ -33,14 +33,17 @@ import numpy as np
 import torch
 
 from ..agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
-from ..agents.ddacvar import DDACVaR, DDACVaRConfig
-from ..agents.ddpg import DDPG, DDPGConfig
+from ..agents.ddacvar import DDACVaRConfig
+from ..agents.ddpg import DDPGConfig
+from ..agents.factory import build_agent, config_from_data
 from ..envs.car import CarEnv, car_params
 from ..replay import ReplayBuffer
 from ..runs import NonFiniteLossError, Run, TrainingInterrupted, find_run, get_run
 from .evaluate import evaluate_agent, start_obs
 
-AGENTS = {"ddacvar": (DDACVaR, DDACVaRConfig), "ddpg": (DDPG, DDPGConfig)}
+#: The agents by name and the config type each takes (its subclasses included: this project's
+#: options and the static objective are DDACVaR configs; :func:`build_agent` picks the class).
+AGENTS = {"ddacvar": DDACVaRConfig, "ddpg": DDPGConfig}
 CHECKPOINT = "checkpoint.pt"
 #: The selected checkpoint of a run with ``select_metric`` (the agent's state, as ``agent.pt``).
 BEST = "best.pt"
@@ -159,7 +162,7 @@ class CarRunConfig:
             )
         if self.curriculum_steps < 0:
             raise ValueError(f"curriculum_steps must be ≥ 0, got {self.curriculum_steps}")
-        cls = AGENTS[self.agent][1]
+        cls = AGENTS[self.agent]
         cfg = self.agent_config
         if cfg is None:
             cfg = cls()
@@ -195,8 +198,7 @@ class CarRunConfig:
 
 def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=None):
     """The run's agent, its networks initialised from the run's seed."""
-    cls = AGENTS[config.agent][0]
-    return cls(obs_dim, act_dim, config.agent_config, seed=config.seed, device=device)
+    return build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
 
 
 def _eval_seed(config: CarRunConfig, index: int) -> int:
@@ -509,8 +511,7 @@ def run_config(run: Run) -> CarRunConfig:
     """Rebuild the :class:`CarRunConfig` stored in a run folder."""
     data = dict(run.config)
     agent_cfg = data.pop("agent_config")
-    cls = AGENTS[data["agent"]][1]
-    return CarRunConfig(**data, agent_config=cls(**agent_cfg))
+    return CarRunConfig(**data, agent_config=config_from_data(AGENTS[data["agent"]], agent_cfg))
 
 
 def _train_in_worker(args: tuple[CarRunConfig, str | None]) -> str:

@@ -50,6 +50,7 @@ from ..envs.car import (
 from ..paths import check_profile, project_root, results_dir
 from ..plots import COLORS
 from ..quantile import quantile_function, quantile_midpoints
+from ..runs import canonical_config, hash_layout
 from ..stats import align_metric, mean_std_over_seeds, mean_std_text
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -259,27 +260,30 @@ def car_grid(
 
 def nested_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The iterated-CVaR target's runs: the CVaR agent on the draft Car at P = 0.2 × seeds."""
+    from ..agents.factory import ddacvar_config
     from .loop import CAR_AGENT_CONFIG
 
-    agent = dataclasses.replace(CAR_AGENT_CONFIG, **NESTED_AGENT)
+    agent = ddacvar_config(CAR_AGENT_CONFIG, **NESTED_AGENT)
     return car_grid(profile, seed, (("draft", 0.2),), (ALPHA,), agent, None, seeds)
 
 
 def cruise_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The cruise option's runs: both agents on the draft Car at P = 1 × seeds, with
     :data:`CRUISE_AGENT` and :data:`CRUISE_RUN`."""
+    from ..agents.factory import ddacvar_config
     from .loop import CAR_AGENT_CONFIG
 
-    agent = dataclasses.replace(CAR_AGENT_CONFIG, **CRUISE_AGENT)
+    agent = ddacvar_config(CAR_AGENT_CONFIG, **CRUISE_AGENT)
     return car_grid(profile, seed, (("draft", 1.0),), ALPHAS, agent, CRUISE_RUN, seeds)
 
 
 def static_grid(profile: str, seed: int = 0, seeds: Sequence[int] | None = None) -> list:
     """The static-CVaR agent's runs: :data:`STATIC_CASES` × α = 0.1 × seeds, with the grid's
     budget and the settings :data:`STATIC_AGENT` and :data:`STATIC_RUN`."""
+    from ..agents.factory import ddacvar_config
     from .loop import CAR_AGENT_CONFIG
 
-    agent = dataclasses.replace(CAR_AGENT_CONFIG, **STATIC_AGENT)
+    agent = ddacvar_config(CAR_AGENT_CONFIG, **STATIC_AGENT)
     return car_grid(profile, seed, STATIC_CASES, (ALPHA,), agent, STATIC_RUN, seeds)
 
 
@@ -309,7 +313,9 @@ def run_params(run) -> CarParams:
 def run_objective(config: Mapping[str, Any]) -> str:
     """What a run's actor optimised: "static" (the static CVaR on the augmented state), "nested"
     (the iterated-CVaR target) or "thesis" (the state-wise distorted expectation)."""
-    agent_cfg = config.get("agent_config") or {}
+    from ..agents import factory  # noqa: F401  (registers the layout that names every option)
+
+    agent_cfg = hash_layout(dict(config.get("agent_config") or {}))
     if agent_cfg.get("objective") == "static":
         return "static"
     return "nested" if agent_cfg.get("target") == "nested" else "thesis"
@@ -320,10 +326,10 @@ def run_recipe(config: Mapping[str, Any]) -> str:
     the grid's run fields), "cruise" (the P = 1 option, :data:`CRUISE_AGENT`), else "variant"."""
     from .loop import CAR_AGENT_CONFIG, CarRunConfig
 
-    agent_cfg = dict(config.get("agent_config") or {})
+    agent_cfg = hash_layout(dict(config.get("agent_config") or {}))  # every option named
     for name in ("alpha", "objective", "target"):  # the objective has its own field
         agent_cfg.pop(name, None)
-    base = dataclasses.asdict(CAR_AGENT_CONFIG)
+    base = hash_layout(canonical_config(CAR_AGENT_CONFIG))
     run_defaults = {f.name: f.default for f in dataclasses.fields(CarRunConfig)}
     own = set(GRID_FIELDS) | set(vars(BUDGETS["quick"])) | {"eval_alpha", "seed", "max_steps"}
     run_fields = {k: v for k, v in config.items() if k not in own and k in run_defaults}

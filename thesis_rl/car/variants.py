@@ -87,9 +87,9 @@ def parse_overrides(items: Sequence[str], cls: type) -> dict[str, Any]:
     Values are read as Python literals and checked against the type of the field's default:
     ``search_candidates=16``, ``kappa=0.01``, ``target=nested``, ``actor_hidden=64,64``.
     """
-    fields = {
-        f.name: f for f in dataclasses.fields(cls) if f.name not in _GRID_FIELDS | _BUDGET_FIELDS
-    }
+    from ..agents.factory import config_fields  # the DDACVaR configs: every class's fields
+
+    fields = {n: f for n, f in config_fields(cls).items() if n not in _GRID_FIELDS | _BUDGET_FIELDS}
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
@@ -176,6 +176,7 @@ class Variant:
 
     def configs(self) -> list:
         """The runs: the chapter's grid for these cases × agents × seeds, changed as asked."""
+        from ..agents.factory import ddacvar_config
         from .loop import CAR_AGENT_CONFIG
 
         cases = list(self.cases)
@@ -201,7 +202,7 @@ class Variant:
         agent_over, run_over = dict(self.agent_overrides), dict(self.run_overrides)
         if self.objective == "static":
             agent_over, run_over = {**STATIC_AGENT, **agent_over}, {**STATIC_RUN, **run_over}
-        agent_cfg = dataclasses.replace(CAR_AGENT_CONFIG, **agent_over)
+        agent_cfg = ddacvar_config(CAR_AGENT_CONFIG, **agent_over)
         alphas = tuple(AGENT_ALPHAS[a] for a in self.agents)
         out = car_grid(self.profile, 0, cases, alphas, agent_cfg, run_over, seeds=seeds)
         if steps is not None:

@@ -36,8 +36,9 @@ import numpy as np
 import torch
 
 from ..agents.common import speed_setup, torch_threads
-from ..agents.ddacvar import DDACVaR, DDACVaRConfig
-from ..agents.offline import ODDACVaR, ODDACVaRConfig, vae_loss
+from ..agents.ddacvar import DDACVaRConfig
+from ..agents.factory import build_agent, config_from_data
+from ..agents.offline import ODDACVaRConfig, vae_loss
 from ..nets import VAE
 from ..quantile import quantile_midpoints
 from ..replay import Batch
@@ -47,8 +48,8 @@ from .datasets import OfflineDataset
 
 #: The agents by name: O-DDACVaR (VAE + perturbation actor + IQN critic) and the baseline without a
 #: behaviour model, DDACVaR's IQN critic and tanh actor with TD3's target smoothing ("offline TD3 with
-#: the same critic").
-AGENTS = {"oddacvar": (ODDACVaR, ODDACVaRConfig), "offline-td3": (DDACVaR, DDACVaRConfig)}
+#: the same critic"), each with the config type it takes (:func:`build_agent` picks the agent class).
+AGENTS = {"oddacvar": ODDACVaRConfig, "offline-td3": DDACVaRConfig}
 RISKY_ENV = "thesis_rl/RiskyHalfCheetah-v0"
 CHECKPOINT = "checkpoint.pt"
 #: A critic whose estimate at the start states exceeds this many times the largest value any return
@@ -114,7 +115,7 @@ class OfflineRunConfig:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if self.value_episodes < 0:
             raise ValueError(f"value_episodes must be ≥ 0, got {self.value_episodes}")
-        cls = AGENTS[self.agent][1]
+        cls = AGENTS[self.agent]
         cfg = self.agent_config if self.agent_config is not None else cls()
         if not isinstance(cfg, cls):
             raise ValueError(
@@ -413,8 +414,7 @@ def evaluate_offline(
 
 def make_agent(config: OfflineRunConfig, obs_dim: int, act_dim: int, device=None):
     """The run's agent, its networks initialised from the run's seed."""
-    cls = AGENTS[config.agent][0]
-    return cls(obs_dim, act_dim, config.agent_config, seed=config.seed, device=device)
+    return build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
 
 
 def _check_finite(losses: dict[str, float], n_updates: int) -> None:
@@ -547,8 +547,8 @@ def run_config(run: Run) -> OfflineRunConfig:
     """Rebuild the :class:`OfflineRunConfig` stored in a run folder."""
     data = dict(run.config)
     agent_cfg = data.pop("agent_config")
-    cls = AGENTS[data["agent"]][1]
-    return OfflineRunConfig(**data, agent_config=cls(**agent_cfg))
+    agent_config = config_from_data(AGENTS[data["agent"]], agent_cfg)
+    return OfflineRunConfig(**data, agent_config=agent_config)
 
 
 def load_agent(run: Run, obs_dim: int, act_dim: int, device=None):
