@@ -293,11 +293,13 @@ for preset, opt in STATIC_OPT.items():
 # changes nothing in training.
 
 # %%
+from thesis_rl.agents.factory import flat_settings
+
 print(GRID[0].agent_config)
 print({k: v for k, v in vars(GRID[0]).items() if k != "agent_config"})
 for name, configs in EXTRA.items():
-    base = dataclasses.asdict(GRID[0].agent_config)
-    changed = {k: v for k, v in dataclasses.asdict(configs[0].agent_config).items()
+    base = flat_settings(GRID[0].agent_config)  # every option named, at its default if unset
+    changed = {k: v for k, v in flat_settings(configs[0].agent_config).items()
                if k != "alpha" and base[k] != v}  # fmt: skip
     print(f"{name}: {changed}")
 

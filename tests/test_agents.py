@@ -33,7 +33,7 @@ from thesis_rl.agents.ddacvar import (
     uniform_taus,
 )
 from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
-from thesis_rl.agents.factory import config_fields
+from thesis_rl.agents.factory import config_fields, flat_settings
 from thesis_rl.agents.options import nested_td_target
 from thesis_rl.agents.search import (
     candidate_actions,
@@ -571,7 +571,7 @@ def test_options_configs_keep_the_run_hashes_of_the_single_config_they_replace()
         (ddacvar_config(thesis, objective="static"), {"objective": "static"}),
     ]:  # fmt: skip
         old = {**old_layout, **changes}
-        assert config_hash(config) == config_hash(old)
+        assert config_hash(config) == config_hash(old) and flat_settings(config) == old
         assert config_from_data(DDACVaRConfig, old) == config  # a config file written before
         assert config_from_data(DDACVaRConfig, canonical_config(config)) == config  # and after
 

@@ -10,7 +10,8 @@ settings needs, and configs back from a run folder's stored data.
 * :func:`ddacvar_config` builds a DDACVaR config from settings in the flat vocabulary recipes and the
   command line use (``objective="static"``, ``target="nested"``, ``search_candidates=16``, ...),
   choosing the class the settings need: the thesis's wherever no option is set.
-* :func:`config_from_data` rebuilds a config from a run folder's ``config.json``.
+* :func:`config_from_data` rebuilds a config from a run folder's ``config.json``, and
+  :func:`flat_settings` gives any DDACVaR config (or its stored data) in that flat vocabulary.
 
 Run hashes. The DDACVaR settings were once one dataclass with every option as a field (``objective``,
 ``target``, ``search_candidates``, ``search_weight``, ``actor_gradient`` and the static objective's
@@ -26,7 +27,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from ..runs import hash_layout, register_hash_layout
+from ..runs import canonical_config, hash_layout, register_hash_layout
 from .ddacvar import DDACVaR, DDACVaRConfig
 from .ddpg import DDPG, DDPGConfig
 from .offline import ODDACVaR, ODDACVaRConfig
@@ -113,6 +114,14 @@ def ddacvar_config(base: DDACVaRConfig | None = None, **settings) -> DDACVaRConf
         cls = DDACVaRConfig  # no option set: the thesis's config
         data = {k: v for k, v in data.items() if k in _field_names(cls)}
     return cls(**data)
+
+
+def flat_settings(config) -> dict[str, Any]:
+    """A DDACVaR config (or its stored data) as one flat dict in the vocabulary of
+    :func:`ddacvar_config`: every option named, at its default where the class has no such field,
+    and ``objective`` saying which objective it is. Other configs and mappings come back as their
+    canonical data."""
+    return hash_layout(canonical_config(config))
 
 
 def config_from_data(cls: type, data: Mapping[str, Any]):

@@ -50,7 +50,6 @@ from ..envs.car import (
 from ..paths import check_profile, project_root, results_dir
 from ..plots import COLORS
 from ..quantile import quantile_function, quantile_midpoints
-from ..runs import canonical_config, hash_layout
 from ..stats import align_metric, mean_std_over_seeds, mean_std_text
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -313,9 +312,9 @@ def run_params(run) -> CarParams:
 def run_objective(config: Mapping[str, Any]) -> str:
     """What a run's actor optimised: "static" (the static CVaR on the augmented state), "nested"
     (the iterated-CVaR target) or "thesis" (the state-wise distorted expectation)."""
-    from ..agents import factory  # noqa: F401  (registers the layout that names every option)
+    from ..agents.factory import flat_settings
 
-    agent_cfg = hash_layout(dict(config.get("agent_config") or {}))
+    agent_cfg = flat_settings(config.get("agent_config") or {})  # every option named
     if agent_cfg.get("objective") == "static":
         return "static"
     return "nested" if agent_cfg.get("target") == "nested" else "thesis"
@@ -324,12 +323,13 @@ def run_objective(config: Mapping[str, Any]) -> str:
 def run_recipe(config: Mapping[str, Any]) -> str:
     """Which settings a run used besides its objective: "thesis" (``train.CAR_AGENT_CONFIG`` and
     the grid's run fields), "cruise" (the P = 1 option, :data:`CRUISE_AGENT`), else "variant"."""
+    from ..agents.factory import flat_settings
     from .loop import CAR_AGENT_CONFIG, CarRunConfig
 
-    agent_cfg = hash_layout(dict(config.get("agent_config") or {}))  # every option named
+    agent_cfg = flat_settings(config.get("agent_config") or {})  # every option named
     for name in ("alpha", "objective", "target"):  # the objective has its own field
         agent_cfg.pop(name, None)
-    base = hash_layout(canonical_config(CAR_AGENT_CONFIG))
+    base = flat_settings(CAR_AGENT_CONFIG)
     run_defaults = {f.name: f.default for f in dataclasses.fields(CarRunConfig)}
     own = set(GRID_FIELDS) | set(vars(BUDGETS["quick"])) | {"eval_alpha", "seed", "max_steps"}
     run_fields = {k: v for k, v in config.items() if k not in own and k in run_defaults}
