@@ -31,8 +31,10 @@
 # 6. the TD3 ingredients: delayed actor and target updates, soft target updates, and target policy
 #    smoothing, with a computed warning about what smoothing does at the Car's speed limit.
 #
-# Every loss, target and update shown here is a top-level function of `thesis_rl.agents`; the small
-# helpers behind the demos live in `thesis_rl.toys`.
+# Every loss, target and update shown here is a top-level function of `thesis_rl.agents`, shown as
+# the formula it computes; the small helpers behind the demos live in `thesis_rl.toys`. A function
+# marked `@speed.optimised` is computed during training by a kernel in `thesis_rl.speed` that gives
+# the same numbers bit for bit with less work (inside `speed.reference()` the formula itself runs).
 
 # %% tags=["parameters"]
 import os
@@ -691,6 +693,11 @@ _ = save_figure(fig, "risk-estimate-samples", profile=PROFILE)
 # %%
 display(show_source(DDACVaR.update))
 show_source(smoothed_target_action)
+
+# %% [markdown]
+# That update is the thesis's algorithm whole. This project's own options (the static objective, the
+# action search, the iterated target, the straight-through actor gradient) are agents of their own
+# built from the same functions, in `thesis_rl.agents.options` and `thesis_rl.agents.static`.
 
 # %% [markdown]
 # ### Target smoothing at the speed limit
