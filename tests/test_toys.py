@@ -1,6 +1,5 @@
 """The helpers of chapter 03 against closed forms: DPG, OU spread, Car actors, IQN evaluation, risk."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +8,7 @@ import torch
 from scipy.special import ndtr
 
 from thesis_rl import toys as demos
-from thesis_rl.agents import OUNoise
+from thesis_rl.agents import OUNoise, ddacvar_config
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.ddpg import q_actor_loss
 from thesis_rl.envs.car import (
@@ -184,7 +183,7 @@ def test_iqn_policy_evaluation_learns_a_two_atom_return():
     assert none.shape == (0,)
     z0 = demos.critic_quantiles(untrained, [0.0, 1.0], [1.0], [0.2, 0.8], reward_scale=0.01)
     assert np.all(np.abs(z0) < 100)
-    nested = dataclasses.replace(cfg, target="nested")
+    nested = ddacvar_config(cfg, target="nested")  # this project's iterated target
     with pytest.raises(ValueError, match="distribution"):
         demos.evaluate_policy_iqn(buf, demos.ConstantActor(1.0), nested, 1)
 
