@@ -100,13 +100,14 @@ def ddacvar_config(base: DDACVaRConfig | None = None, **settings) -> DDACVaRConf
         raise ValueError(f"objective must be 'thesis' or 'static', got {objective!r}")
     cls = StaticCVaRConfig if objective == "static" else DDACVaROptionsConfig
     own = _field_names(cls)
+    other = {
+        "thesis": "the static objective (objective='static')",
+        "static": "the thesis's objective; the static objective optimises CVaR_alpha with the "
+        "distribution target",
+    }[objective]
     for name in sorted(set(data) - own):  # settings of the other class must keep their defaults
         if name in LEGACY_DEFAULTS and data[name] != LEGACY_DEFAULTS[name]:
-            what = "the static objective (objective='static')" if objective == "thesis" else (
-                "the thesis's objective; the static objective optimises CVaR_alpha with the "
-                "distribution target"
-            )  # fmt: skip
-            raise ValueError(f"{name}={data[name]!r} is a setting of {what}")
+            raise ValueError(f"{name}={data[name]!r} is a setting of {other}")
     data = {k: v for k, v in data.items() if k in own}
     if cls is DDACVaROptionsConfig and all(
         data[name] == LEGACY_DEFAULTS[name] for name in own - _field_names(DDACVaRConfig)

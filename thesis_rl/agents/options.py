@@ -132,8 +132,8 @@ class DDACVaROptions(DDACVaR):
     def searched_action(self, obs: torch.Tensor, center: torch.Tensor) -> torch.Tensor:
         """The best of ``center`` (B, A) and M fresh candidates at ``obs`` under the online critic's
         distorted expectation (:func:`~thesis_rl.agents.search.search_actions`)."""
-        cands = candidate_actions(self.config.search_candidates, center.shape[1], self.generator,
-                                  self.device)  # fmt: skip  # (M, A)
+        m, act_dim = self.config.search_candidates, center.shape[1]
+        cands = candidate_actions(m, act_dim, self.generator, self.device)  # (M, A)
         return search_actions(self.critic, obs, center, cands, self.levels)  # (B, A)
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:

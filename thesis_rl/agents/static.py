@@ -189,12 +189,12 @@ class StaticCVaR(DDACVaR):
         if self.n_updates % c.policy_delay == 0:
             with frozen(self.critic):  # the actor's loss only trains the actor
                 levels = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
-                actor_loss = shortfall_actor_loss(self.actor, self.critic, aug.obs, thr * scale,
-                                                  levels)  # fmt: skip
+                thr_z = thr * scale  # (B,) in the critic's units
+                actor_loss = shortfall_actor_loss(self.actor, self.critic, aug.obs, thr_z, levels)
                 if c.search_candidates > 0 and c.search_weight > 0:
                     with torch.no_grad():
                         center = self.actor(aug.obs)  # (B, A)
-                    best = self.searched_action(aug.obs, center, thr * scale)
+                    best = self.searched_action(aug.obs, center, thr_z)
                     search_loss = search_actor_loss(self.actor, aug.obs, best)
                     out["search_loss"] = search_loss.detach()
                     actor_loss = actor_loss + c.search_weight * search_loss
@@ -210,8 +210,8 @@ class StaticCVaR(DDACVaR):
     ) -> torch.Tensor:
         """The best of ``center`` (B, A) and M fresh candidates at the augmented states ``obs`` by
         the least shortfall below ``threshold`` (B,) in the critic's units."""
-        cands = candidate_actions(self.config.search_candidates, center.shape[1], self.generator,
-                                  self.device)  # fmt: skip  # (M, A)
+        m, act_dim = self.config.search_candidates, center.shape[1]
+        cands = candidate_actions(m, act_dim, self.generator, self.device)  # (M, A)
         return search_shortfall_actions(
             self.critic, obs, center, cands, self.shortfall_levels, threshold
         )
