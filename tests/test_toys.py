@@ -2,7 +2,6 @@
 and IQN fit; chapter 03's DPG, OU spread, Car actors, IQN evaluation and risk; chapter 05's one-state
 extrapolation task; and the chapters' figure functions on small inputs."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -11,7 +10,7 @@ import torch
 from scipy.special import ndtr
 
 from thesis_rl import quantile as q
-from thesis_rl.agents import DDACVaR, OUNoise
+from thesis_rl.agents import DDACVaR, OUNoise, ddacvar_config
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.ddpg import q_actor_loss
 from thesis_rl.envs.car import (
@@ -219,7 +218,7 @@ def test_iqn_policy_evaluation_learns_a_two_atom_return():
     assert none.shape == (0,)
     z0 = demos.critic_quantiles(untrained, [0.0, 1.0], [1.0], [0.2, 0.8], reward_scale=0.01)
     assert np.all(np.abs(z0) < 100)
-    nested = dataclasses.replace(cfg, target="nested")
+    nested = ddacvar_config(cfg, target="nested")  # this project's iterated target
     with pytest.raises(ValueError, match="distribution"):
         demos.evaluate_policy_iqn(buf, demos.ConstantActor(1.0), nested, 1)
 
