@@ -50,7 +50,7 @@ from thesis_rl._io import atomic_write_text
 from thesis_rl.agents import DDPG, DDACVaR, DDACVaRConfig, DDPGConfig, ODDACVaR, ODDACVaRConfig
 from thesis_rl.agents.common import gradient_step, make_adam, noise_free_action, speed_setup
 from thesis_rl.agents.offline import vae_loss
-from thesis_rl.car.loop import CAR_AGENT_CONFIG
+from thesis_rl.car.grid import CAR_AGENT_CONFIG
 from thesis_rl.nets import VAE, Actor
 from thesis_rl.replay import ReplayBuffer
 
@@ -426,13 +426,13 @@ def measure_car_run(repeats: int = 2) -> dict:
 def _child_car_run(name: str, root: str) -> None:
     import hashlib
 
+    from thesis_rl.car.grid import car_grid
     from thesis_rl.car.loop import train_car
-    from thesis_rl.car.results import car_grid
 
     config = next(
         c
         for c in car_grid("quick", seeds=[0])
-        if (c.preset, c.penalty_prob) == ("draft", 0.2) and c.alpha < 1.0
+        if (c.preset, c.penalty_prob) == ("draft", 0.2) and c.agent_config.alpha < 1.0
     )
     start = time.perf_counter()
     with speed.reference(name == "reference"):

@@ -6,8 +6,8 @@ import pytest
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.car import variants as cv
-from thesis_rl.car.loop import CAR_AGENT_CONFIG, CarRunConfig
-from thesis_rl.car.results import budget, car_grid
+from thesis_rl.car.grid import CAR_AGENT_CONFIG, budget, car_grid
+from thesis_rl.car.loop import CarRunConfig
 from thesis_rl.cli import main
 
 
@@ -35,6 +35,7 @@ def test_overrides_are_typed_by_the_fields_default():
         ("search_candidates=1.5", "expected int"),
         ("actor_hidden=a,b", "expected tuple"),
         ("alpha=0.5", "set by the grid"),
+        ("distortion=wang", "set by the grid"),
         ("warmup_steps=10", "budget"),
         ("no_such=1", "has no field 'no_such'"),
     ],
@@ -62,7 +63,7 @@ def test_variant_is_the_chapters_grid_with_the_changes_applied():
         "quick", cases, ("CVaR",), (3, 1), {"search_candidates": 16}, {"ou_sigma_min": 0.1}, 22_000
     ).configs()
     assert [(c.penalty_prob, c.seed) for c in configs] == [(1.0, 3), (1.0, 1), (0.2, 3), (0.2, 1)]
-    assert all(c.alpha == 0.1 and c.agent_config.alpha == 0.1 for c in configs)
+    assert all(c.agent_config.alpha == 0.1 for c in configs)
     assert all(c.agent_config.search_candidates == 16 and c.ou_sigma_min == 0.1 for c in configs)
     assert all(c.total_steps == 22_000 for c in configs)
     # without changes a variant is exactly the chapter's run (so its cached run is reused)

@@ -1,4 +1,4 @@
-"""The critic-only experiments of chapter 04 §9: exact references, replays and the runners."""
+"""The critic-only experiments of chapter 07: exact references, replays, the runners, the tables."""
 
 import dataclasses
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from thesis_rl.car import critic_study as cs
-from thesis_rl.car.loop import CAR_AGENT_CONFIG
+from thesis_rl.car.grid import CAR_AGENT_CONFIG
 from thesis_rl.envs.car import BatchedCar, car_params, car_step
 from thesis_rl.risk import cvar
 
@@ -86,7 +86,7 @@ def test_critic_runners_are_seeded_and_finite():
     np.testing.assert_array_equal(z1, z2)
     with pytest.raises(ValueError, match="n_updates"):
         cs.cliff_study(cover, config, -1, acts, cs.cliff_state(params))
-    assert set(cs.budget("smoke")) == {
+    assert dataclasses.asdict(cs.budget("smoke")).keys() == {
         "transitions", "evaluation_updates", "cliff_updates", "immediate_updates",
     }  # fmt: skip
     # γ = 0 skips the search and is seeded too
@@ -175,3 +175,65 @@ def test_cruise_action_and_study():
         cs.cruise_study(cover, params, config, -1, 0.95, state)
     with pytest.raises(ValueError, match="speed must be positive"):
         cs.cruise_study(cover, params, config, 5, 0.0, state)
+
+
+def _fake_study():
+    """A study result with hand-made numbers, in the shape :func:`cs.run_study` returns."""
+    from thesis_rl.budgets import critic_study_budget
+
+    levels = (np.arange(100) + 0.5) / 100
+    actions = np.linspace(-1.0, 1.0, 41)
+    step = np.where(actions > 0, 240.0, np.where(actions < 0, 247.4, 260.0))
+    return {
+        "budget": critic_study_budget("smoke"),
+        "levels": levels,
+        "exact_quantiles": 10.0 * levels,
+        "evaluation": {"recipe": np.full(100, 3.0)},
+        "actions": actions,
+        "state": np.array([1.9, 1.0]),
+        "exact_cliff": step,
+        "cliff": {"polyak 0.05, κ 1": step + 1.0},
+        "cliff_certain": {"polyak 0.05, κ 1, P = 1": step - 1.0},
+        "immediate_state": np.array([1.0, 1.0]),
+        "exact_immediate": np.where(actions > 0, -30.0, -10.0),
+        "immediate": {"γ 0, κ 1": np.full(41, -20.0)},
+        "cruise_state": np.array([1.0, 0.95]),
+        "cruise": {"P = 0.2": 180.0, "P = 0": 190.0},
+        "exact_cruise": 191.5,
+    }
+
+
+def test_study_tables_read_the_study_at_the_named_actions_and_levels():
+    study = _fake_study()
+    evaluation = cs.evaluation_table(study).splitlines()
+    assert (
+        evaluation[2] == "| exact | 5.0 | 0.5 | 9.0 |"
+        and evaluation[3] == "| recipe | 3.0 | 3.0 | 0.0 |"
+    )
+    cliff = cs.cliff_table(study).splitlines()
+    assert cliff[0] == "|  | a = -1.00 | a = -0.10 | a = +0.00 | a = +0.10 | a = +1.00 |"
+    assert cliff[2] == "| exact | 247.4 | 247.4 | 260.0 | 240.0 | 240.0 |"
+    assert cliff[4].startswith("| critic, polyak 0.05, κ 1, P = 1 | 246.4 |")
+    assert cs.immediate_table(study).count("\n") == 3
+    cruise = cs.cruise_table(study).splitlines()
+    assert cruise[0].startswith("| replay | critic's CVaR_0.1 at (x 1, v 0.95), a = 0 |")
+    assert cruise[2] == "| P = 0.2 | 180.0 | 191.5 | -11.5 |"
+
+
+def test_study_figures_draw_every_setting_and_the_exact_reference():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from thesis_rl.car import plots
+
+    study = _fake_study()
+    fig = plots.plot_throttle_evaluation(study)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["recipe", "exact, discounted"]
+    fig = plots.plot_cliff(study)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["critic, polyak 0.05, κ 1", "critic, polyak 0.05, κ 1, P = 1", "exact"]
+    assert "150 updates" in fig.axes[0].get_title()
+    plt.close("all")

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from thesis_rl.car import results as cr
+from thesis_rl.car import grid as cg
+from thesis_rl.car import records as crec
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.paths import project_root
 from thesis_rl.runs import run_path
@@ -14,16 +15,11 @@ from thesis_rl.runs import run_path
 
 def _recorded(name: str) -> set[str]:
     path = project_root() / "results" / name
-    return {r["run"] for r in cr.load_results(path)["records"]}
+    return {r["run"] for r in crec.load_results(path)["records"]}
 
 
 def test_the_car_quick_grids_name_the_committed_runs():
-    grid = [
-        *cr.car_grid("quick"),
-        *cr.static_grid("quick"),
-        *cr.nested_grid("quick"),
-        *cr.cruise_grid("quick"),
-    ]
+    grid = [c for configs in cg.chapter_grids("quick").values() for c in configs]
     names = {run_path(c.kind, c).name for c in grid}
     assert _recorded("car.json") == names
 

@@ -27,14 +27,15 @@ def _config(**kw) -> CarRunConfig:
     """A tiny run: 30-step episodes, small networks, a few hundred updates (seconds)."""
     base = dict(
         penalty_prob=0.2,
-        alpha=0.1,
         max_steps=30,
         total_steps=420,
         warmup_steps=100,
         eval_every=2,
         eval_episodes=20,
         final_eval_episodes=50,
-        agent_config=DDACVaRConfig(batch_size=32, critic_hidden=32, actor_hidden=(32, 32)),
+        agent_config=DDACVaRConfig(
+            alpha=0.1, batch_size=32, critic_hidden=32, actor_hidden=(32, 32)
+        ),
     )
     base.update(kw)
     return CarRunConfig(**base)
@@ -133,12 +134,11 @@ def test_grid_is_independent_of_worker_count(tmp_path):
 def test_config_validation():
     with pytest.raises(ValueError, match="agent must be one of"):
         CarRunConfig(agent="sac")
-    with pytest.raises(ValueError, match="set twice"):
-        CarRunConfig(alpha=0.1, agent_config=DDACVaRConfig(alpha=0.5))
     with pytest.raises(ValueError, match="DDPGConfig"):
         CarRunConfig(agent="ddpg", agent_config=DDACVaRConfig())
-    assert CarRunConfig(alpha=0.1).agent_config.alpha == 0.1
-    assert CarRunConfig(agent="ddpg", alpha=0.1) == CarRunConfig(agent="ddpg")
+    with pytest.raises(TypeError, match="alpha"):
+        CarRunConfig(alpha=0.1)  # the risk level is the agent's: agent_config.alpha
+    assert CarRunConfig().agent_config == DDACVaRConfig()  # α = 1: the Mean agent
     with pytest.raises(ValueError, match="penalty_prob"):
         CarRunConfig(penalty_prob=1.5)
 
@@ -250,3 +250,49 @@ def test_a_static_agent_run_tracks_its_threshold(tmp_path):
     loop.env_step()
     rew = float(loop.buffer.rew[0])
     assert loop.threshold == pytest.approx((c0 - rew) / agent_cfg.gamma)
+
+
+def _old_layout_hash(config: CarRunConfig) -> str:
+    """The hash as defined when CarRunConfig held alpha and distortion beside agent_config."""
+    import hashlib
+    import json
+
+    from thesis_rl.runs import canonical_config
+
+    data = canonical_config(config)
+    ddacvar = config.agent == "ddacvar"
+    data["alpha"] = config.agent_config.alpha if ddacvar else 1.0
+    data["distortion"] = config.agent_config.distortion if ddacvar else "cvar"
+    blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def test_run_hashes_keep_the_layout_with_alpha_on_the_run():
+    from thesis_rl.runs import canonical_config, config_hash
+
+    configs = [
+        CarRunConfig(),
+        CarRunConfig(agent_config=DDACVaRConfig(alpha=0.1, reward_scale=0.01)),
+        CarRunConfig(agent_config=DDACVaRConfig(distortion="wang"), penalty_prob=1.0),
+        CarRunConfig(agent="ddpg"),
+    ]
+    for c in configs:
+        assert "alpha" not in canonical_config(c)  # stored once, in the agent's config
+        assert config_hash(c) == _old_layout_hash(c)
+    assert len({config_hash(c) for c in configs}) == len(configs)
+    # a run folder written with the old layout is found by the new config
+    assert config_hash(canonical_config(configs[1]) | {"alpha": 0.1, "distortion": "cvar"}) == (
+        config_hash(configs[1])
+    )
+
+
+def test_a_run_folder_written_with_the_old_layout_is_reused(tmp_path):
+    import json
+
+    from thesis_rl.runs import canonical_config, get_run
+
+    config = _config()
+    run = get_run(config.kind, config, tmp_path)
+    old = canonical_config(config) | {"alpha": 0.1, "distortion": "cvar"}
+    (run.path / "config.json").write_text(json.dumps(old))
+    assert get_run(config.kind, config, tmp_path).path == run.path  # no "different config" error

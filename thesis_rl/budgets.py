@@ -15,6 +15,86 @@ from .paths import check_profile
 # --------------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class CarBudget:
+    """What one profile spends on the Car's run grid (:func:`thesis_rl.car.grid.car_grid`)."""
+
+    n_seeds: int
+    """Seeds per (case, agent); the thesis reports 5."""
+    total_steps: int
+    """Environment steps per run, warm-up included."""
+    warmup_steps: int
+    """Uniform random steps before learning."""
+    max_steps: int
+    """Episode time limit in transitions (the task's 400; shorter at smoke, so episodes end)."""
+    eval_every: int
+    """Evaluate every this many training episodes (thesis: 10)."""
+    eval_episodes: int
+    """Noise-free episodes per evaluation during training (thesis: 500)."""
+    final_eval_episodes: int
+    """Noise-free episodes of the final policy's evaluation (thesis draft: 5000)."""
+    workers: int
+    """Processes that train the grid side by side (each single-threaded)."""
+
+
+#: smoke: every code path in seconds, results meaningless (two seeds so that the bands are drawn,
+#: 50-step episodes so that a few hundred steps hold several episodes and evaluations). quick:
+#: 11,000 steps (9,000 updates) keep chapter 04's runs within about 25 minutes on 2 cores. full:
+#: 60,000 steps per run.
+CAR_BUDGETS: dict[str, CarBudget] = {
+    "smoke": CarBudget(
+        n_seeds=2, total_steps=150, warmup_steps=60, max_steps=50, eval_every=1,
+        eval_episodes=10, final_eval_episodes=100, workers=1,
+    ),
+    "quick": CarBudget(
+        n_seeds=5, total_steps=11_000, warmup_steps=2_000, max_steps=400, eval_every=10,
+        eval_episodes=500, final_eval_episodes=5000, workers=2,
+    ),
+    "full": CarBudget(
+        n_seeds=5, total_steps=60_000, warmup_steps=2_000, max_steps=400, eval_every=10,
+        eval_episodes=500, final_eval_episodes=5000, workers=2,
+    ),
+}  # fmt: skip
+
+
+def car_budget(profile: str) -> CarBudget:
+    """The Car grid's :class:`CarBudget` at ``profile`` (smoke, quick or full)."""
+    return _lookup(CAR_BUDGETS, profile, "Car")
+
+
+@dataclass(frozen=True)
+class CriticStudyBudget:
+    """What one profile spends on the critic alone (:func:`thesis_rl.car.critic_study.run_study`)."""
+
+    transitions: int
+    """Transitions in each fixed replay."""
+    evaluation_updates: int
+    """Critic updates of the policy evaluation of full throttle."""
+    cliff_updates: int
+    """Critic updates of the speed-cliff and fine-free-cruise studies."""
+    immediate_updates: int
+    """Critic updates of the study without bootstrapping (γ = 0)."""
+
+
+CRITIC_STUDY_BUDGETS: dict[str, CriticStudyBudget] = {
+    "smoke": CriticStudyBudget(
+        transitions=2_000, evaluation_updates=150, cliff_updates=150, immediate_updates=150
+    ),
+    "quick": CriticStudyBudget(
+        transitions=20_000, evaluation_updates=3_000, cliff_updates=6_000, immediate_updates=4_000
+    ),
+    "full": CriticStudyBudget(
+        transitions=30_000, evaluation_updates=10_000, cliff_updates=20_000,
+        immediate_updates=10_000,
+    ),
+}  # fmt: skip
+
+
+def critic_study_budget(profile: str) -> CriticStudyBudget:
+    """The critic study's :class:`CriticStudyBudget` at ``profile`` (smoke, quick or full)."""
+    return _lookup(CRITIC_STUDY_BUDGETS, profile, "critic study")
+
+
 # --------------------------------------------------------------------------------------------------
 # HalfCheetah (chapters 05 and 06)
 # --------------------------------------------------------------------------------------------------

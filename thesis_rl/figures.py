@@ -210,22 +210,6 @@ FIGURES: tuple[FigureSpec, ...] = (
         "The exact frontier of the finished thesis's Car preset (P = 0.2) with the trained agents' "
         "final points and the finished thesis's reported ones.",
     ),
-    FigureSpec(
-        "car-critic-evaluation",
-        None,
-        "04_results_car",
-        "The IQN critic alone, learning full throttle's return law at the start state from a fixed "
-        "replay (draft Car, P = 0.2): the Car recipe, faster target networks, and faster targets "
-        "with a smaller Huber threshold, against the exact law.",
-    ),
-    FigureSpec(
-        "car-critic-cliff",
-        None,
-        "04_results_car",
-        "The IQN critic alone, trained on uniformly covering transitions with a searched target "
-        "action: its CVaR_0.1 over the first action one cruising step before the goal, at P = 0.2 "
-        "and with the fine certain (P = 1), against the exact step function of the fine.",
-    ),
     # --- 05_batch_rl_and_vae ------------------------------------------------------------------------
     FigureSpec(
         "oddacvar-diagram",
@@ -296,6 +280,23 @@ FIGURES: tuple[FigureSpec, ...] = (
         "06_results_halfcheetah",
         "HalfCheetah: returns of the final policies over 500 episodes of 200 steps, pooled over "
         "seeds, with each agent's mean and CVaR_0.1.",
+    ),
+    # --- 07_car_diagnosis ---------------------------------------------------------------------------
+    FigureSpec(
+        "car-critic-evaluation",
+        None,
+        "07_car_diagnosis",
+        "The IQN critic alone, learning full throttle's return law at the start state from a fixed "
+        "replay (draft Car, P = 0.2): the Car recipe, faster target networks, and faster targets "
+        "with a smaller Huber threshold, against the exact law.",
+    ),
+    FigureSpec(
+        "car-critic-cliff",
+        None,
+        "07_car_diagnosis",
+        "The IQN critic alone, trained on uniformly covering transitions with a searched target "
+        "action: its CVaR_0.1 over the first action one cruising step before the goal, at P = 0.2 "
+        "and with the fine certain (P = 1), against the exact step function of the fine.",
     ),
 )
 

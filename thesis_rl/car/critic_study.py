@@ -1,6 +1,6 @@
 """The IQN critic on its own: what it learns of the Car when the actor is taken out of the loop.
 
-The controlled experiments behind chapter 04 §9, each run from a fixed replay buffer so that the
+The controlled experiments of chapter 07 §4, each run from a fixed replay buffer so that the
 critic's errors cannot be blamed on exploration or on a moving policy:
 
 * **policy evaluation of full throttle** (:func:`evaluate_throttle`): the critic half of DDACVaR
@@ -46,33 +46,18 @@ from ..agents.ddacvar import (
     search_actions,
     uniform_taus,
 )
+from ..budgets import CriticStudyBudget, critic_study_budget
+from ..display import markdown_table
 from ..envs.car import BatchedCar, CarParams, car_step, full_throttle, safe_policy
 from ..nets import IQNCritic
-from ..paths import check_profile
 from ..quantile import quantile_function
 from ..replay import ReplayBuffer
 from ..risk import Distortion
 
-#: Budgets per profile: replay size and critic updates of each experiment.
-BUDGETS: dict[str, dict[str, int]] = {
-    "smoke": {
-        "transitions": 2_000, "evaluation_updates": 150, "cliff_updates": 150,
-        "immediate_updates": 150,
-    },
-    "quick": {
-        "transitions": 20_000, "evaluation_updates": 3_000, "cliff_updates": 6_000,
-        "immediate_updates": 4_000,
-    },
-    "full": {
-        "transitions": 30_000, "evaluation_updates": 10_000, "cliff_updates": 20_000,
-        "immediate_updates": 10_000,
-    },
-}  # fmt: skip
 
-
-def budget(profile: str) -> dict[str, int]:
-    """The replay size and update counts of ``profile`` (smoke, quick or full)."""
-    return dict(BUDGETS[check_profile(profile)])
+def budget(profile: str) -> CriticStudyBudget:
+    """The replay size and update counts of ``profile`` (:func:`thesis_rl.budgets.critic_study_budget`)."""
+    return critic_study_budget(profile)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -109,7 +94,7 @@ def evaluate_throttle(
 
 def exact_throttle_quantiles(params: CarParams, gamma: float, levels: np.ndarray) -> np.ndarray:
     """Quantiles at ``levels`` of the exact law of Σ_t γ^t r_t from x0 under full throttle."""
-    from .results import discounted_return_distribution
+    from .diagnosis import discounted_return_distribution
 
     values, probs, _ = discounted_return_distribution(full_throttle, params, gamma)
     return quantile_function(values, probs, np.asarray(levels, dtype=float))
@@ -322,7 +307,7 @@ def cruise_study(
 
 
 def study_configs(base: DDACVaRConfig) -> dict[str, DDACVaRConfig]:
-    """The critic settings compared in chapter 04 §9, each a change of ``base`` (alpha 0.1):
+    """The critic settings compared in chapter 07 §4, each a change of ``base`` (alpha 0.1):
     the Car recipe (polyak 0.005, κ = 1), faster targets (0.05), and faster targets with κ
     scaled down to the rewards (0.03)."""
     b = dataclasses.replace(base, alpha=0.1, target_noise=0.0)
@@ -334,7 +319,7 @@ def study_configs(base: DDACVaRConfig) -> dict[str, DDACVaRConfig]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Both experiments at a profile's budget, and their figures
+# The four experiments at a profile's budget, and their tables
 # --------------------------------------------------------------------------------------------------
 
 
@@ -350,25 +335,25 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
     configs = study_configs(base)
     gamma = base.gamma
     levels = (np.arange(100) + 0.5) / 100  # (100,) midpoint levels
-    replay = throttle_replay(params, b["transitions"], seed=seed)
+    replay = throttle_replay(params, b.transitions, seed=seed)
     evaluation = {
-        name: evaluate_throttle(replay, cfg, b["evaluation_updates"], levels, seed)
+        name: evaluate_throttle(replay, cfg, b.evaluation_updates, levels, seed)
         for name, cfg in configs.items()
     }
     actions = np.linspace(-1.0, 1.0, 41)  # (41,), a = 0 included
-    cover = coverage_replay(params, b["transitions"], seed=seed)
+    cover = coverage_replay(params, b.transitions, seed=seed)
     state = cliff_state(params)
     # the cliff with the faster targets and κ = 1 (the recipe's targets are too slow to say anything),
     # then the same with the fine certain
     # (P = 1): it moves the whole law, not only its tail, and the exact CVaR_0.1 over the first
     # action is the same step as at P = 0.2 (α ≤ P in both)
     name = "polyak 0.05, κ 1"
-    cliff = {name: cliff_study(cover, configs[name], b["cliff_updates"], actions, state, seed=seed)}
+    cliff = {name: cliff_study(cover, configs[name], b.cliff_updates, actions, state, seed=seed)}
     certain = dataclasses.replace(params, penalty_prob=1.0)
-    cover_certain = coverage_replay(certain, b["transitions"], seed=seed)
+    cover_certain = coverage_replay(certain, b.transitions, seed=seed)
     cliff_certain = {
         f"{name}, P = 1": cliff_study(
-            cover_certain, configs[name], b["cliff_updates"], actions, state, seed=seed
+            cover_certain, configs[name], b.cliff_updates, actions, state, seed=seed
         )
     }
     # the same critic and replay without bootstrapping (γ = 0), with κ = 1 and with κ far below
@@ -378,7 +363,7 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
         f"γ 0, κ {kappa:g}": cliff_study(
             cover,
             dataclasses.replace(configs[name], gamma=0.0, kappa=kappa),
-            b["immediate_updates"],
+            b.immediate_updates,
             actions,
             mid,
             seed=seed,
@@ -392,11 +377,11 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
     free = dataclasses.replace(params, penalty_prob=0.0)
     cruise = {
         f"P = {params.penalty_prob:g}": cruise_study(
-            cover, params, configs[name], b["cliff_updates"], speed, cruise_from, seed=seed
+            cover, params, configs[name], b.cliff_updates, speed, cruise_from, seed=seed
         ),
         "P = 0": cruise_study(
-            coverage_replay(free, b["transitions"], seed=seed), free, configs[name],
-            b["cliff_updates"], speed, cruise_from, seed=seed,
+            coverage_replay(free, b.transitions, seed=seed), free, configs[name],
+            b.cliff_updates, speed, cruise_from, seed=seed,
         ),
     }  # fmt: skip
     return {
@@ -419,65 +404,59 @@ def run_study(params: CarParams, base: DDACVaRConfig, profile: str, seed: int = 
     }
 
 
-_STUDY_COLORS = ("#CC79A7", "#0072B2", "#009E73")
+def _at(actions: np.ndarray, wanted: Sequence[float]) -> list[int]:
+    """Indices of the actions nearest to each of ``wanted``."""
+    return [int(np.argmin(np.abs(actions - a))) for a in wanted]
 
 
-def _study_axes():
-    """A figure and axes of the study's size, and the colour of exact references."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-
-    fig, ax = plt.subplots(figsize=(5.6, 3.4))
-    return fig, ax, COLORS["exact"]
+def spread(levels: np.ndarray, q: np.ndarray, lo: float = 0.05, hi: float = 0.95) -> float:
+    """Distance between the ``hi`` and the ``lo`` quantile of ``q`` on ``levels``."""
+    return float(np.interp(hi, levels, q) - np.interp(lo, levels, q))
 
 
-def _finish(fig, ax, xlabel: str, ylabel: str, title: str):
-    """Label the study's axes, add the legend and tighten the layout; returns the figure."""
-    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    return fig
+def evaluation_table(study: dict) -> str:
+    """Policy evaluation of full throttle: setting | mean at x0 | q(0.05) | q(0.95) − q(0.05),
+    the exact law first."""
+    levels = study["levels"]
+    rows = [("exact", study["exact_quantiles"]), *study["evaluation"].items()]
+    body = [
+        (name, f"{q.mean():.1f}", f"{np.interp(0.05, levels, q):.1f}", f"{spread(levels, q):.1f}")
+        for name, q in rows
+    ]
+    return markdown_table(body, ("setting", "mean at x0", "q(0.05)", "q(0.95) − q(0.05)"), "lrrr")
 
 
-def plot_throttle_evaluation(study: dict):
-    """The critic's quantile function of full throttle at x0 for each setting, against the exact
-    law of the discounted return."""
-    fig, ax, exact_color = _study_axes()
-    for color, (name, q) in zip(_STUDY_COLORS, study["evaluation"].items(), strict=False):
-        ax.plot(study["levels"], q, color=color, label=name)
-    ax.step(
-        study["levels"], study["exact_quantiles"], where="mid", color=exact_color, lw=1.0,
-        ls="--", label="exact, discounted",
-    )  # fmt: skip
-    n = study["budget"]["evaluation_updates"]
-    return _finish(
-        fig, ax, "level τ", "return of full throttle from x0",
-        f"Policy evaluation from a fixed replay, {n} updates",
-    )  # fmt: skip
+def _action_table(study: dict, exact: np.ndarray, curves: dict, wanted: Sequence[float]) -> str:
+    a = study["actions"]
+    picks = _at(a, wanted)
+    body = [("exact", *(f"{exact[i]:.1f}" for i in picks))]
+    body += [(f"critic, {name}", *(f"{z[i]:.1f}" for i in picks)) for name, z in curves.items()]
+    header = ("", *(f"a = {a[i]:+.2f}" for i in picks))
+    return markdown_table(body, header, "l" + "r" * len(picks))
 
 
-def plot_cliff(study: dict):
-    """The critic's CVaR_0.1 over the first action at the cliff state, against the exact step."""
-    fig, ax, exact_color = _study_axes()
-    for color, (name, z) in zip(_STUDY_COLORS[1:], study["cliff"].items(), strict=False):
-        ax.plot(study["actions"], z, color=color, marker=".", ms=3, label=f"critic, {name}")
-    for name, z in study.get("cliff_certain", {}).items():
-        ax.plot(study["actions"], z, color=_STUDY_COLORS[1], ls=":", label=f"critic, {name}")
-    a, exact = study["actions"], study["exact_cliff"]
-    for part in (a < 0, a == 0, a > 0):
-        ax.plot(
-            a[part],
-            exact[part],
-            color=exact_color,
-            ls="--",
-            lw=1.2,
-            marker="o" if part.sum() == 1 else None,
-        )
-    ax.plot([], [], color=exact_color, ls="--", label="exact")
-    x, v = study["state"]
-    n = study["budget"]["cliff_updates"]
-    return _finish(
-        fig, ax, "first action a", "CVaR$_{0.1}$ of the return",
-        f"At x = {x:.2f}, v = {v:.2f}: a > 0 is fined ({n} updates)",
-    )  # fmt: skip
+def cliff_table(study: dict) -> str:
+    """The critic's CVaR_0.1 over the first action at the cliff state, at P = 0.2 and at P = 1,
+    against the exact step, at five actions."""
+    curves = {**study["cliff"], **study["cliff_certain"]}
+    return _action_table(study, study["exact_cliff"], curves, (-1.0, -0.1, 0.0, 0.1, 1.0))
+
+
+def immediate_table(study: dict) -> str:
+    """The critic without bootstrapping (γ = 0) at the speed limit halfway to the goal, against
+    the exact step of the immediate reward, at seven actions."""
+    wanted = (-1.0, -0.3, -0.1, 0.0, 0.1, 0.3, 1.0)
+    return _action_table(study, study["exact_immediate"], study["immediate"], wanted)
+
+
+def cruise_table(study: dict) -> str:
+    """The critic's CVaR_0.1 of the fine-free cruise, trained with and without the fines, against
+    the plan's exact value."""
+    x, v = study["cruise_state"]
+    exact = study["exact_cruise"]
+    body = [
+        (name, f"{z:.1f}", f"{exact:.1f}", f"{z - exact:+.1f}")
+        for name, z in study["cruise"].items()
+    ]
+    header = ("replay", f"critic's CVaR_0.1 at (x {x:g}, v {v:g}), a = 0", "exact", "error")
+    return markdown_table(body, header, "lrrr")

@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import multiprocessing
 import pickle
 import random
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,7 +35,16 @@ from ..agents.ddacvar import DDACVaR, DDACVaRConfig
 from ..agents.ddpg import DDPG, DDPGConfig
 from ..envs.car import CarEnv, car_params
 from ..replay import ReplayBuffer
-from ..runs import NonFiniteLossError, Run, TrainingInterrupted, find_run, get_run
+from ..runs import (
+    NonFiniteLossError,
+    Run,
+    TrainingInterrupted,
+    find_run,
+    get_run,
+    register_hash_layout,
+    run_parallel,
+    run_path,
+)
 from .evaluate import evaluate_agent, start_obs
 
 AGENTS = {"ddacvar": (DDACVaR, DDACVaRConfig), "ddpg": (DDPG, DDPGConfig)}
@@ -59,11 +66,8 @@ class CarRunConfig:
     max_steps: int = 400
     """Time limit of an episode in transitions (thesis); tests shorten it."""
     agent: str = "ddacvar"
-    """ddacvar (IQN critic, risk-distorted actor) or ddpg (scalar critic) (thesis)."""
-    alpha: float = 1.0
-    """CVaR level of the DDACVaR actor; 1 = the risk-neutral Mean agent (thesis); ignored by ddpg."""
-    distortion: str = "cvar"
-    """Risk distortion of the DDACVaR actor: cvar, wang, cpw or power (finished thesis §3.5)."""
+    """ddacvar (IQN critic, risk-distorted actor) or ddpg (scalar critic) (thesis). The actor's
+    risk level α and distortion are the agent's (``agent_config.alpha``, ``.distortion``)."""
     seed: int = 0
     """Seed of everything in the run (this project)."""
     total_steps: int = 20_000
@@ -98,7 +102,8 @@ class CarRunConfig:
     random_start_vmax: float = 1.5
     """Upper end of the random start velocity (this project)."""
     agent_config: DDACVaRConfig | DDPGConfig | None = field(default=None)
-    """The agent's hyperparameters; None = the agent's defaults with this run's alpha/distortion."""
+    """The agent's hyperparameters, its risk level and distortion included; None = the agent's
+    defaults (for DDACVaR: α = 1, the risk-neutral Mean agent)."""
     select_metric: str | None = None
     """The thesis's model selection: also keep the checkpoint whose evaluations score best on this
     metric, "eval_mean" (P = 1) or "eval_cvar" (P = 0.2), and re-evaluate it on fresh episodes at
@@ -168,26 +173,28 @@ class CarRunConfig:
                 f"agent {self.agent!r} needs agent_config of type {cls.__name__}, "
                 f"got {type(cfg).__name__}"
             )
-        if self.agent == "ddacvar":
-            default = DDACVaRConfig()
-            for name in ("alpha", "distortion"):
-                mine, theirs = getattr(self, name), getattr(cfg, name)
-                if theirs != getattr(default, name) and theirs != mine:
-                    raise ValueError(
-                        f"{name} is set twice ({mine!r} on the run, {theirs!r} in agent_config): "
-                        "set it on the CarRunConfig only"
-                    )
-            cfg = dataclasses.replace(cfg, alpha=self.alpha, distortion=self.distortion)
-        else:
-            # DDPG has no risk level; pin alpha/distortion so equal runs hash equally.
-            object.__setattr__(self, "alpha", 1.0)
-            object.__setattr__(self, "distortion", "cvar")
         object.__setattr__(self, "agent_config", cfg)
 
     @property
     def kind(self) -> str:
         """The run-folder prefix, e.g. ``car-ddacvar``."""
         return f"car-{self.agent}"
+
+
+@register_hash_layout
+def _run_risk_fields(data: dict) -> dict:
+    """The run hashes were defined when a CarRunConfig also held the actor's ``alpha`` and
+    ``distortion`` (equal to the DDACVaR config's; 1 and "cvar" for DDPG): put them back for
+    hashing, so finished runs keep their folders."""
+    car_run = {"preset", "penalty_prob", "agent", "agent_config", "max_steps"}
+    if not car_run <= data.keys() or "alpha" in data or not isinstance(data["agent_config"], dict):
+        return data
+    agent_cfg = data["agent_config"] if data["agent"] == "ddacvar" else {}
+    return {
+        **data,
+        "alpha": agent_cfg.get("alpha", 1.0),
+        "distortion": agent_cfg.get("distortion", "cvar"),
+    }
 
 
 # --- the pieces of a run -------------------------------------------------------------------------
@@ -524,51 +531,16 @@ def run_car_grid(
     root: str | Path | None = None,
     progress: bool = False,
 ) -> list[Run]:
-    """Run independent configs in ``workers`` processes (each single-threaded); returns their runs in
-    the order given. Finished runs are reused; results do not depend on the number of workers.
-    ``progress``: a bar that counts finished runs.
-
-    Workers are started with "spawn" (safe with torch's threads); a script that calls this needs the
-    usual ``if __name__ == "__main__":`` guard (notebooks do not).
-    """
-    if workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers}")
-    from tqdm import tqdm
-
+    """Train the configs not finished yet in ``workers`` processes (each single-threaded,
+    :func:`thesis_rl.runs.run_parallel`) and return every config's run in the order given.
+    Finished runs are reused; results do not depend on the number of workers. ``progress``: a bar
+    that counts finished runs. A script that calls this needs the usual
+    ``if __name__ == "__main__":`` guard (notebooks do not)."""
     root_s = None if root is None else str(root)
-    todo = [c for c in configs if find_run(c.kind, c, root) is None]
-    bar = tqdm(total=len(todo), disable=not progress or not todo, desc="runs", unit="run")
-    with bar:
-        if todo and workers == 1:
-            for c in todo:
-                train_car(c, progress=False, root=root)
-                bar.update(1)
-        elif todo:
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                for _ in pool.map(_train_in_worker, [(c, root_s) for c in todo]):
-                    bar.update(1)
+    todo = {run_path(c.kind, c, root): c for c in configs if find_run(c.kind, c, root) is None}
+    run_parallel(
+        _train_in_worker, [(c, root_s) for c in todo.values()], workers, progress, desc="runs"
+    )
     runs = [find_run(c.kind, c, root) for c in configs]
     assert all(r is not None for r in runs)
     return runs
-
-
-#: The Car grid's budgets at profiles quick and full (profiles scale only these, never the algorithm).
-#: The grid itself, and its shorter smoke budget, are :func:`thesis_rl.car.results.car_grid`.
-#: quick: 11,000 steps (9,000 updates) keep chapter 04's 40 runs within 25 minutes on 2 cores.
-CAR_BUDGETS: dict[str, dict[str, int]] = {
-    "quick": {
-        "seeds": 5, "total_steps": 11_000, "warmup_steps": 2_000, "eval_every": 10,
-        "eval_episodes": 500, "final_eval_episodes": 5000,
-    },
-    "full": {
-        "seeds": 5, "total_steps": 60_000, "warmup_steps": 2_000, "eval_every": 10,
-        "eval_episodes": 500, "final_eval_episodes": 5000,
-    },
-}  # fmt: skip
-
-
-#: The DDACVaR settings used for the Car results: the thesis's, except rewards × 0.01 inside the
-#: critic (returns span about −4000 to +70, and an IQN output moves by about the learning rate per
-#: Adam step: at raw scale the runs do not reach the goal within the budget).
-CAR_AGENT_CONFIG = DDACVaRConfig(reward_scale=0.01)

@@ -6,7 +6,7 @@ scored against the same reproduction targets. This module builds those runs:
 
 - :func:`parse_overrides` turns ``key=value`` strings into typed fields of a config dataclass
   (``DDACVaRConfig`` for the agent, ``CarRunConfig`` for the run), with errors that name the field;
-- :meth:`Variant.configs` is the chapter's grid (:func:`thesis_rl.car.results.car_grid`) restricted
+- :meth:`Variant.configs` is the chapter's grid (:func:`thesis_rl.car.grid.car_grid`) restricted
   to the chosen cases, agents and seeds, with the overrides applied and optionally another number of
   environment steps;
 - :func:`run_variant` trains them (finished runs are reused from the run cache) and returns a results
@@ -25,26 +25,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .results import (
-    ALPHA,
-    GRID_FIELDS,
-    STATIC_AGENT,
-    STATIC_RUN,
-    agent_name,
-    budget,
-    car_grid,
-    checks_table,
-    reproduction_checks,
-    results_from_runs,
-    runs_root,
-    write_results,
-)
+from ..paths import runs_root
+from .checks import checks_table, reproduction_checks
+from .grid import ALPHA, CAR_AGENT_CONFIG, GRID_FIELDS, STATIC_AGENT, STATIC_RUN, budget, car_grid
+from .records import agent_name, results_from_runs, write_results
 
 #: The agents by name, as the chapter calls them: their actor's CVaR level.
 AGENT_ALPHAS: dict[str, float] = {"Mean": 1.0, "CVaR": ALPHA}
-#: Fields a variant may not set through overrides: the grid's, and the distortion (the agents are
-#: Mean and CVaR). The budget's fields below are the profile's; ``--steps`` changes the step count.
-_GRID_FIELDS = GRID_FIELDS | {"distortion"}
+#: Fields a variant may not set through overrides: the grid's, and the actor's risk level and
+#: distortion (the agents are Mean and CVaR). The budget's fields below are the profile's; ``--steps`` changes the step count.
+_GRID_FIELDS = GRID_FIELDS | {"alpha", "distortion"}
 _BUDGET_FIELDS = frozenset(
     {"total_steps", "warmup_steps", "max_steps", "eval_every", "eval_episodes",
      "final_eval_episodes", "eval_alpha"}
@@ -165,19 +155,17 @@ class Variant:
     seeds: tuple[int, ...] | None = None
     """Seeds; None = the profile's, 0 .. n_seeds − 1."""
     agent_overrides: Mapping[str, Any] = field(default_factory=dict)
-    """DDACVaRConfig fields changed from ``train.CAR_AGENT_CONFIG``."""
+    """DDACVaRConfig fields changed from :data:`thesis_rl.car.grid.CAR_AGENT_CONFIG`."""
     run_overrides: Mapping[str, Any] = field(default_factory=dict)
     """CarRunConfig fields changed from their defaults."""
     total_steps: int | None = None
     """Environment steps per run, warm-up included; None = the profile's."""
     objective: str = "thesis"
     """"thesis" (the grid's recipe) or "static" (the static-CVaR agent of
-    :data:`thesis_rl.car.results.STATIC_AGENT`, its settings applied before the overrides)."""
+    :data:`thesis_rl.car.grid.STATIC_AGENT`, its settings applied before the overrides)."""
 
     def configs(self) -> list:
         """The runs: the chapter's grid for these cases × agents × seeds, changed as asked."""
-        from .loop import CAR_AGENT_CONFIG
-
         cases = list(self.cases)
         bad = [a for a in self.agents if a not in AGENT_ALPHAS]
         if bad or not self.agents:
@@ -208,7 +196,12 @@ class Variant:
             out = [dataclasses.replace(c, total_steps=steps) for c in out]
         order = {s: i for i, s in enumerate(seeds)}
         return sorted(
-            out, key=lambda c: (cases.index((c.preset, c.penalty_prob)), -c.alpha, order[c.seed])
+            out,
+            key=lambda c: (
+                cases.index((c.preset, c.penalty_prob)),
+                -c.agent_config.alpha,
+                order[c.seed],
+            ),
         )
 
 
