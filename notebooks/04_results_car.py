@@ -388,10 +388,12 @@ QUANTILES = {
     ]
     for agent in ("Mean", "CVaR")
 }
+W1 = {agent: [d["w1"] for d in datas] for agent, datas in QUANTILES.items()}
+print("W1 per seed:", {agent: [round(w, 1) for w in ws] for agent, ws in W1.items()})
+
+# %%
 fig = plots.plot_critic_quantiles(QUANTILES)
 _ = save_figure(fig, "car-critic-quantiles", profile=PROFILE)
-W1 = {agent: [d["w1"] for d in datas] for agent, datas in QUANTILES.items()}
-print({agent: [round(w, 1) for w in ws] for agent, ws in W1.items()})
 
 # %% [markdown]
 # ## 7. The agents on the frontier

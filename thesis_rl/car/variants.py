@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..display import markdown_table
 from ..paths import runs_root
 from .checks import checks_table, reproduction_checks
 from .grid import ALPHA, CAR_AGENT_CONFIG, GRID_FIELDS, STATIC_AGENT, STATIC_RUN, budget, car_grid
@@ -235,19 +236,17 @@ def variant_report(results: Mapping[str, Any], selection: str | None = None) -> 
     """The runs one per line (only the records of ``selection``, "final" or "best", if given),
     then the chapter's targets that have records among them (each target reads the records of its
     own objective and selection; a variant's records count as those of the recipe it changes)."""
-    lines = [
-        "| case | agent | objective | selection | seed | T | speeding steps | mean | CVaR_0.1 |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in results["records"]:
-        if selection is not None and r.get("selection", "final") != selection:
-            continue
-        arrival = f"{r['transitions']:.0f}" if r["reached"] >= 1.0 else "not reached"
-        lines.append(
-            f"| {r['preset']}, P = {r['P']:g} | {agent_name(r['alpha'])} | "
-            f"{r.get('objective', 'thesis')} | {r.get('selection', 'final')} | {r['seed']} | "
-            f"{arrival} | {r['speeding_steps']:.2f} | {r['mean']:.1f} | {r['cvar_0.1']:.1f} |"
-        )
+    rows = [
+        (f"{r['preset']}, P = {r['P']:g}", agent_name(r["alpha"]), r.get("objective", "thesis"),
+         r.get("selection", "final"), r["seed"],
+         f"{r['transitions']:.0f}" if r["reached"] >= 1.0 else "not reached",
+         f"{r['speeding_steps']:.2f}", f"{r['mean']:.1f}", f"{r['cvar_0.1']:.1f}")
+        for r in results["records"]
+        if selection is None or r.get("selection", "final") == selection
+    ]  # fmt: skip
+    header = ("case", "agent", "objective", "selection", "seed", "T", "speeding steps", "mean",
+              "CVaR_0.1")  # fmt: skip
+    lines = [markdown_table(rows, header)]
     # a variant is scored against the targets of the recipe it changes
     scored = [{**r, "recipe": "thesis"} if r.get("recipe") == "variant" else r
               for r in results["records"]]  # fmt: skip
