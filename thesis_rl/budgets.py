@@ -15,7 +15,7 @@ from .paths import check_profile
 # --------------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CarBudget:
     """What one profile spends on the Car's run grid (:func:`thesis_rl.car.grid.car_grid`)."""
 
@@ -62,7 +62,7 @@ def car_budget(profile: str) -> CarBudget:
     return _lookup(CAR_BUDGETS, profile, "Car")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CriticStudyBudget:
     """What one profile spends on the critic alone (:func:`thesis_rl.car.critic_study.run_study`)."""
 
