@@ -21,7 +21,8 @@ import dataclasses
 import pytest
 
 from thesis_rl import speed
-from thesis_rl.car.loop import CAR_AGENT_CONFIG, CarRunConfig, train_car
+from thesis_rl.car.grid import CAR_AGENT_CONFIG
+from thesis_rl.car.loop import CarRunConfig, train_car
 from thesis_rl.offline.datasets import load_dataset
 from thesis_rl.offline.generate import generate_medium_dataset
 from thesis_rl.offline.loop import dataset_fingerprint
@@ -34,7 +35,7 @@ ALPHA = 0.1
 #: The CVaR agent on the draft Car in the risk case (P = 0.2), the chapter's DDACVaR settings, cut
 #: to 240 steps of 50-step episodes: 100 warm-up steps, then 140 steps with 113 updates.
 GOLDEN_CAR = CarRunConfig(
-    preset="draft", penalty_prob=0.2, max_steps=50, alpha=ALPHA, seed=0, total_steps=240,
+    preset="draft", penalty_prob=0.2, max_steps=50, seed=0, total_steps=240,
     warmup_steps=100, eval_every=2, eval_episodes=10, final_eval_episodes=100,
     agent_config=dataclasses.replace(CAR_AGENT_CONFIG, alpha=ALPHA),
 )  # fmt: skip

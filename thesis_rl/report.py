@@ -22,10 +22,11 @@ from pathlib import Path
 from typing import Any
 
 # The Car and offline wings (one block: the wings' module names may move).
-from thesis_rl.car.results import TARGETS, exact_optimum, reproduction_checks, select, target_case
-from thesis_rl.car.results import THESIS_REPORTED as CAR_THESIS_REPORTED
-from thesis_rl.car.results import load_results as load_car_results
-from thesis_rl.car.results import results_path as car_results_path
+from thesis_rl.car.checks import TARGETS, exact_optimum, reproduction_checks, target_case
+from thesis_rl.car.checks import THESIS_REPORTED as CAR_THESIS_REPORTED
+from thesis_rl.car.records import load_results as load_car_results
+from thesis_rl.car.records import results_path as car_results_path
+from thesis_rl.car.records import select
 from thesis_rl.offline.halfcheetah import load_results as load_halfcheetah_results
 from thesis_rl.offline.halfcheetah import results_path as halfcheetah_results_path
 from thesis_rl.offline.halfcheetah import summary_rows as halfcheetah_summary_rows
