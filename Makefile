@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 PROFILE ?= quick
 
-.PHONY: install figures test lint clean
+.PHONY: install figures book test lint clean
 
 $(BIN)/thesis-rl: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,9 @@ install: $(BIN)/thesis-rl
 
 figures: install
 	MPLBACKEND=Agg $(BIN)/thesis-rl figures --profile $(PROFILE)
+
+book: install
+	$(BIN)/thesis-rl book --profile $(PROFILE)
 
 test: install
 	$(BIN)/python -m pytest

@@ -71,16 +71,14 @@ def test_overview_names_the_chapter_figures(py):
         assert f'"{slug}"' in "\n".join(c.source for c in nb.cells if c.cell_type == "code")
 
 
-def test_smoke_batch_produces_every_listed_figure(tmp_path):
-    code = figures.run_batch(profile="smoke", out_dir=tmp_path / "executed")
-    assert code == 0
+def test_smoke_batch_produces_every_listed_figure(smoke_batch):
     out = figures_dir("smoke")
     for spec in figures.FIGURES:
         for ext in ("pdf", "png"):
             assert (out / f"{spec.slug}.{ext}").exists(), (
                 f"smoke batch did not make {spec.slug}.{ext}"
             )
-    assert sorted(p.name for p in (tmp_path / "executed").glob("*.ipynb")) == [
+    assert sorted(p.name for p in smoke_batch.glob("*.ipynb")) == [
         p.name for p in IPYNBS
     ]
 

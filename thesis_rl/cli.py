@@ -116,6 +116,18 @@ def _dataset_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _book(args: argparse.Namespace) -> int:
+    from .book import BookError, build_book
+
+    try:
+        index = build_book(args.profile, args.out)
+    except BookError as exc:
+        print(f"thesis-rl book: {exc}", file=sys.stderr)
+        return 2
+    print(index)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests)."""
     parser = argparse.ArgumentParser(prog="thesis-rl", description=__doc__)
@@ -185,6 +197,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     car.add_argument("--out", default=None, help="also write the results as JSON here")
     car.set_defaults(func=_car)
+    book = sub.add_parser(
+        "book",
+        help="build the HTML book from the chapters that `thesis-rl figures` executed",
+        description="Build a static HTML site from the executed chapters of a profile (written by "
+        "`thesis-rl figures --profile P` into build/notebooks/P/), without executing anything. "
+        "The last line printed is the path of the book's index.html.",
+    )
+    book.add_argument(
+        "--profile", choices=PROFILES, default="quick", help="which executed chapters (default quick)"
+    )
+    book.add_argument(
+        "--out", default=None, help="the site's folder (default build/book/PROFILE/html)"
+    )
+    book.set_defaults(func=_book)
     dataset = sub.add_parser("dataset", help="offline datasets made here")
     dataset_sub = dataset.add_subparsers(dest="dataset_command", required=True)
     gen = dataset_sub.add_parser(

@@ -6,27 +6,60 @@ Every chapter shows the code it explains with :func:`show_source` and prints its
 
 from __future__ import annotations
 
+import html
 import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from IPython.display import Code
 
-def show_source(*objs: Callable | type) -> Any:
-    """The source of one or more package functions or classes, as one syntax-highlighted IPython
-    display object (sources separated by a blank line, in the order given)."""
-    from IPython.display import Code
 
+def source_location(obj: Callable | type) -> tuple[str, str, int]:
+    """Where ``obj`` is defined: its module's name, its qualified name and its first line."""
+    target = inspect.unwrap(obj)
+    module = inspect.getmodule(target)
+    if module is None:
+        raise TypeError(f"cannot tell which module defines {obj!r}")
+    _, line = inspect.getsourcelines(target)
+    return module.__name__, getattr(target, "__qualname__", target.__name__), line
+
+
+class SourceCode(Code):
+    """Highlighted source of package objects, with a link under it to each object's definition:
+    in JupyterLab to the file beside the notebooks, in the book to its page of highlighted source
+    (the book rewrites the links, keyed by the ``data-object`` attribute)."""
+
+    def __init__(self, objs: Sequence[Callable | type]):
+        sources, self.locations = [], []
+        for obj in objs:
+            try:
+                sources.append(inspect.getsource(obj).rstrip("\n"))
+                self.locations.append(source_location(obj))
+            except (TypeError, OSError) as exc:
+                raise TypeError(
+                    f"show_source needs functions or classes defined in a Python file, got {obj!r}"
+                ) from exc
+        super().__init__("\n\n\n".join(sources) + "\n", language="python")
+
+    def _repr_html_(self) -> str:
+        links = []
+        for module, qualname, line in self.locations:
+            path = module.replace(".", "/") + ".py"
+            links.append(
+                f'<a class="source-link" data-object="{html.escape(module)}.{html.escape(qualname)}" '
+                f'href="../{html.escape(path)}">{html.escape(qualname)}</a> '
+                f"({html.escape(path)}, line {line})"
+            )
+        footer = '<p class="source-links">Source: ' + "; ".join(links) + "</p>"
+        return super()._repr_html_() + footer
+
+
+def show_source(*objs: Callable | type) -> SourceCode:
+    """The source of one or more package functions or classes, as one syntax-highlighted display
+    object (sources separated by blank lines, in the order given) that links to each definition."""
     if not objs:
         raise TypeError("show_source needs at least one function or class")
-    sources = []
-    for obj in objs:
-        try:
-            sources.append(inspect.getsource(obj).rstrip("\n"))
-        except (TypeError, OSError) as exc:
-            raise TypeError(
-                f"show_source needs functions or classes defined in a Python file, got {obj!r}"
-            ) from exc
-    return Code("\n\n\n".join(sources) + "\n", language="python")
+    return SourceCode(objs)
 
 
 def _cell(value: Any) -> str:

@@ -365,6 +365,13 @@ def _describe_failure(nb_path: Path, executed: Path, exc: Exception) -> str:
 #: Arguments of the kernels the batch starts: ipykernel's start-up notice about its TCP transport
 #: (local kernels, nothing crosses a network) says nothing about the chapter, so it is silenced.
 KERNEL_ARGUMENTS = ["--IPKernelApp.log_level=ERROR"]
+#: The matplotlib backend of the batch's kernels (JupyterLab's): figures become cell outputs.
+INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
+
+
+def executed_dir(profile: str) -> Path:
+    """Where the batch writes the executed chapters of ``profile``: ``build/notebooks/<profile>/``."""
+    return build_dir() / "notebooks" / check_profile(profile)
 
 
 def run_notebook(
@@ -383,7 +390,9 @@ def run_notebook(
     if seed is not None:
         params["SEED"] = seed
     env_backup = {k: os.environ.get(k) for k in ("MPLBACKEND", "THESIS_RL_PROFILE")}
-    os.environ["MPLBACKEND"] = "Agg"
+    # The inline backend, as in JupyterLab: each figure a cell leaves open becomes an image output
+    # of that cell, so the executed copy shows what the chapter saved.
+    os.environ["MPLBACKEND"] = INLINE_BACKEND
     os.environ["THESIS_RL_PROFILE"] = profile
     try:
         pm.execute_notebook(
@@ -428,7 +437,7 @@ def run_batch(
     if wanted:
         stems = {figure_spec(s).notebook for s in wanted}
         notebooks = [nb for nb in notebooks if nb.stem in stems]
-    out_dir = out_dir or build_dir() / "notebooks"
+    out_dir = out_dir or executed_dir(profile)
     failures: list[str] = []
     t_all = time.perf_counter()
     for i, nb in enumerate(notebooks, 1):

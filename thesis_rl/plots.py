@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import html
 from pathlib import Path
 
 import matplotlib as mpl
@@ -65,7 +66,7 @@ def save_figure(fig: plt.Figure, slug: str, *, profile: str) -> list[Path]:
     """
     from .figures import figure_spec  # local import: figures imports this module
 
-    figure_spec(slug)  # raises a clear error for an unregistered slug
+    spec = figure_spec(slug)  # raises a clear error for an unregistered slug
     out = figures_dir(profile)
     paths = []
     for ext in ("pdf", "png"):
@@ -77,4 +78,30 @@ def save_figure(fig: plt.Figure, slug: str, *, profile: str) -> list[Path]:
             target, lambda tmp, ext=ext, meta=meta: fig.savefig(tmp, format=ext, metadata=meta)
         )
         paths.append(target)
+    show_in_notebook(fig, spec)
     return paths
+
+
+def _inline_kernel() -> bool:
+    """True inside an IPython kernel whose figures are images in the cell's output (inline)."""
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and hasattr(shell, "kernel") and "inline" in mpl.get_backend()
+
+
+def show_in_notebook(fig: plt.Figure, spec) -> None:
+    """In a notebook, show ``fig`` as the cell's image output with its slug and caption under it,
+    then close it so the inline backend does not show it a second time. Elsewhere: nothing."""
+    if not _inline_kernel():
+        return
+    from IPython.display import HTML, display
+
+    thesis = f", thesis figure {spec.thesis}" if spec.thesis else ""
+    display(fig)
+    display(HTML(
+        f'<p class="figure-caption"><code>{spec.slug}</code>{thesis}: {html.escape(spec.caption)}</p>'
+    ))  # fmt: skip
+    plt.close(fig)

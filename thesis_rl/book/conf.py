@@ -1,0 +1,40 @@
+"""Sphinx configuration of the companion's book; :func:`thesis_rl.book.build_book` copies it into the
+staged source folder. The notebooks are rendered from the executed copies: nothing is executed."""
+
+project = "thesis_rl"
+author = "thesis_rl"
+copyright = "thesis_rl"
+extensions = [
+    "myst_nb",
+    "sphinx.ext.autodoc",
+    "sphinx.ext.napoleon",
+    "sphinx.ext.viewcode",
+    "thesis_rl.book.offline_math",
+    "thesis_rl.book.docstrings",
+]
+root_doc = "index"
+exclude_patterns = ["_build", "**.ipynb_checkpoints"]
+nb_execution_mode = "off"  # the batch executed the chapters; a missing output is not re-run
+nb_output_stderr = "remove"  # progress bars and warnings of the training runs
+nb_merge_streams = True
+myst_enable_extensions = ["dollarmath", "amsmath"]
+myst_heading_anchors = 3
+autodoc_member_order = "bysource"
+autodoc_typehints = "none"  # the signatures stay readable; docstrings name the shapes
+autodoc_default_options = {"members": True, "undoc-members": False, "show-inheritance": True}
+html_theme = "sphinx_book_theme"
+html_title = "thesis_rl: risk-averse RL with distributional critics"
+html_static_path = ["_static"]
+html_css_files = ["book.css"]
+html_theme_options = {
+    "show_toc_level": 2,
+    "use_download_button": False,
+    "use_fullscreen_button": False,
+    "search_bar_text": "Search the book",
+}
+html_last_updated_fmt = None
+html_copy_source = False
+html_show_sourcelink = False
+# The configs' fields (preset, P, agent, ...) share names across classes; a bare name in a docstring
+# is left unlinked rather than guessed.
+suppress_warnings = ["myst.header", "ref.python"]
