@@ -31,8 +31,9 @@
 # The dataset is made by this project (chapter 06 tells how), since no dataset is downloaded here;
 # a D4RL file or a Minari dataset can take its place. Networks and losses live in
 # `thesis_rl.nets` and `thesis_rl.agents.offline`, the training loop in `thesis_rl.offline.loop`,
-# and this chapter's helpers in `thesis_rl.offline.batch_rl`. The HalfCheetah runs it trains are
-# the same as chapter 06's and are cached under `runs/`.
+# this chapter's figures in `thesis_rl.offline.batch_rl` and its one-state task in
+# `thesis_rl.toys.batch_rl`. The HalfCheetah runs it trains are the same as chapter 06's and are
+# cached under `runs/`.
 
 # %% tags=["parameters"]
 import os
@@ -41,11 +42,10 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
-import dataclasses
 
 import numpy as np
 import torch
-from IPython.display import Markdown, display
+from IPython.display import display
 
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, ODDACVaR, ODDACVaRConfig
 from thesis_rl.agents.common import speed_setup
@@ -55,12 +55,15 @@ from thesis_rl.agents.offline import (
     perturbation_actor_loss,
     vae_loss,
 )
-from thesis_rl.display import show_source
+from thesis_rl.budgets import halfcheetah_budget
+from thesis_rl.display import show_source, show_table
 from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
+from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
+from thesis_rl.toys import batch_rl as toy
 
 torch.set_num_threads(1)  # the runs are single-threaded; the second worker uses the other core
 speed_setup()
@@ -104,15 +107,15 @@ save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 # dataset was logged by a narrow behaviour policy around $a = -0.6$:
 
 # %%
-display(show_source(br.bandit_dataset))
+display(show_source(toy.bandit_dataset))
 GAMMA_TOY = 0.9
 TOY = dict(behaviour_mean=-0.6, behaviour_std=0.05)
-toy_data = br.bandit_dataset(n=2000, **TOY, seed=SEED)
+toy_data = toy.bandit_dataset(n=2000, **TOY, seed=SEED)
 print(
     f"{len(toy_data)} transitions; actions {toy_data.actions.mean():.3f} ± "
     f"{toy_data.actions.std():.3f}; exact value of the data's action: "
-    f"{br.bandit_value(TOY['behaviour_mean'], GAMMA_TOY):.2f}, of the best action: "
-    f"{br.bandit_value(0.0, GAMMA_TOY):.2f}"
+    f"{toy.bandit_value(TOY['behaviour_mean'], GAMMA_TOY):.2f}, of the best action: "
+    f"{toy.bandit_value(0.0, GAMMA_TOY):.2f}"
 )
 
 # %% [markdown]
@@ -124,7 +127,7 @@ print(
 # action's value, and the exact value.
 
 # %%
-display(show_source(br.extrapolation_study))
+display(show_source(toy.extrapolation_study))
 small = dict(gamma=GAMMA_TOY, critic_hidden=64, actor_hidden=(64, 64))
 toy_agents = {
     "offline-td3": lambda s: DDACVaR(1, 1, DDACVaRConfig(**small), seed=s, device="cpu"),
@@ -134,20 +137,23 @@ toy_agents = {
 }
 studies = {
     label: [
-        br.extrapolation_study(make(s), toy_data, TOY_UPDATES, max(TOY_UPDATES // 40, 1), s)
+        toy.extrapolation_study(make(s), toy_data, TOY_UPDATES, max(TOY_UPDATES // 40, 1), s)
         for s in range(SEED, SEED + TOY_SEEDS)
     ]
     for label, make in toy_agents.items()
 }
+show_table(
+    [(label, s, f"{r['action'][-1]:+.2f}", f"{r['estimate'][-1]:.2f}", f"{r['true'][-1]:.2f}")
+     for label, runs in studies.items()
+     for s, r in zip(range(SEED, SEED + TOY_SEEDS), runs, strict=True)],
+    ("agent", "seed", "action played", "critic's estimate", "exact value"),
+    "lrrrr",
+)  # fmt: skip
+
+# %%
 colors = {"offline-td3": hc.AGENT_COLORS["offline-td3"], "O-DDACVaR": hc.AGENT_COLORS["Mean"]}
-fig = br.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
+fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
 save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
-for label, runs in studies.items():
-    for s, r in zip(range(SEED, SEED + TOY_SEEDS), runs, strict=True):
-        print(
-            f"{label:11s} seed {s}: plays a = {r['action'][-1]:+.2f}, critic's estimate "
-            f"{r['estimate'][-1]:7.2f}, exact value {r['true'][-1]:7.2f}"
-        )
 
 # %% [markdown]
 # At profile quick (three seeds, 4000 updates) the baseline's actor left the data within a few
@@ -210,16 +216,18 @@ print(f"largest relative difference from torch.distributions over 12,000 coordin
 # %%
 DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
 GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
-BUDGET = hc.budget(PROFILE)
+BUDGET = halfcheetah_budget(PROFILE)
 vae_cfg = loop.VAERunConfig.of(next(c for c in GRID if c.agent == "oddacvar" and c.seed == SEED))
-vae_run = loop.train_vae(vae_cfg, BASE, root=hc.runs_root(PROFILE), progress=False)
+vae_run = loop.train_vae(vae_cfg, BASE, root=runs_root(PROFILE), progress=False)
 print(f"dataset {DATA_ID}: {len(BASE)} transitions; VAE run {vae_run.path.name}")
-fig = br.plot_vae_training(vae_run.metrics())
-save_figure(fig, "vae-training", profile=PROFILE)
 last = vae_run.metrics()[-1]
 print(
     f"after {last['update']} updates: reconstruction {last['recon_loss']:.4f}, KL {last['kl']:.3f}"
 )
+
+# %%
+fig = br.plot_vae_training(vae_run.metrics())
+save_figure(fig, "vae-training", profile=PROFILE)
 
 # %% [markdown]
 # The KL term falls to almost nothing within a few thousand updates. Its encoder has learned to
@@ -236,16 +244,13 @@ print(
 
 # %%
 vae = loop.load_vae(vae_run, BASE.obs_dim, BASE.act_dim)
-rng = np.random.default_rng(SEED)
-idx = rng.choice(len(BASE), size=min(DECODE_STATES, len(BASE)), replace=False)
-obs_t = torch.as_tensor(BASE.observations[idx])
-with torch.no_grad():
-    decoded = vae.decode(obs_t, generator=torch.Generator().manual_seed(SEED)).numpy()
-    mode = vae.decode_mode(obs_t).numpy()
-fig = br.plot_decoded_actions(BASE.actions[idx], decoded, mode)
-save_figure(fig, "vae-decoded-actions", profile=PROFILE)
-err = np.abs(mode - BASE.actions[idx]).mean(axis=0)
+data_actions, decoded, mode = br.decoded_actions(vae, BASE, DECODE_STATES, SEED)
+err = np.abs(mode - data_actions).mean(axis=0)
 print("mean |D(s, 0) − a| per coordinate:", np.round(err, 3))
+
+# %%
+fig = br.plot_decoded_actions(data_actions, decoded, mode)
+save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
 # ## 4. The perturbation actor
@@ -279,29 +284,17 @@ show_source(perturbation_actor_loss)
 # the estimate with 1000-step episodes, where the missing tail is below 0.005%.
 
 # %%
-RUNS = loop.run_offline_grid(
-    GRID, workers=BUDGET.workers, root=hc.runs_root(PROFILE), progress=True
+RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=runs_root(PROFILE), progress=True)
+groups = hc.metrics_by_agent(RUNS)
+show_table(
+    br.value_check_rows(RUNS),
+    ("agent", "seed", "critic's estimate at the start", "discounted return of 1000 steps"),
 )
-groups: dict[str, list] = {}
-for run in RUNS:
-    groups.setdefault(hc.agent_label(run.config), []).append(run.metrics())
+
+# %%
 shown = {k: v for k, v in groups.items() if k in ("offline-td3", "Mean")}
 fig = br.plot_critic_estimates(shown, hc.AGENT_COLORS)
 save_figure(fig, "offline-critic-estimates", profile=PROFILE)
-rows = []
-for run in RUNS:
-    check = run.summary()["final"].get("value_check")
-    if check:
-        rows.append(
-            f"| {hc.agent_label(run.config)} | {run.config['seed']} | "
-            f"{np.mean(check['critic_mean']):.1f} | {np.mean(check['discounted_return']):.1f} |"
-        )
-display(
-    Markdown(
-        "| agent | seed | critic's estimate at the start | discounted return of 1000 steps |\n"
-        "|---|---|---|---|\n" + "\n".join(rows)
-    )
-)
 
 # %% [markdown]
 # Both critics start near zero and are still rising at the end of the quick budget, a tenth of
@@ -329,6 +322,6 @@ display(
 # %%
 # NBVAL_CHECK_OUTPUT
 print("toy dataset:", len(toy_data), "transitions, behaviour", TOY)
-print("exact values:", br.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
-print("grid:", len(GRID), "runs", sorted({hc.agent_label(dataclasses.asdict(c)) for c in GRID}))
+print("exact values:", toy.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
+print("grid:", len(GRID), "runs", sorted({hc.agent_label(c) for c in GRID}))
 print("KL closed form matches torch.distributions:", gap < 1e-5)

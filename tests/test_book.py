@@ -41,8 +41,13 @@ def _parse(path: Path) -> _Page:
 
 
 @pytest.fixture(scope="module")
-def site(smoke_batch) -> Path:
-    return book.build_book("smoke").parent
+def site(smoke_batch, smoke_cache) -> Path:
+    from conftest import smoke_root
+
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in smoke_root(smoke_cache, smoke_batch).items():
+            mp.setenv(key, value)
+        return book.build_book("smoke").parent
 
 
 def test_the_book_builds_and_its_index_links_every_chapter(site):
@@ -66,7 +71,7 @@ def test_each_chapter_page_shows_its_figures_and_maths(site, nb):
     assert "math" in page.classes, f"{nb.stem} has no rendered maths"
     assert "Traceback (most recent call last)" not in text
     assert "traceback" not in page.classes and "stderr" not in page.classes
-    assert "injected-parameters" not in text and 'PROFILE = os.environ.get' not in text
+    assert "injected-parameters" not in text and "PROFILE = os.environ.get" not in text
 
 
 def test_maths_is_served_by_the_book_itself(site):
@@ -89,9 +94,7 @@ def test_shown_source_links_to_the_books_source_pages(site):
 
 
 def test_a_page_per_results_file_and_an_api_reference(site):
-    from thesis_rl.paths import project_root
-
-    for path in (project_root() / "results").glob("*.json"):
+    for path in (Path(__file__).parents[1] / "results").glob("*.json"):
         text = (site / "results" / f"{path.stem}.html").read_text()
         assert str(len(json.loads(path.read_text())["records"])) in text
     api = _parse(site / "api" / "index.html")

@@ -5,8 +5,12 @@ import json
 import numpy as np
 import pytest
 
+from thesis_rl.agents.offline import ODDACVaRConfig
+from thesis_rl.budgets import HALFCHEETAH_BUDGETS, halfcheetah_budget
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
+from thesis_rl.offline.generate import dataset_id
+from thesis_rl.paths import project_root, runs_root
 
 
 def _record(agent, seed, mean, cvar_, speeding):
@@ -46,7 +50,9 @@ def test_checks_need_enough_seeds():
 def test_tables_list_every_agent_beside_the_thesis():
     table = hc.results_table(_results())
     lines = table.splitlines()
-    assert lines[2].startswith("| Mean | 3 | 220.0 ± 0.0 | -130.0 ± 0.0 | 72.0 ± 1.6 | 220.75 |")
+    assert lines[2].startswith(
+        "| Mean | 3 | 220.0 ± 0.0 | -130.0 ± 0.0 | 72.0 ± 2.0 | 220.75 |"
+    )  # sample std of 70, 72, 74
     assert "| CVaR | 3 |" in lines[3] and "130.63" in lines[3]
     assert lines[4].startswith("| offline-td3 | 3 |") and lines[4].endswith("| – | – |")
     assert hc.checks_table(hc.reproduction_checks(_results())).count("| pass |") == 3
@@ -61,7 +67,7 @@ def test_summary_rows_use_the_car_columns_and_each_agents_own_targets():
     ]
     assert all(r.count(" | ") == 4 and r.endswith(" |") for r in rows)  # five columns
     assert "μ 220.75, CVaR -131.77" in rows[0] and "yes: 3 seeds" in rows[0]
-    assert "speeding 2.0 ± 0.8" in rows[1] and rows[1].count("CVaR agent") == 2
+    assert "speeding 2.0 ± 1.0" in rows[1] and rows[1].count("CVaR agent") == 2
     assert rows[2].endswith("| reported as measured |")
     beaten = hc.summary_rows(_results(td3_mean=250.0))
     assert "| no: 3 seeds, Mean agent's mean return" in beaten[0]
@@ -89,12 +95,12 @@ def test_results_file_round_trip_and_errors(tmp_path):
 def test_the_grid_has_every_agent_and_seed_with_the_profile_budget(monkeypatch):
     monkeypatch.setattr(loop, "load_base_dataset", lambda source: (None, "f" * 16))
     grid = hc.halfcheetah_grid("quick")
-    b = hc.budget("quick")
+    b = halfcheetah_budget("quick")
     assert len(grid) == 3 * b.n_seeds
-    labels = [(hc.agent_label(vars(c)), c.seed) for c in grid]
+    labels = [(hc.agent_label(c), c.seed) for c in grid]
     assert labels == [(a, s) for a in ("Mean", "CVaR", "offline-td3") for s in range(b.n_seeds)]
     for c in grid:
-        assert c.dataset == hc.DATASETS["quick"] and c.dataset_hash == "f" * 16
+        assert c.dataset == dataset_id("quick") and c.dataset_hash == "f" * 16
         assert c.total_updates == b.total_updates and c.episode_steps == 200
         assert c.final_eval_episodes == 500 and c.eval_alpha == 0.1
         if c.agent == "oddacvar":
@@ -106,11 +112,76 @@ def test_the_grid_has_every_agent_and_seed_with_the_profile_budget(monkeypatch):
         hc.halfcheetah_grid("quick", agents=("BCQ",))
 
 
-def test_agent_labels():
-    assert hc.agent_label({"agent": "oddacvar", "alpha": 1.0}) == "Mean"
-    assert hc.agent_label({"agent": "oddacvar", "alpha": 0.1}) == "CVaR"
-    assert hc.agent_label({"agent": "offline-td3", "alpha": 1.0}) == "offline-td3"
+def test_agent_labels_read_alpha_from_the_agents_config():
+    def data(agent, alpha):
+        return {"agent": agent, "agent_config": {"alpha": alpha}}
+
+    assert hc.agent_label(data("oddacvar", 1.0)) == "Mean"
+    assert hc.agent_label(data("oddacvar", 0.1)) == "CVaR"
+    assert hc.agent_label(data("offline-td3", 1.0)) == "offline-td3"
+    cvar = loop.OfflineRunConfig(agent_config=ODDACVaRConfig(alpha=0.1))
+    assert hc.agent_label(cvar) == "CVaR" and hc.agent_alpha(cvar) == 0.1
     groups = hc.by_agent(_results()["records"])
     assert list(groups) == ["Mean", "CVaR", "offline-td3"]
     assert [r["seed"] for r in groups["CVaR"]] == [0, 1, 2]
     assert np.isnan(hc._seed_mean([], "mean"))
+
+
+def test_budgets_are_built_by_keyword_and_scale_only_sizes():
+    smoke, quick, full = (HALFCHEETAH_BUDGETS[p] for p in ("smoke", "quick", "full"))
+    assert quick.dataset_transitions == 200_000 and full.dataset_transitions == 1_000_000
+    assert quick.total_updates < full.total_updates and smoke.total_updates < quick.total_updates
+    assert halfcheetah_budget("full") is full
+    with pytest.raises(TypeError):
+        type(quick)(3, 20_000)  # keyword-only: no budget is read by position
+    with pytest.raises(ValueError, match="unknown profile"):
+        halfcheetah_budget("medium")
+
+
+def test_the_chapter_caches_runs_under_build_at_smoke():
+    assert runs_root("smoke") == project_root() / "build" / "runs" and runs_root("quick") is None
+
+
+class _Run:
+    """A finished run as the chapter's helpers read it: config data, metrics rows, summary."""
+
+    def __init__(self, agent, alpha, seed, returns, check=None):
+        self.config = {"agent": agent, "seed": seed, "agent_config": {"alpha": alpha}}
+        self._rows = [{"update": 10, "eval_mean": float(seed)}]
+        self._final = {"returns": returns, **({"value_check": check} if check else {})}
+
+    def metrics(self):
+        return self._rows
+
+    def summary(self):
+        return {"final": self._final}
+
+
+def test_metrics_returns_and_value_checks_are_grouped_by_agent():
+    from thesis_rl.offline import batch_rl
+
+    check = {"critic_mean": [1.0, 2.0], "discounted_return": [3.0, 5.0]}
+    runs = [
+        _Run("oddacvar", 1.0, 0, [1.0, 2.0], check),
+        _Run("oddacvar", 0.1, 0, [3.0]),
+        _Run("oddacvar", 1.0, 1, [4.0]),
+    ]
+    groups = hc.metrics_by_agent(runs)
+    assert list(groups) == ["Mean", "CVaR"] and len(groups["Mean"]) == 2
+    assert groups["Mean"][1] == [{"update": 10, "eval_mean": 1.0}]
+    returns = hc.final_returns(runs)
+    np.testing.assert_array_equal(returns["Mean"], [1.0, 2.0, 4.0])
+    np.testing.assert_array_equal(returns["CVaR"], [3.0])
+    assert batch_rl.value_check_rows(runs) == [("Mean", 0, "1.5", "4.0")]
+
+
+def test_the_dataset_table_is_one_row():
+    report = {"transitions": 200_000, "episodes": 200, "mean_return": 4012.4,
+              "normalized_score": 34.56, "speeding_share": 0.62,
+              "behaviour": {"final_eval_return": 4501.2, "steps": 75_000}}  # fmt: skip
+    lines = hc.dataset_table("x/y-v0", report).splitlines()
+    assert len(lines) == 3 and lines[0].startswith("| dataset | transitions |")
+    assert lines[2] == (
+        "| `x/y-v0` | 200,000 | 200 | 4012 | 34.6 | 62% | evaluation return 4501 after 75,000 "
+        "TD3 steps |"
+    )

@@ -1,11 +1,13 @@
 """The chapter notebooks: pairing, the parameters cell, the check cell, and the smoke figure batch.
 
 nbval itself runs every ``notebooks/*.ipynb`` at profile smoke as part of the same pytest run (see
-``[tool.pytest.ini_options]``), comparing the outputs of each final check cell.
+``[tool.pytest.ini_options]``), comparing the outputs of each final check cell; the root
+``conftest.py`` gives its kernels a temporary project root.
 """
 
 from __future__ import annotations
 
+import json
 import re
 
 import jupytext
@@ -71,16 +73,37 @@ def test_overview_names_the_chapter_figures(py):
         assert f'"{slug}"' in "\n".join(c.source for c in nb.cells if c.cell_type == "code")
 
 
-def test_smoke_batch_produces_every_listed_figure(smoke_batch):
+def test_smoke_batch_produces_every_listed_figure(smoke_batch, smoke_batch_root):
+    """The batch ran in a fresh temporary project root (conftest.py's ``smoke_batch``): only
+    figures that run made can satisfy this."""
     out = figures_dir("smoke")
+    assert out == smoke_batch / "build" / "figures"
     for spec in figures.FIGURES:
         for ext in ("pdf", "png"):
             assert (out / f"{spec.slug}.{ext}").exists(), (
                 f"smoke batch did not make {spec.slug}.{ext}"
             )
-    assert sorted(p.name for p in smoke_batch.glob("*.ipynb")) == [
-        p.name for p in IPYNBS
-    ]
+    assert (out / "INDEX.md").exists()
+    executed = figures.executed_dir("smoke")
+    assert sorted(p.name for p in executed.glob("*.ipynb")) == [p.name for p in IPYNBS]
+
+
+def test_executed_chapters_carry_each_saved_figure_once(smoke_batch, smoke_batch_root):
+    for path in sorted(figures.executed_dir("smoke").glob("*.ipynb")):
+        nb = json.loads(path.read_text())
+        images = [
+            o for c in nb["cells"] for o in c.get("outputs", []) if "image/png" in o.get("data", {})
+        ]
+        slugs = figures.slugs_for(path.stem)
+        assert len(images) >= len(slugs), f"{path.name}: {len(images)} images, {len(slugs)} figures"
+        html = "".join(
+            "".join(o["data"]["text/html"])
+            for c in nb["cells"]
+            for o in c.get("outputs", [])
+            if "text/html" in o.get("data", {})
+        )
+        for slug in slugs:
+            assert html.count(f"<code>{slug}</code>") == 1, f"{path.name}: {slug}"
 
 
 BROKEN = """# %% [markdown]

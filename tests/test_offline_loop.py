@@ -1,5 +1,5 @@
 """The offline loop: runs on a small real HalfCheetah dataset, reuse, resume, the NaN and explosion
-guards, the shared pretrained VAE, the dataset fingerprint, and the one-state extrapolation example."""
+guards, the shared pretrained VAE and the dataset fingerprint."""
 
 import dataclasses
 
@@ -10,11 +10,16 @@ import torch
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaRConfig
-from thesis_rl.car.loop import NonFiniteLossError, TrainingInterrupted
 from thesis_rl.offline import loop
-from thesis_rl.offline.batch_rl import bandit_dataset, bandit_value, extrapolation_study
 from thesis_rl.offline.datasets import OfflineDataset
-from thesis_rl.runs import find_run
+from thesis_rl.runs import (
+    NonFiniteLossError,
+    TrainingInterrupted,
+    canonical_config,
+    config_hash,
+    find_run,
+    hash_layout,
+)
 
 torch.set_num_threads(1)
 
@@ -46,12 +51,12 @@ def cheetah_data() -> OfflineDataset:
     )  # fmt: skip
 
 
-def _config(agent="oddacvar", **kw) -> loop.OfflineRunConfig:
-    base = {"oddacvar": SMALL_O, "offline-td3": SMALL_T}[agent]
+def _config(agent="oddacvar", alpha=1.0, **kw) -> loop.OfflineRunConfig:
+    base = kw.pop("agent_config", {"oddacvar": SMALL_O, "offline-td3": SMALL_T}[agent])
     fields = dict(
         dataset="test-data", agent=agent, total_updates=40, eval_every=10, eval_episodes=2,
         episode_steps=15, final_eval_episodes=4, value_episodes=1, speed_limit=0.5,
-        penalty_prob=0.5, agent_config=base,
+        penalty_prob=0.5, agent_config=dataclasses.replace(base, alpha=alpha),
     )  # fmt: skip
     fields.update(kw)
     return loop.OfflineRunConfig(**fields)
@@ -186,7 +191,6 @@ def test_the_grid_trains_configs_in_order_and_reuses_them(cheetah_data, root, mo
         ({"variant": "other"}, "variant"),
         ({"total_updates": 0}, "total_updates"),
         ({"agent_config": DDACVaRConfig()}, "needs agent_config of type ODDACVaRConfig"),
-        ({"agent_config": ODDACVaRConfig(alpha=0.5), "alpha": 0.1}, "set twice"),
     ],
 )
 def test_config_validation(bad, match):
@@ -195,28 +199,35 @@ def test_config_validation(bad, match):
         loop.OfflineRunConfig(**fields)
 
 
+def test_alpha_lives_in_the_agent_config_and_the_run_hash_counts_it_where_it_was():
+    cfg = loop.OfflineRunConfig(agent_config=dataclasses.replace(SMALL_O, alpha=0.1))
+    data = canonical_config(cfg)
+    assert "alpha" not in data and "distortion" not in data
+    assert data["agent_config"]["alpha"] == 0.1
+    # the layout the hashes were defined on: α and the distortion on the run as well
+    old = {**data, "alpha": 0.1, "distortion": "cvar"}
+    assert config_hash(cfg) == config_hash(old)
+    assert config_hash(cfg) != config_hash({**old, "alpha": 1.0})
+    assert config_hash(dataclasses.replace(cfg, agent_config=SMALL_O)) != config_hash(cfg)
+    assert hash_layout(data["agent_config"]) == hash_layout(old["agent_config"])  # no other dict
+
+
 def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data, root):
     with pytest.raises(ValueError, match="multiple of eval_every"):
         _train(_config(), cheetah_data, root, checkpoint_every=15)
 
 
-# --- the one-state example of chapter 05 -------------------------------------------------------------
+def test_decoded_actions_are_seeded_and_drawn_without_replacement(cheetah_data):
+    from thesis_rl.nets import VAE
+    from thesis_rl.offline.batch_rl import decoded_actions
 
-
-def test_bandit_values_and_dataset():
-    assert bandit_value(0.0, 0.9) == pytest.approx(10.0)
-    assert bandit_value(1.0, 0.5) == pytest.approx(-2.0)
-    data = bandit_dataset(n=500, behaviour_mean=-0.6, behaviour_std=0.05, seed=1)
-    assert len(data) == 500 and data.obs_dim == 1 and data.act_dim == 1
-    assert abs(float(data.actions.mean()) + 0.6) < 0.01 and float(data.actions.std()) < 0.06
-    assert np.all(data.observations == 0) and np.all(data.terminals == 0)
-
-
-def test_extrapolation_study_logs_the_policy_and_the_exact_value_of_its_action():
-    from thesis_rl.agents import DDACVaR
-
-    agent = DDACVaR(1, 1, dataclasses.replace(SMALL_T, gamma=0.9), seed=0, device="cpu")
-    out = extrapolation_study(agent, bandit_dataset(n=200), updates=20, log_every=10)
-    np.testing.assert_array_equal(out["update"], [10, 20])
-    np.testing.assert_allclose(out["true"], bandit_value(out["action"], 0.9))
-    assert np.all(np.isfinite(out["estimate"]))
+    torch.manual_seed(0)
+    vae = VAE(17, 6, hidden=(16, 16))
+    acts, decoded, mode = decoded_actions(vae, cheetah_data, 50, seed=3)
+    assert acts.shape == decoded.shape == mode.shape == (50, 6)
+    assert len(np.unique(acts, axis=0)) == 50  # distinct states of the dataset
+    again = decoded_actions(vae, cheetah_data, 50, seed=3)
+    for x, y in zip((acts, decoded, mode), again, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(decoded, mode)  # samples z ~ N(0, I), the mode z = 0
+    assert decoded_actions(vae, cheetah_data, 10_000)[0].shape == (300, 6)  # at most every state

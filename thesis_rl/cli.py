@@ -128,6 +128,27 @@ def _book(args: argparse.Namespace) -> int:
     return 0
 
 
+def _readme(args: argparse.Namespace) -> int:
+    from . import report
+
+    try:
+        if args.check:
+            if report.readme_is_current():
+                return 0
+            print(
+                "thesis-rl readme: README.md's results table differs from results/*.json; "
+                "run `thesis-rl readme` to rewrite it",
+                file=sys.stderr,
+            )
+            return 1
+        changed = report.update_readme()
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"thesis-rl readme: {exc}", file=sys.stderr)
+        return 2
+    print(f"{report.readme_path()}: {'results table rewritten' if changed else 'up to date'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests)."""
     parser = argparse.ArgumentParser(prog="thesis-rl", description=__doc__)
@@ -205,7 +226,10 @@ def build_parser() -> argparse.ArgumentParser:
         "The last line printed is the path of the book's index.html.",
     )
     book.add_argument(
-        "--profile", choices=PROFILES, default="quick", help="which executed chapters (default quick)"
+        "--profile",
+        choices=PROFILES,
+        default="quick",
+        help="which executed chapters (default quick)",
     )
     book.add_argument(
         "--out", default=None, help="the site's folder (default build/book/PROFILE/html)"
@@ -238,6 +262,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed-limit", type=float, default=4.0, help="forward velocity counted as speeding"
     )
     info.set_defaults(func=_dataset_info)
+    readme = sub.add_parser(
+        "readme",
+        help="rewrite the README's results table from results/car.json and results/halfcheetah.json",
+    )
+    readme.add_argument(
+        "--check", action="store_true", help="only check: exit 1 when the README's table is stale"
+    )
+    readme.set_defaults(func=_readme)
     return parser
 
 

@@ -156,7 +156,11 @@ def results_pages(folder: Path) -> dict[str, str]:
         keys = sorted({k for r in records for k in r})
         rows = [[_fmt(r.get(k)) for k in keys] for r in records]
         extra = {k: v for k, v in data.items() if k != "records"}
-        body = [f"# results/{path.name}", "", f"{len(records)} records, profile {data.get('profile')}."]
+        body = [
+            f"# results/{path.name}",
+            "",
+            f"{len(records)} records, profile {data.get('profile')}.",
+        ]
         for key, value in extra.items():
             if isinstance(value, dict):
                 body += ["", f"## {key}", "", markdown_table(
@@ -207,9 +211,7 @@ def api_pages() -> dict[str, str]:
     core, wings = documented_modules()
     pages = {}
     for name in core + wings:
-        pages[f"api/{name}.md"] = (
-            f"# `{name}`\n\n```{{eval-rst}}\n.. automodule:: {name}\n```\n"
-        )
+        pages[f"api/{name}.md"] = f"# `{name}`\n\n```{{eval-rst}}\n.. automodule:: {name}\n```\n"
     pages["api/index.md"] = (
         "# API reference\n\nThe core package, which the chapters teach from, and the chapters' "
         "wings built on it. Every page links to its highlighted source.\n\n"
@@ -248,7 +250,16 @@ def build_book(profile: str = "quick", out: str | Path | None = None, quiet: boo
     base = book_dir(profile)
     source = stage(profile, base / "source")
     html = Path(out).expanduser().resolve() if out else base / "html"
-    args = ["-b", "html", "-W", "--keep-going", "-d", str(base / "doctrees"), str(source), str(html)]
+    args = [
+        "-b",
+        "html",
+        "-W",
+        "--keep-going",
+        "-d",
+        str(base / "doctrees"),
+        str(source),
+        str(html),
+    ]
     if quiet:
         args.insert(0, "-q")
     if build_main(args) != 0:
