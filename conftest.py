@@ -74,6 +74,34 @@ def smoke_project(smoke_cache: Path, monkeypatch: pytest.MonkeyPatch):
     return make
 
 
+@pytest.fixture(scope="session")
+def smoke_batch(smoke_cache: Path) -> Path:
+    """The figure batch at profile smoke, run once per session in a fresh project root whose
+    notebooks, README and results are the checkout's (links) and whose outputs are new: the
+    executed chapters (figures as outputs) and the figures. Returns that root."""
+    from thesis_rl import figures
+    from thesis_rl.paths import project_root
+
+    checkout = project_root()
+    root = smoke_cache / "batch-root"
+    root.mkdir(parents=True, exist_ok=True)
+    for name in ("notebooks", "README.md", "results", "pyproject.toml"):
+        (root / name).symlink_to(checkout / name)
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in smoke_root(smoke_cache, root).items():
+            mp.setenv(key, value)
+        assert figures.run_batch(profile="smoke") == 0
+    return root
+
+
+@pytest.fixture
+def smoke_batch_root(smoke_batch: Path, smoke_cache: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """For one test, the environment pointed at the root where :func:`smoke_batch` ran."""
+    for key, value in smoke_root(smoke_cache, smoke_batch).items():
+        monkeypatch.setenv(key, value)
+    return smoke_batch
+
+
 def _is_nbval_cell(item: pytest.Item) -> bool:
     return type(item).__module__.startswith("nbval")
 

@@ -7,6 +7,7 @@ nbval itself runs every ``notebooks/*.ipynb`` at profile smoke as part of the sa
 
 from __future__ import annotations
 
+import json
 import re
 
 import jupytext
@@ -72,25 +73,37 @@ def test_overview_names_the_chapter_figures(py):
         assert f'"{slug}"' in "\n".join(c.source for c in nb.cells if c.cell_type == "code")
 
 
-def test_smoke_batch_produces_every_listed_figure(tmp_path, monkeypatch, smoke_project):
-    """The batch, in a fresh temporary project root: only figures this run made can satisfy it
-    (the session's smoke runs and datasets are shared with nbval's kernels, see conftest.py)."""
-    chapters = figures.notebooks_dir()  # the checkout's chapters, run against the fresh root
-    root = smoke_project(tmp_path / "root")
-    monkeypatch.setattr(figures, "notebooks_dir", lambda: chapters)
+def test_smoke_batch_produces_every_listed_figure(smoke_batch, smoke_batch_root):
+    """The batch ran in a fresh temporary project root (conftest.py's ``smoke_batch``): only
+    figures that run made can satisfy this."""
     out = figures_dir("smoke")
-    assert out == root / "build" / "figures" and not out.exists()
-    code = figures.run_batch(profile="smoke", out_dir=tmp_path / "executed")
-    assert code == 0
+    assert out == smoke_batch / "build" / "figures"
     for spec in figures.FIGURES:
         for ext in ("pdf", "png"):
             assert (out / f"{spec.slug}.{ext}").exists(), (
                 f"smoke batch did not make {spec.slug}.{ext}"
             )
     assert (out / "INDEX.md").exists()
-    assert sorted(p.name for p in (tmp_path / "executed").glob("*.ipynb")) == [
-        p.name for p in IPYNBS
-    ]
+    executed = figures.executed_dir("smoke")
+    assert sorted(p.name for p in executed.glob("*.ipynb")) == [p.name for p in IPYNBS]
+
+
+def test_executed_chapters_carry_each_saved_figure_once(smoke_batch, smoke_batch_root):
+    for path in sorted(figures.executed_dir("smoke").glob("*.ipynb")):
+        nb = json.loads(path.read_text())
+        images = [
+            o for c in nb["cells"] for o in c.get("outputs", []) if "image/png" in o.get("data", {})
+        ]
+        slugs = figures.slugs_for(path.stem)
+        assert len(images) >= len(slugs), f"{path.name}: {len(images)} images, {len(slugs)} figures"
+        html = "".join(
+            "".join(o["data"]["text/html"])
+            for c in nb["cells"]
+            for o in c.get("outputs", [])
+            if "text/html" in o.get("data", {})
+        )
+        for slug in slugs:
+            assert html.count(f"<code>{slug}</code>") == 1, f"{path.name}: {slug}"
 
 
 BROKEN = """# %% [markdown]
