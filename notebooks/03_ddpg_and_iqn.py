@@ -45,11 +45,9 @@ SEED = 0
 # %%
 import dataclasses
 
-import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from IPython.display import display
-from matplotlib.ticker import NullFormatter
 from torch.nn.utils import parameters_to_vector
 
 from thesis_rl import risk
@@ -75,7 +73,7 @@ from thesis_rl.envs.car import (
     trajectory,
 )
 from thesis_rl.nets import Actor, IQNCritic
-from thesis_rl.plots import COLORS, save_figure, use_style
+from thesis_rl.plots import save_figure, use_style
 from thesis_rl.quantile import quantile_function, quantile_midpoints
 from thesis_rl.toys import ddpg_iqn as demos
 
@@ -181,37 +179,9 @@ print(
 )
 
 # %%
-fig, (ax_q, ax_p) = plt.subplots(1, 2, figsize=(8.4, 3.3))
-a_grid = np.linspace(-1, 1, 101)
-vv, aa = np.meshgrid(v_grid.numpy(), a_grid)
-q_map = -0.5 * (aa - 0.5 * (1 - vv)) ** 2
-mesh = ax_q.pcolormesh(vv, aa, q_map, cmap="Greys_r", shading="auto", vmin=-1.5, vmax=0)
-fig.colorbar(mesh, ax=ax_q, label="$Q(x, a)$")
-best_line = 0.5 * (1 - v_grid.numpy())
-ax_q.plot(v_grid, best_line, color=COLORS["exact"], ls="--", label="argmax $a^*(x)$")
-ax_q.plot(v_grid, mu_before, color=COLORS["cvar"], label=r"$\mu(x)$ at the start")
-ax_q.plot(v_grid, mu_after, color=COLORS["learned"], label=rf"$\mu(x)$ after {DPG_STEPS} steps")
-idx = np.arange(0, 61, 10)
-ax_q.quiver(
-    v_grid.numpy()[idx], mu_before[idx], np.zeros(idx.size), grad_before[idx],
-    color=COLORS["cvar"], angles="xy", scale_units="xy", scale=2.0, width=0.006,
-)  # fmt: skip
-ax_q.set(
-    xlabel="speed $v$ (at $x = 1$)", ylabel="action $a$", title=r"arrows: $\nabla_a Q$ at $\mu(x)$"
+fig = demos.plot_dpg_quadratic_critic(
+    v_grid, mu_before, mu_after, grad_before, quad, probe_obs, dpg_run
 )
-ax_q.legend(loc="lower left", fontsize=7)
-steps = np.arange(DPG_STEPS + 1)
-best_probe = quad.best_action(probe_obs)[:, 0].numpy()
-for j in range(len(probe_obs)):
-    (line,) = ax_p.plot(steps, dpg_run["probe_actions"][:, j], label=f"$v = {probe_obs[j, 1]:.1f}$")
-    ax_p.axhline(best_probe[j], color=line.get_color(), ls="--", lw=0.8)
-ax_p.set(
-    xlabel="actor steps (Adam)",
-    ylabel=r"$\mu(x)$",
-    title="eq. 3.1 pulls $\\mu$ to the argmax (dashed)",
-)
-ax_p.legend()
-fig.tight_layout()
 _ = save_figure(fig, "dpg-quadratic-critic", profile=PROFILE)
 
 # %% [markdown]
@@ -302,23 +272,7 @@ for i, e in enumerate(OU_EPISODES):
     print(f"  episode {e:3d}: {ou_std[i, -1]:.3f} vs {ou_closed[e][-1]:.3f}")
 
 # %%
-fig, (ax_path, ax_std) = plt.subplots(1, 2, figsize=(8.0, 3.2), sharey=False)
-for i, e in enumerate(OU_EPISODES):
-    (line,) = ax_path.plot(k_steps, ou[i, :, 0], label=f"episode {e}")
-    ax_path.plot(k_steps, ou[i, :, 1], color=line.get_color(), lw=0.8, alpha=0.6)
-    ax_std.plot(k_steps, ou_std[i], color=line.get_color(), label=f"episode {e}, sampled")
-    ax_std.plot(k_steps, ou_closed[e], color=line.get_color(), ls="--", lw=1.0)
-ax_path.set(
-    xlabel="step in the episode", ylabel=r"noise $\epsilon_t$", title="two paths per episode"
-)
-ax_path.legend()
-ax_std.set(
-    xlabel="step in the episode",
-    ylabel=r"std of $\epsilon_t$",
-    title=rf"spread over {OU_PATHS} paths (dashed: closed form)",
-)
-ax_std.legend()
-fig.tight_layout()
+fig = demos.plot_ou_noise(ou, OU_EPISODES, ou_closed)
 _ = save_figure(fig, "ou-noise", profile=PROFILE)
 
 # %% [markdown]
@@ -439,18 +393,7 @@ for name, target_actor in IQN_ACTORS.items():
     )
 
 # %%
-fig, axes = plt.subplots(1, 3, figsize=(11.0, 3.3), sharey=True)
-for ax, (name, (learned, exact)) in zip(axes, iqn_curves.items(), strict=True):
-    ax.plot(levels, exact, color=COLORS["exact"], label=r"exact $F^{-1}_{Z^\mu(x_0)}$")
-    ax.plot(
-        levels, learned, color=COLORS["learned"], ls="--", label=r"IQN $Z(x_0, \mu(x_0); \tau)$"
-    )
-    ax.axvspan(0, ALPHA, color="0.92", zorder=0)
-    ax.set(xlabel=r"level $\tau$", title=name, ylim=(-120, 140))
-axes[0].set_ylabel("return")
-axes[0].legend(loc="upper left")
-axes[0].text(0.05, -110, "shaded: the lowest 10%", fontsize=7)
-fig.tight_layout()
+fig = demos.plot_iqn_car_quantiles(levels, iqn_curves, ALPHA)
 _ = save_figure(fig, "iqn-car-quantiles", profile=PROFILE)
 
 # %% [markdown]
@@ -573,19 +516,7 @@ tail_share = {label: float(np.mean(u < ALPHA)) for label, u in pooled.items()}
 print("share of actor levels below 0.1:", {k: round(v, 3) for k, v in tail_share.items()})
 
 # %%
-fig, axes = plt.subplots(1, 5, figsize=(11.0, 2.6), sharex=True)
-u_grid = quantile_midpoints(400)
-bins = np.linspace(0, 1, 41)
-for ax, d in zip(axes, DISTORTIONS, strict=True):
-    ax.hist(pooled[d.label], bins=bins, density=True, color="0.8", label="actor levels")
-    weight = risk.distortion_weight(d, u_grid)
-    ax.plot(u_grid, weight, color=COLORS["cvar"], lw=1.2, label="density $g'(u)$")
-    ax.set(
-        title=d.label, xlabel=r"level $\tau$", ylim=(0, min(12.0, 1.15 * max(weight.max(), 1.0)))
-    )
-axes[0].set_ylabel("density")
-axes[1].legend(loc="upper right", fontsize=7)
-fig.tight_layout()
+fig = demos.plot_actor_tau_samples(pooled, DISTORTIONS)
 _ = save_figure(fig, "actor-tau-samples", profile=PROFILE)
 
 # %% [markdown]
@@ -647,34 +578,7 @@ print(
 )
 
 # %%
-fig, (ax_h, ax_s) = plt.subplots(1, 2, figsize=(8.4, 3.2))
-edges = -10.0 + 2.5 * (np.arange(-21, 14) - 0.5)  # K = 8 averages of atoms 20 apart
-ax_h.hist(
-    est_k8, bins=edges, density=True, color="0.75", label=f"K = 8 estimates ({ESTIMATE_REPS})"
-)
-ax_h.axvline(
-    exact_cvar_ft, color=COLORS["cvar"], label=f"exact CVaR$_{{0.1}}$ = {exact_cvar_ft:.1f}"
-)
-ax_h.axvline(20.0, color=COLORS["mean"], ls="--", label="safe policy: 20")
-ax_h.set(xlabel="estimate (eq. 3.12)", ylabel="density", title="full throttle, CVaR$_{0.1}$")
-ax_h.legend(loc="upper left", fontsize=7)
-for label, s in spread.items():
-    if s.max() > 0:
-        ax_s.plot(ks, s, "o-", ms=3, label=label)
-ax_s.plot(
-    ks, spread[cvar_d.label][0] / np.sqrt(ks), color="0.5", ls=":", label=r"$\propto 1/\sqrt{K}$"
-)
-ax_s.set(
-    xscale="log",
-    yscale="log",
-    xlabel="levels per state $K$",
-    ylabel="std of the estimate",
-    title="spread of the sampled objective",
-)
-ax_s.set_yticks([2, 5, 10, 20], labels=["2", "5", "10", "20"])
-ax_s.yaxis.set_minor_formatter(NullFormatter())
-ax_s.legend(fontsize=7)
-fig.tight_layout()
+fig = demos.plot_risk_estimate_samples(est_k8, exact_cvar_ft, ks, spread, cvar_d.label)
 _ = save_figure(fig, "risk-estimate-samples", profile=PROFILE)
 
 # %% [markdown]

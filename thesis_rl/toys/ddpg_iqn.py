@@ -419,3 +419,183 @@ def smoothing_speeding_fraction(
         _, next_v = car_step(x, v, act[:, 0].numpy(), params.dt)  # (n_draws,)
         out[i] = np.mean(next_v > params.speed_limit + params.tol)
     return out
+
+
+# --- chapter 03's figures (one function each; only plots.save_figure writes files) ----------------
+
+
+def plot_dpg_quadratic_critic(
+    v_grid: np.ndarray,
+    mu_before: np.ndarray,
+    mu_after: np.ndarray,
+    grad_before: np.ndarray,
+    critic: QuadraticCritic,
+    probe_obs: torch.Tensor,
+    run: Mapping[str, np.ndarray],
+):
+    """Figure ``dpg-quadratic-critic``: the quadratic critic over (v, a) at x = 1 with its argmax,
+    the actor before and after ``len(run["objective"]) - 1`` DPG steps (arrows: ∇_a Q at μ(x)), and
+    the actions at three probe states converging to their argmax."""
+    import matplotlib.pyplot as plt
+
+    from ..plots import COLORS
+
+    n_steps = len(run["probe_actions"]) - 1
+    v_grid = np.asarray(v_grid)
+    fig, (ax_q, ax_p) = plt.subplots(1, 2, figsize=(8.4, 3.3))
+    a_grid = np.linspace(-1, 1, 101)
+    vv, aa = np.meshgrid(v_grid, a_grid)
+    q_map = -0.5 * (aa - 0.5 * (1 - vv)) ** 2
+    mesh = ax_q.pcolormesh(vv, aa, q_map, cmap="Greys_r", shading="auto", vmin=-1.5, vmax=0)
+    fig.colorbar(mesh, ax=ax_q, label="$Q(x, a)$")
+    ax_q.plot(v_grid, 0.5 * (1 - v_grid), color=COLORS["exact"], ls="--", label="argmax $a^*(x)$")
+    ax_q.plot(v_grid, mu_before, color=COLORS["cvar"], label=r"$\mu(x)$ at the start")
+    ax_q.plot(v_grid, mu_after, color=COLORS["learned"], label=rf"$\mu(x)$ after {n_steps} steps")
+    idx = np.arange(0, v_grid.size, 10)
+    ax_q.quiver(
+        v_grid[idx], mu_before[idx], np.zeros(idx.size), grad_before[idx],
+        color=COLORS["cvar"], angles="xy", scale_units="xy", scale=2.0, width=0.006,
+    )  # fmt: skip
+    ax_q.set(
+        xlabel="speed $v$ (at $x = 1$)",
+        ylabel="action $a$",
+        title=r"arrows: $\nabla_a Q$ at $\mu(x)$",
+    )
+    ax_q.legend(loc="lower left", fontsize=7)
+    steps = np.arange(n_steps + 1)
+    best_probe = critic.best_action(probe_obs)[:, 0].numpy()
+    for j in range(len(probe_obs)):
+        (line,) = ax_p.plot(steps, run["probe_actions"][:, j], label=f"$v = {probe_obs[j, 1]:.1f}$")
+        ax_p.axhline(best_probe[j], color=line.get_color(), ls="--", lw=0.8)
+    ax_p.set(
+        xlabel="actor steps (Adam)",
+        ylabel=r"$\mu(x)$",
+        title="eq. 3.1 pulls $\\mu$ to the argmax (dashed)",
+    )
+    ax_p.legend()
+    fig.tight_layout()
+    return fig
+
+
+def plot_ou_noise(
+    paths: np.ndarray, episodes: Sequence[int], closed_form: Mapping[int, np.ndarray]
+):
+    """Figure ``ou-noise``: two OU paths per episode of ``episodes`` and the spread over all paths
+    ``paths`` (E, steps, n_paths) against the closed form (dashed)."""
+    import matplotlib.pyplot as plt
+
+    k_steps = np.arange(1, paths.shape[1] + 1)
+    spread = paths.std(axis=2)  # (E, steps)
+    fig, (ax_path, ax_std) = plt.subplots(1, 2, figsize=(8.0, 3.2), sharey=False)
+    for i, e in enumerate(episodes):
+        (line,) = ax_path.plot(k_steps, paths[i, :, 0], label=f"episode {e}")
+        ax_path.plot(k_steps, paths[i, :, 1], color=line.get_color(), lw=0.8, alpha=0.6)
+        ax_std.plot(k_steps, spread[i], color=line.get_color(), label=f"episode {e}, sampled")
+        ax_std.plot(k_steps, closed_form[e], color=line.get_color(), ls="--", lw=1.0)
+    ax_path.set(
+        xlabel="step in the episode", ylabel=r"noise $\epsilon_t$", title="two paths per episode"
+    )
+    ax_path.legend()
+    ax_std.set(
+        xlabel="step in the episode",
+        ylabel=r"std of $\epsilon_t$",
+        title=rf"spread over {paths.shape[2]} paths (dashed: closed form)",
+    )
+    ax_std.legend()
+    fig.tight_layout()
+    return fig
+
+
+def plot_iqn_car_quantiles(
+    levels: np.ndarray, curves: Mapping[str, tuple[np.ndarray, np.ndarray]], alpha: float
+):
+    """Figure ``iqn-car-quantiles``: per policy, the IQN critic's quantile function at the start
+    state against the exact one, ``curves[name] = (learned, exact)``; the lowest ``alpha`` shaded."""
+    import matplotlib.pyplot as plt
+
+    from ..plots import COLORS
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(11.0, 3.3), sharey=True)
+    for ax, (name, (learned, exact)) in zip(axes, curves.items(), strict=True):
+        ax.plot(levels, exact, color=COLORS["exact"], label=r"exact $F^{-1}_{Z^\mu(x_0)}$")
+        ax.plot(
+            levels, learned, color=COLORS["learned"], ls="--", label=r"IQN $Z(x_0, \mu(x_0); \tau)$"
+        )
+        ax.axvspan(0, alpha, color="0.92", zorder=0)
+        ax.set(xlabel=r"level $\tau$", title=name, ylim=(-120, 140))
+    axes[0].set_ylabel("return")
+    axes[0].legend(loc="upper left")
+    axes[0].text(0.05, -110, "shaded: the lowest 10%", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def plot_actor_tau_samples(pooled: Mapping[str, np.ndarray], distortions: Sequence):
+    """Figure ``actor-tau-samples``: the pooled actor levels of each distortion as a histogram,
+    beside the distortion's density g'(u)."""
+    import matplotlib.pyplot as plt
+
+    from ..plots import COLORS
+    from ..quantile import quantile_midpoints
+    from ..risk import distortion_weight
+
+    fig, axes = plt.subplots(1, len(distortions), figsize=(11.0, 2.6), sharex=True)
+    u_grid = quantile_midpoints(400)
+    bins = np.linspace(0, 1, 41)
+    for ax, d in zip(axes, distortions, strict=True):
+        ax.hist(pooled[d.label], bins=bins, density=True, color="0.8", label="actor levels")
+        weight = distortion_weight(d, u_grid)
+        ax.plot(u_grid, weight, color=COLORS["cvar"], lw=1.2, label="density $g'(u)$")
+        ax.set(
+            title=d.label,
+            xlabel=r"level $\tau$",
+            ylim=(0, min(12.0, 1.15 * max(weight.max(), 1.0))),
+        )
+    axes[0].set_ylabel("density")
+    axes[1].legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def plot_risk_estimate_samples(
+    estimates: np.ndarray,
+    exact_cvar: float,
+    ks: np.ndarray,
+    spread: Mapping[str, np.ndarray],
+    cvar_label: str,
+):
+    """Figure ``risk-estimate-samples``: the K = 8 estimates of full throttle's CVaR_0.1 (eq. 3.12)
+    against the exact value and the safe policy's 20, and each distortion's spread against K."""
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
+
+    from ..plots import COLORS
+
+    fig, (ax_h, ax_s) = plt.subplots(1, 2, figsize=(8.4, 3.2))
+    edges = -10.0 + 2.5 * (np.arange(-21, 14) - 0.5)  # K = 8 averages of atoms 20 apart
+    ax_h.hist(
+        estimates, bins=edges, density=True, color="0.75",
+        label=f"K = 8 estimates ({len(estimates)})",
+    )  # fmt: skip
+    ax_h.axvline(exact_cvar, color=COLORS["cvar"], label=f"exact CVaR$_{{0.1}}$ = {exact_cvar:.1f}")
+    ax_h.axvline(20.0, color=COLORS["mean"], ls="--", label="safe policy: 20")
+    ax_h.set(xlabel="estimate (eq. 3.12)", ylabel="density", title="full throttle, CVaR$_{0.1}$")
+    ax_h.legend(loc="upper left", fontsize=7)
+    for label, s in spread.items():
+        if s.max() > 0:
+            ax_s.plot(ks, s, "o-", ms=3, label=label)
+    ax_s.plot(
+        ks, spread[cvar_label][0] / np.sqrt(ks), color="0.5", ls=":", label=r"$\propto 1/\sqrt{K}$"
+    )
+    ax_s.set(
+        xscale="log",
+        yscale="log",
+        xlabel="levels per state $K$",
+        ylabel="std of the estimate",
+        title="spread of the sampled objective",
+    )
+    ax_s.set_yticks([2, 5, 10, 20], labels=["2", "5", "10", "20"])
+    ax_s.yaxis.set_minor_formatter(NullFormatter())
+    ax_s.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
