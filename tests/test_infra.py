@@ -55,7 +55,10 @@ def test_figures_dir_by_profile(root):
 
 @pytest.fixture
 def registered(monkeypatch):
+    from thesis_rl import figure_registry
+
     spec = figures.FigureSpec("test-figure", None, "99_test", "a test figure")
+    monkeypatch.setattr(figure_registry, "FIGURES", (*figures.FIGURES, spec))
     monkeypatch.setattr(figures, "FIGURES", (*figures.FIGURES, spec))
     return spec
 

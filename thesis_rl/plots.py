@@ -10,6 +10,7 @@ import matplotlib as mpl
 import matplotlib.pyplot as plt
 
 from ._io import atomic_write
+from .figure_registry import figure_spec
 from .paths import figures_dir
 
 #: The house style: small, print-friendly figures with a colour-blind-safe cycle.
@@ -60,12 +61,10 @@ def style():
 def save_figure(fig: plt.Figure, slug: str, *, profile: str) -> list[Path]:
     """Write ``fig`` as ``<slug>.pdf`` and ``<slug>.png`` atomically and return the two paths.
 
-    The slug must be registered in :data:`thesis_rl.figures.FIGURES` (that list feeds the figure index
+    The slug must be registered in :data:`thesis_rl.figure_registry.FIGURES` (that list feeds the figure index
     and ``thesis-rl figures --list``). At profiles quick and full the files go to ``figures/``; at smoke
     to ``build/figures/``, so a test run never overwrites the committed figures.
     """
-    from .figures import figure_spec  # local import: figures imports this module
-
     spec = figure_spec(slug)  # raises a clear error for an unregistered slug
     out = figures_dir(profile)
     paths = []
