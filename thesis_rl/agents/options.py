@@ -38,7 +38,13 @@ from .ddacvar import (
     iqn_td_target,
     uniform_taus,
 )
-from .search import candidate_actions, risk_levels, search_actions, search_actor_loss
+from .search import (
+    candidate_actions,
+    check_search_settings,
+    risk_levels,
+    search_actions,
+    search_actor_loss,
+)
 
 TARGETS = ("distribution", "nested")
 ACTOR_GRADIENTS = ("tanh", "straight_through")
@@ -67,13 +73,7 @@ class DDACVaROptionsConfig(DDACVaRConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if not isinstance(self.search_candidates, int) or self.search_candidates < 0:
-            raise ValueError(
-                f"search_candidates must be an integer ≥ 0 (0 = no action search), "
-                f"got {self.search_candidates!r}"
-            )
-        if self.search_weight < 0:
-            raise ValueError(f"search_weight must be ≥ 0, got {self.search_weight}")
+        check_search_settings(self.search_candidates, self.search_weight)
         if self.actor_gradient not in ACTOR_GRADIENTS:
             raise ValueError(
                 f"actor_gradient must be 'tanh' or 'straight_through', got {self.actor_gradient!r}"

@@ -93,3 +93,14 @@ def search_actor_loss(
     :func:`~thesis_rl.agents.common.actor_action`."""
     mu = actor_action(actor, obs, "straight_through", pre=pre)  # (B, A)
     return 0.5 * (mu - best).pow(2).sum(dim=-1).mean()
+
+
+def check_search_settings(candidates: int, weight: float) -> None:
+    """A clear error for an action search that cannot run: M candidates must be an integer ≥ 0
+    (0 = no search) and the actor's pull toward the best one a weight ≥ 0."""
+    if not isinstance(candidates, int) or candidates < 0:
+        raise ValueError(
+            f"search_candidates must be an integer ≥ 0 (0 = no action search), got {candidates!r}"
+        )
+    if weight < 0:
+        raise ValueError(f"search_weight must be ≥ 0, got {weight}")

@@ -36,7 +36,13 @@ from ..nets import Actor, IQNCritic
 from ..replay import Batch
 from .common import frozen, gradient_step, soft_update
 from .ddacvar import DDACVaR, DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
-from .search import candidate_actions, candidate_values, risk_levels, search_actor_loss
+from .search import (
+    candidate_actions,
+    candidate_values,
+    check_search_settings,
+    risk_levels,
+    search_actor_loss,
+)
 
 
 @dataclass(frozen=True)
@@ -67,13 +73,7 @@ class StaticCVaRConfig(DDACVaRConfig):
                 "the static objective optimises CVaR_alpha: leave distortion='cvar' "
                 f"(got {self.distortion!r})"
             )
-        if not isinstance(self.search_candidates, int) or self.search_candidates < 0:
-            raise ValueError(
-                f"search_candidates must be an integer ≥ 0 (0 = no action search), "
-                f"got {self.search_candidates!r}"
-            )
-        if self.search_weight < 0:
-            raise ValueError(f"search_weight must be ≥ 0, got {self.search_weight}")
+        check_search_settings(self.search_candidates, self.search_weight)
         if not self.threshold_low < self.threshold_high:
             raise ValueError(
                 f"threshold_low ({self.threshold_low}) must lie below threshold_high "
