@@ -22,18 +22,19 @@
 # 1. draws the agent as a diagram (figure `oddacvar-diagram`, thesis [4.1]);
 # 2. shows on a task small enough to solve by hand why a plain off-policy actor-critic goes wrong
 #    on fixed data (extrapolation error, figure `offline-extrapolation-toy`);
-# 3. builds the behaviour model, a conditional variational auto-encoder (eqs. 5.1–5.2), and trains
-#    it on the HalfCheetah dataset (figures `vae-training` and `vae-decoded-actions`);
-# 4. adds the perturbation actor that moves the VAE's proposals by at most λ;
-# 5. and puts the two agents side by side on HalfCheetah: the critic's estimate against the return
-#    the policy actually obtains (figure `offline-critic-estimates`).
+# 3. makes the HalfCheetah dataset that chapter 06 learns from, and describes it (figure
+#    `halfcheetah-dataset`);
+# 4. builds the behaviour model, a conditional variational auto-encoder (eqs. 5.1–5.2), trains it on
+#    that dataset and asks whether it uses its latent (figures `vae-training`, `vae-decoded-actions`);
+# 5. adds the perturbation actor, with the actor's objective and the critic's target written next to
+#    the functions that compute them;
+# 6. and reads `ODDACVaR.update`, the whole update, step by step.
 #
-# The dataset is made by this project (chapter 06 tells how), since no dataset is downloaded here;
-# a D4RL file or a Minari dataset can take its place. Networks and losses live in
-# `thesis_rl.nets` and `thesis_rl.agents.offline`, the training loop in `thesis_rl.offline.loop`,
-# this chapter's figures in `thesis_rl.offline.batch_rl` and its one-state task in
-# `thesis_rl.toys.batch_rl`. The HalfCheetah runs it trains are the same as chapter 06's and are
-# cached under `runs/`.
+# Chapter 06 trains the agents on the dataset and reads their results. Networks and losses live in
+# `thesis_rl.nets` and `thesis_rl.agents.offline`, the dataset's generator in
+# `thesis_rl.offline.generate`, the training loop in `thesis_rl.offline.loop`, this chapter's
+# figures in `thesis_rl.offline.batch_rl` and its one-state task in `thesis_rl.toys.batch_rl`. The
+# dataset and the VAE are cached under `datasets/` and `runs/`.
 
 # %% tags=["parameters"]
 import os
@@ -45,44 +46,46 @@ SEED = 0
 
 import numpy as np
 import torch
-from IPython.display import display
+from IPython.display import Markdown, display
 
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, ODDACVaR, ODDACVaRConfig
 from thesis_rl.agents.common import speed_setup
+from thesis_rl.agents.ddacvar import iqn_td_target
 from thesis_rl.agents.offline import (
     behaviour_target_action,
     gaussian_kl,
     perturbation_actor_loss,
     vae_loss,
 )
-from thesis_rl.budgets import halfcheetah_budget
 from thesis_rl.display import show_source, show_table
 from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import batch_rl as br
+from thesis_rl.offline import generate, loop
 from thesis_rl.offline import halfcheetah as hc
-from thesis_rl.offline import loop
 from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
 from thesis_rl.toys import batch_rl as toy
 
-torch.set_num_threads(1)  # the runs are single-threaded; the second worker uses the other core
+torch.set_num_threads(1)  # the VAE trains single-threaded, as every run of the grid does
 speed_setup()
 use_style()
 
 TOY_UPDATES = {"smoke": 40, "quick": 4000, "full": 10_000}[PROFILE]
 TOY_SEEDS = {"smoke": 1, "quick": 3, "full": 5}[PROFILE]
 DECODE_STATES = {"smoke": 200, "quick": 5000, "full": 20_000}[PROFILE]
+SPREAD_STATES = {"smoke": 100, "quick": 2000, "full": 5000}[PROFILE]
 
 
 # %% [markdown]
 # ## 1. O-DDACVaR at a glance
 #
-# Three networks learn from the same minibatches of the dataset. The VAE learns which actions the
-# data contain in each state. The actor does not choose actions from scratch: it takes the VAE's
+# Three networks learn from minibatches of the dataset. The VAE learns which actions the data
+# contain in each state. The actor does not choose actions from scratch: it takes the VAE's
 # proposal $\hat a$ and shifts it by at most $\lambda$ towards a higher CVaR of the critic. The IQN
 # critic learns the return distribution as in chapter 03, except that the next action in its
-# target is also a perturbed VAE proposal, so the target never asks about actions far from the
-# data. Target copies of the critic and the actor follow by soft updates.
+# target is a perturbed VAE proposal too, so the target never asks about actions far from the
+# data. Target copies of the critic and the actor follow by soft updates. In the diagram every
+# arrow means "is an input of"; each box names the loss its network is trained on.
 
 # %%
 fig = br.plot_oddacvar_diagram()
@@ -119,8 +122,9 @@ print(
 )
 
 # %% [markdown]
-# We train two agents on it, both with the same IQN critic: the plain offline baseline (DDACVaR's
-# tanh actor with TD3's target smoothing, risk-neutral) and O-DDACVaR with α = 1. The networks are
+# We train two agents on it, both with the same IQN critic: DDACVaR without a behaviour model
+# (its tanh actor with TD3's target smoothing, risk-neutral; chapter 06's "DDACVaR-no-VAE") and
+# O-DDACVaR with α = 1. The networks are
 # small (the task has one state), and O-DDACVaR uses BCQ's perturbation λ = 0.05: this dataset's
 # actions span a band of about ±0.1, far narrower than HalfCheetah's, where the thesis uses 0.5.
 # Every few updates we record the action each policy plays, its critic's estimate of that
@@ -130,7 +134,7 @@ print(
 display(show_source(toy.extrapolation_study))
 small = dict(gamma=GAMMA_TOY, critic_hidden=64, actor_hidden=(64, 64))
 toy_agents = {
-    "offline-td3": lambda s: DDACVaR(1, 1, DDACVaRConfig(**small), seed=s, device="cpu"),
+    "DDACVaR-no-VAE": lambda s: DDACVaR(1, 1, DDACVaRConfig(**small), seed=s, device="cpu"),
     "O-DDACVaR": lambda s: ODDACVaR(
         1, 1, ODDACVaRConfig(**small, vae_hidden=(64, 64), perturbation=0.05), seed=s, device="cpu"
     ),
@@ -151,21 +155,76 @@ show_table(
 )  # fmt: skip
 
 # %%
-colors = {"offline-td3": hc.AGENT_COLORS["offline-td3"], "O-DDACVaR": hc.AGENT_COLORS["Mean"]}
+colors = {
+    "DDACVaR-no-VAE": hc.AGENT_COLORS["DDACVaR-no-VAE"], "O-DDACVaR": hc.AGENT_COLORS["Mean"],
+}  # fmt: skip
 fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
 save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 
 # %% [markdown]
-# At profile quick (three seeds, 4000 updates) the baseline's actor left the data within a few
+# At profile quick (three seeds, 4000 updates) the VAE-free actor left the data within a few
 # hundred updates and ended at the edge of the action box, $a \approx 1$, worth −10 exactly. Its
 # critic rated that action higher the longer it trained. Nothing in the data says what $a = 1$ is
 # worth, and each TD target feeds the optimistic guess back in. O-DDACVaR's actor stayed within
 # λ of the data, near $a = -0.55$, worth about 3.9. Its critic's estimate rose towards that
 # value from below: it starts near zero, and the soft targets close the gap slowly at
-# $\gamma = 0.9$. The baseline's error has a sign: it overestimates. O-DDACVaR gives up the
+# $\gamma = 0.9$. The VAE-free critic's error has a sign: it overestimates. O-DDACVaR gives up the
 # better actions that lie outside the data, since it cannot know they are better.
 #
-# ## 3. The behaviour model: a conditional VAE
+# ## 3. The dataset: a medium SAC policy's sampled actions
+#
+# The thesis trains on D4RL's `halfcheetah-medium` (Fu et al. 2020): a million transitions logged by
+# a SAC agent (Haarnoja et al. 2018a) that was stopped at about a third of expert level, with
+# actions *sampled* from its stochastic policy. Its mean return is about 4770, a D4RL-normalised
+# score of about 40, where the score is $100\,(R - R_{\text{random}})/(R_{\text{expert}} -
+# R_{\text{random}})$ with $R_{\text{random}} = -280.2$ and $R_{\text{expert}} = 12135$. Nothing is
+# downloaded here, so this project makes its counterpart by the same recipe:
+#
+# - a SAC agent (`thesis_rl.agents.sac`, learned temperature, twin critics) is trained online on
+#   the plain HalfCheetah-v5;
+# - every 5000 steps, ten 1000-step episodes of the policy *as it will collect the data*, actions
+#   sampled, are scored; training stops at the first evaluation whose mean return lies within
+#   normalised scores 38 to 42, the middle of the 35–45 that makes a dataset "medium";
+# - the stopped policy is rolled out, actions sampled, in 1000-step episodes, storing the MuJoCo
+#   state and the forward velocity of every step; 200,000 transitions at profile quick, a million at
+#   full, in a local Minari dataset.
+#
+# A D4RL file or a Minari dataset can take its place (`thesis_rl.offline.datasets.load_dataset`).
+
+# %%
+display(show_source(generate.generate_medium_dataset))
+DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
+display(Markdown(hc.dataset_table(DATA_ID, REPORT)))
+
+# %%
+fig = hc.plot_dataset(BASE)
+save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
+
+# %% [markdown]
+# The left panel holds the episode returns of the data, the right the forward velocity of each
+# logged step with the speed limit of chapter 06's risky task. The behaviour policy knows nothing
+# of the fine that chapter 06 adds, so a large share of its steps is above 4 m/s.
+#
+# How widely does the behaviour policy spread its actions in one state? That spread decides how
+# much room the data leave an offline agent, and whether a behaviour model has anything to model
+# beyond the mean action. For the SAC policy it can be measured directly: draw many actions in
+# each of a sample of the data's states and take their standard deviation per coordinate.
+
+# %%
+behaviour = generate.load_behaviour_agent(
+    generate.finished_behaviour_run(PROFILE, root=runs_root(PROFILE))
+)
+spread = br.behaviour_action_spread(behaviour.sample_act, BASE, SPREAD_STATES, seed=SEED)
+print("behaviour policy's std of the actions in a state, per coordinate (mean over states):")
+print(np.round(spread.mean(axis=0), 3), "- overall", round(float(spread.mean()), 3))
+print(
+    f"(state, coordinate) pairs whose action variance exceeds 0.125: {np.mean(spread**2 > 0.125):.1%}"
+)
+
+# %% [markdown]
+# SPREAD_PROSE
+#
+# ## 4. The behaviour model: a conditional VAE
 #
 # To stay near the data the agent needs a model of $\pi_\beta(a \mid s)$, the behaviour policy that
 # logged it. The thesis follows BCQ (Fujimoto et al. 2019) and uses a conditional variational
@@ -207,22 +266,19 @@ print(f"largest relative difference from torch.distributions over 12,000 coordin
 # %% [markdown]
 # ### The VAE on the HalfCheetah dataset
 #
-# The dataset of this profile is generated (or reused) by `hc.chapter_dataset`; chapter 06 describes
-# it. O-RAAC trains the VAE together with the critic and freezes it once its loss has settled. The
-# VAE's loss involves neither the critic nor the actor, so this project trains it first, alone,
-# and freezes it for the agent's whole run (`vae_pretrain_updates`): one VAE per seed then serves
-# both risk levels, and each later update costs a third of a joint one. Its curves:
+# O-RAAC trains the VAE together with the critic and freezes it once its loss has settled. The
+# VAE's loss involves neither the critic nor the actor, so this project trains it first, alone, and
+# freezes it for the agent's whole run (`vae_pretrain_updates`): one VAE per seed then serves every
+# agent of that seed, and each later update costs a third of a joint one. Its curves:
 
 # %%
-DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
 GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
-BUDGET = halfcheetah_budget(PROFILE)
 vae_cfg = loop.VAERunConfig.of(next(c for c in GRID if c.agent == "oddacvar" and c.seed == SEED))
 vae_run = loop.train_vae(vae_cfg, BASE, root=runs_root(PROFILE), progress=False)
 print(f"dataset {DATA_ID}: {len(BASE)} transitions; VAE run {vae_run.path.name}")
 last = vae_run.metrics()[-1]
 print(
-    f"after {last['update']} updates: reconstruction {last['recon_loss']:.4f}, KL {last['kl']:.3f}"
+    f"after {last['update']} updates: reconstruction {last['recon_loss']:.4f}, KL {last['kl']:.2e}"
 )
 
 # %%
@@ -230,84 +286,110 @@ fig = br.plot_vae_training(vae_run.metrics())
 save_figure(fig, "vae-training", profile=PROFILE)
 
 # %% [markdown]
-# The KL term falls to almost nothing within a few thousand updates. Its encoder has learned to
-# put every $(s, a)$ at the prior, and the decoder to ignore $z$. The state alone predicts the
-# action well enough (the reconstruction error is a few hundredths per coordinate) that half a
-# unit of KL buys less than it costs. So on this dataset the VAE acts as a deterministic behaviour
-# clone $D(s)$, and its samples and its mode coincide. BCQ's latent clipping and the thesis's
-# $z = 0$ at evaluation then make no difference.
+# **When does the VAE use its latent?** Read the loss as a negative ELBO. MSE + ½·KL, each averaged
+# over its coordinates (6 action coordinates, 12 latent ones), is a quarter of
+# $\sum_j (a_j - D_j)^2 + \tfrac14 \sum_l \mathrm{KL}_l$, and that is, up to a constant, the
+# negative ELBO of a Gaussian decoder whose variance $\sigma_D^2$ satisfies
+# $1/(2\sigma_D^2) = 4$: $\sigma_D^2 = 0.125$. A latent coordinate pays for itself only if what it
+# tells the decoder about the action removes more squared error, in units of $2\sigma_D^2$, than it
+# costs in KL. For a linear Gaussian model the answer is exact: the latent is used in a direction
+# only where the data's variance there exceeds $\sigma_D^2$, and collapses to the prior elsewhere
+# (Lucas et al. 2019). Here the relevant variance is that of the action *given the state*: the
+# spread measured above. SAC's sampled actions spread far more than the Gaussian noise of σ = 0.1
+# that this project's earlier TD3 dataset added, but the printed share says how often a
+# coordinate's variance in a state clears 0.125, and the KL curve says what the VAE made of it.
+#
+# KL_PROSE
 #
 # Are the decoded actions like the dataset's? For a sample of the dataset's states we compare, per
 # action coordinate, the actions in the data with the VAE's samples $D(s, z)$ and its mode
-# $D(s, 0)$. The samples should spread like the data; the mode sits in the middle of each
-# state's actions, so its histogram is the narrower one.
+# $D(s, 0)$. Where the latent is unused, samples and mode coincide and both sit in the middle of
+# each state's actions, so their histograms are narrower than the data's.
 
 # %%
 vae = loop.load_vae(vae_run, BASE.obs_dim, BASE.act_dim)
 data_actions, decoded, mode = br.decoded_actions(vae, BASE, DECODE_STATES, SEED)
-err = np.abs(mode - data_actions).mean(axis=0)
-print("mean |D(s, 0) − a| per coordinate:", np.round(err, 3))
+print("mean |D(s, 0) − a| per coordinate:", np.round(np.abs(mode - data_actions).mean(axis=0), 3))
+print("std of a − D(s, 0) per coordinate:", np.round((data_actions - mode).std(axis=0), 3))
+print("std of D(s, z) − D(s, 0) per coordinate:", np.round((decoded - mode).std(axis=0), 4))
 
 # %%
 fig = br.plot_decoded_actions(data_actions, decoded, mode)
 save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
-# ## 4. The perturbation actor
+# DECODE_PROSE
+#
+# ## 5. The perturbation actor and the critic's target
 #
 # A VAE proposal is an action the data would plausibly contain, but it knows nothing of reward or
 # risk. The actor adds a bounded correction,
 #
-# $$\pi(s) = \mathrm{clip}\big(\hat a + \lambda\,\tanh f_\omega(s, \hat a),\, -1,\, 1\big),
-#   \qquad \hat a = D(s, z),$$
+# $$\pi(s, \hat a) = \mathrm{clip}\big(\hat a + \lambda\,\tanh f_\omega(s, \hat a),\, -1,\, 1\big),
+#   \qquad \hat a = D(s, z),\ z \sim \mathcal N(0, I) \text{ clipped to } \pm 0.5,$$
 #
-# and $f_\omega$ is trained exactly like the DDACVaR actor: ascend the sampled distorted
-# expectation $\frac1K \sum_k Z(s, \pi(s); \tau_k)$, with $\tau_k \sim U[0, \alpha]$ for CVaR
-# (thesis eq. 3.13). The critic's next action is the target actor's perturbation of a proposal at
-# $s'$. With λ = 0 the agent imitates the data; with λ = 2 it can reach any action, and the
-# constraint is gone. The thesis and O-RAAC use λ = 0.5 on HalfCheetah (BCQ's default is 0.05).
+# and $f_\omega$ is trained like the DDACVaR actor: it ascends the sampled distorted expectation
+# of the critic at the perturbed proposal (thesis eq. 3.13),
+#
+# $$J(\omega) = \frac1K \sum_{k=1}^{K} Z\big(s, \pi(s, \hat a); \tau_k\big), \qquad
+#   \tau_k \sim U[0, \alpha], \tag{actor}$$
+#
+# with no gradient into the VAE's proposal. With λ = 0 the agent imitates the data; with λ = 2 it
+# can reach any action, and the constraint is gone. The thesis and O-RAAC use λ = 0.5 on
+# HalfCheetah (BCQ's default is 0.05).
 
 # %%
 display(show_source(PerturbationActor))
-display(show_source(behaviour_target_action))
 show_source(perturbation_actor_loss)
 
 # %% [markdown]
-# ## 5. On HalfCheetah: what each critic believes, and what it gets
+# The critic's target keeps the next action on the data as well: the *target* actor perturbs a
+# VAE proposal at the next state,
 #
-# The chapter's grid (the same runs as chapter 06, cached) trains O-DDACVaR at α = 1 and α = 0.1
-# and the baseline without a behaviour model on the relabelled dataset. At every evaluation the loop
-# records the critic's mean of $Z(s_0, \pi(s_0))$ at the start states of the evaluation episodes,
-# and the discounted return those episodes actually collected. The two measure the same thing,
-# except that an evaluation episode stops after 200 steps: the obtained value misses
-# $\gamma^{200} V(s_{200})$, about 13% of a stationary value. At the end each run also compares
-# the estimate with 1000-step episodes, where the missing tail is below 0.005%.
+# $$y_j = r + \gamma\,(1 - d)\; Z'\big(s', \pi'(s', D(s', z')); \tau'_j\big), \qquad
+#   z' \sim \mathcal N(0, I) \text{ clipped}, \quad \tau'_j \sim U[0, 1],\ j = 1..N', \tag{target}$$
+#
+# and the critic minimises the quantile-Huber loss between its $Z(s, a; \tau_i)$ at the data's
+# action and these $N'$ targets, as online (chapter 03). `behaviour_target_action` computes the
+# next action; DDACVaR's own `iqn_td_target` takes it and builds $y$.
 
 # %%
-RUNS = loop.run_offline_grid(GRID, workers=BUDGET.workers, root=runs_root(PROFILE), progress=True)
-groups = hc.metrics_by_agent(RUNS)
-show_table(
-    br.value_check_rows(RUNS),
-    ("agent", "seed", "critic's estimate at the start", "discounted return of 1000 steps"),
-)
-
-# %%
-shown = {k: v for k, v in groups.items() if k in ("offline-td3", "Mean")}
-fig = br.plot_critic_estimates(shown, hc.AGENT_COLORS)
-save_figure(fig, "offline-critic-estimates", profile=PROFILE)
+display(show_source(behaviour_target_action))
+show_source(iqn_td_target)
 
 # %% [markdown]
-# Both critics start near zero and are still rising at the end of the quick budget, a tenth of
-# O-RAAC's 200,000 updates: the soft targets close the gap to the true value slowly. What
-# separates them is the sign of the error. O-DDACVaR's estimates stay below what its policies
-# obtain, and with more updates they would keep rising towards it. The baseline's estimates sit
-# above a return that is negative. At profile quick (seeds 0–2) its actors ended pressing every
-# joint to the limit: the control cost of about 0.58 per step is close to the largest possible,
-# 0.6, the cheetah does not move forward, and 200 steps return about −115. Their critics value
-# that as highly as O-DDACVaR's critics value a running cheetah. Which joint combinations the
-# dataset shows in a given state, the baseline never asks.
+# ## 6. The update, step by step
 #
-# Chapter 06 reads the results of these runs.
+# `ODDACVaR.update` is one gradient step of the whole agent on a minibatch $(s, a, r, s', d)$:
+
+# %%
+show_source(ODDACVaR.update)
+
+# %% [markdown]
+# In order:
+#
+# 1. **VAE** (only while it trains): one step on MSE + ½·KL. In this project's runs the VAE was
+#    trained beforehand and frozen, so the branch is skipped; in O-RAAC's joint schedule it runs
+#    until `VAEStopper` sees the loss settle.
+# 2. **Levels**: $N$ levels $\tau_i$ for the online critic and $N'$ levels $\tau'_j$ for the
+#    target, uniform on [0, 1], fresh for every sample of the batch.
+# 3. **Next action**: the target actor's perturbation of a VAE proposal at $s'$ (equation
+#    *target*).
+# 4. **Target**: $y_j$ from the target critic at that action; no gradient flows into it.
+# 5. **Critic**: one Adam step on the quantile-Huber loss of $Z(s, a; \tau_i) - y_j$ over all
+#    pairs $(i, j)$.
+# 6. **Actor and targets**, every `policy_delay` = 2 critic steps: one Adam step on minus the
+#    sampled CVaR at the perturbed proposal (equation *actor*, $K = 8$ levels in $[0, \alpha]$),
+#    the critic held fixed; then the soft updates $\theta' \leftarrow \tau\theta + (1 - \tau)\theta'$
+#    of the target critic and actor with $\tau = 0.005$.
+#
+# The slow targets set how fast the critic's estimates can move. The targets take a fraction τ of
+# the way every second update, and each of their moves carries only the share $1 - \gamma$ of the
+# remaining gap into the value (the rest is the discounted future the target itself supplies). A
+# critic that starts at zero therefore approaches its fixed point roughly as $1 - e^{-n/T}$ with
+# $T = d/(\tau(1 - \gamma)) = 2/(0.005 \cdot 0.01) = 40{,}000$ updates: after the quick profile's
+# 20,000 updates it should be about 40% of the way there. Chapter 06 checks this prediction against
+# the trained critics.
 #
 # ## What to take from this chapter
 #
@@ -316,6 +398,8 @@ save_figure(fig, "offline-critic-estimates", profile=PROFILE)
 # - A behaviour model that proposes in-distribution actions, and a bounded perturbation of its
 #   proposals, keep the critic's targets on the data. The price is that actions the data never
 #   tried stay out of reach.
+# - Whether the VAE models more than the mean action depends on the data: its latent is worth using
+#   only where the actions in a state vary more than its implied decoder variance, 0.125.
 # - The risk-averse part is unchanged from the online agent: the same IQN critic and the same
 #   distorted-expectation actor loss, applied to the perturbed proposal.
 
@@ -323,5 +407,13 @@ save_figure(fig, "offline-critic-estimates", profile=PROFILE)
 # NBVAL_CHECK_OUTPUT
 print("toy dataset:", len(toy_data), "transitions, behaviour", TOY)
 print("exact values:", toy.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
-print("grid:", len(GRID), "runs", sorted({hc.agent_label(c) for c in GRID}))
+print(
+    "dataset:",
+    DATA_ID,
+    BASE.obs_dim,
+    BASE.act_dim,
+    "behaviour learner:",
+    REPORT["behaviour"]["learner"],
+)
+print(f"soft-target time constant: {hc.soft_target_time_constant(hc.AGENT_CONFIG):,.0f} updates")
 print("KL closed form matches torch.distributions:", gap < 1e-5)

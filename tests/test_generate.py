@@ -286,12 +286,47 @@ def test_resumed_run_ends_like_an_uninterrupted_one(tmp_path):
     assert cut.summary()["updates"] == whole.summary()["updates"]
 
 
+TINY_SAC = gen.SACConfig(batch_size=32, critic_hidden=(16, 16), actor_hidden=(16, 16))
+
+
+def test_a_sac_behaviour_run_samples_its_policy_and_resumes_exactly(tmp_path):
+    config = _tiny(agent=TINY_SAC, checkpoint_every=3)
+    assert config.exploration_noise is None and config.kind == "behaviour-sac"
+    whole = train_behaviour(config, root=tmp_path / "whole", progress=False)
+    with pytest.raises(TrainingInterrupted):
+        train_behaviour(config, root=tmp_path / "cut", progress=False, interrupt_after=4)
+    cut = train_behaviour(config, root=tmp_path / "cut", progress=False)
+    assert whole.path.name.startswith("behaviour-sac-")
+    assert _rows(cut) == _rows(whole) and _same_agents(cut, whole)
+    row = whole.metrics()[-1]
+    assert {"alpha", "entropy", "behaviour_mean", "eval_mean"} <= row.keys()
+    agent = load_behaviour_agent(whole)
+    assert isinstance(agent, gen.SAC)
+    # the dataset's actions are draws of the policy: reproducible per seed, not its mode
+    a = rollout_episodes(
+        agent.act, "HalfCheetah-v5", 40, 20, 0.0, 0, False, sampler=agent.sample_act
+    )
+    b = rollout_episodes(
+        agent.act, "HalfCheetah-v5", 40, 20, 0.0, 0, False, sampler=agent.sample_act
+    )
+    assert all(np.array_equal(x.actions, y.actions) for x, y in zip(a, b, strict=True))
+    mode = agent.act(a[0].observations[:-1])
+    assert np.abs(a[0].actions - mode).mean() > 0.05
+    with pytest.raises(ValueError, match="takes no extra action_noise"):
+        rollout_episodes(
+            agent.act, "HalfCheetah-v5", 10, 10, 0.1, 0, False, sampler=agent.sample_act
+        )
+
+
 def test_target_stops_at_first_evaluation_in_range(tmp_path):
     run = train_behaviour(_tiny(target_return=(-math.inf, math.inf)), root=tmp_path, progress=False)
     summary = run.summary()
     assert summary["reached_target"] is True and summary["steps"] == 100
     assert len(run.metrics()) == 1
     assert summary["final_eval"]["eval_mean"] == run.metrics()[0]["eval_mean"]
+    # the stopping rule reads the behaviour policy's episodes (with its noise), not the mode's
+    assert summary["final_behaviour"]["behaviour_mean"] == run.metrics()[0]["behaviour_mean"]
+    assert run.metrics()[0]["behaviour_mean"] != run.metrics()[0]["eval_mean"]
     assert run.file(AGENT_FILE).exists()
 
 
@@ -351,7 +386,10 @@ def test_generate_reuses_matching_dataset(tiny_profile, tmp_path, monkeypatch):
         "action_noise": 0.1, "behaviour_run": run.path.name,
     }  # fmt: skip
     assert meta["behaviour"]["hash"] == run.path.name.rsplit("-", 1)[1]
-    assert meta["behaviour"]["final_eval_return"] == run.summary()["final_eval"]["eval_mean"]
+    summary = run.summary()
+    assert meta["behaviour"]["final_eval_return"] == summary["final_behaviour"]["behaviour_mean"]
+    assert meta["behaviour"]["final_noise_free_return"] == summary["final_eval"]["eval_mean"]
+    assert meta["behaviour"]["learner"] == "td3"
     assert meta["behaviour"]["steps"] == 600
     mtime = (tmp_path / "datasets" / ds.id / "data" / "main_data.hdf5").stat().st_mtime_ns
 
@@ -402,7 +440,10 @@ def test_cli_reports_a_missed_target(monkeypatch, capsys):
         ({"target_return": (5.0, 1.0)}, "low ≤ high"),
         ({"target_return": (0.0, 1.0), "eval_every": 700}, "evaluate more often"),
         ({"exploration_noise": -0.1}, "exploration_noise must be ≥ 0"),
-        ({"agent": "td3"}, "agent must be a DDPGConfig"),
+        ({"behaviour_noise": -0.1}, "behaviour_noise must be ≥ 0"),
+        ({"agent": "td3"}, "agent must be a SACConfig .* or a DDPGConfig"),
+        ({"agent": gen.SAC_AGENT, "exploration_noise": 0.1}, "SAC explores and collects by"),
+        ({"agent": gen.SAC_AGENT, "behaviour_noise": 0.1}, "SAC explores and collects by"),
         ({"seed": -1}, "seed must be a non-negative integer"),
         ({"replay_capacity": 10}, "must hold at least one batch"),
         ({"checkpoint_every": 0}, "checkpoint_every must be a positive"),
@@ -431,7 +472,11 @@ def test_bad_envs_and_arguments():
     with pytest.raises(ValueError, match="train_behaviour needs a BehaviourConfig"):
         train_behaviour({"seed": 0})
     with pytest.raises(FileNotFoundError, match="has not finished"):
-        load_behaviour_agent(get_run(gen.KIND, _tiny().run_key()))
+        load_behaviour_agent(get_run(_tiny().kind, _tiny().run_key()))
+    with pytest.raises(FileNotFoundError, match="make the dataset first"):
+        gen.finished_behaviour_run("smoke")
+    with pytest.raises(ValueError, match="action_noise must be ≥ 0"):
+        gen.generate_medium_dataset("smoke", action_noise=-0.5)
 
 
 def test_run_key_leaves_out_what_cannot_change_the_result():
@@ -442,8 +487,8 @@ def test_run_key_leaves_out_what_cannot_change_the_result():
         == _tiny(max_steps=900, **with_target).run_key()
     )
     assert _tiny(max_steps=300).run_key() != _tiny(max_steps=900).run_key()  # no target: the length
-    assert gen.dataset_id("quick") == "thesis_rl/halfcheetah/medium-200k-v0"
-    assert gen.dataset_id("full", 2) == "thesis_rl/halfcheetah/medium-seed2-v0"
+    assert gen.dataset_id("quick") == "thesis_rl/halfcheetah/medium-200k-v1"
+    assert gen.dataset_id("full", 2) == "thesis_rl/halfcheetah/medium-seed2-v1"
     assert gen.behaviour_config("quick") == gen.behaviour_config("full") == BehaviourConfig()
 
 

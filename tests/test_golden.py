@@ -90,15 +90,15 @@ def test_tiny_car_run_is_pinned(tmp_path, reference):
 
 
 # --------------------------------------------------------------------------------------------------
-# The smoke dataset: about 15 seconds (a 1000-step behaviour run, 3000 rolled-out transitions)
+# The smoke dataset: about 15 seconds (a 1000-step SAC behaviour run, 3000 sampled transitions)
 # --------------------------------------------------------------------------------------------------
 
 #: The fingerprint (thesis_rl.offline.loop.dataset_fingerprint) of the dataset that
 #: ``generate_medium_dataset("smoke")`` makes from scratch, as recorded; with its size and the sum
 #: of its rewards, readable companions that say what changed when the fingerprint does.
-GOLDEN_SMOKE_FINGERPRINT = "66e5d0c03fb2b83b"
+GOLDEN_SMOKE_FINGERPRINT = "6c9726afaf649d64"
 GOLDEN_SMOKE_TRANSITIONS = 3000
-GOLDEN_SMOKE_REWARD_SUM = -968.5108032226562
+GOLDEN_SMOKE_REWARD_SUM = -902.838134765625
 
 
 def test_smoke_dataset_fingerprint_is_pinned(tmp_path, monkeypatch):

@@ -14,22 +14,27 @@ from thesis_rl.paths import project_root, runs_root
 
 
 def _record(agent, seed, mean, cvar_, speeding):
-    return {"agent": agent, "alpha": 0.1 if agent == "CVaR" else 1.0, "seed": seed,
+    alpha = {"CVaR": 0.1, "BC": None}.get(agent, 1.0)
+    return {"agent": agent, "alpha": alpha, "seed": seed, "relabel_seed": seed,
             "episodes": 500, "episode_steps": 200, "mean": mean, "cvar_0.1": cvar_,
             "speeding_steps": speeding}  # fmt: skip
 
 
-def _results(cvar_speeding=(1.0, 2.0, 3.0), mean_speeding=(70.0, 72.0, 74.0), td3_mean=100.0):
+def _results(
+    cvar_speeding=(1.0, 2.0, 3.0), mean_speeding=(70.0, 72.0, 74.0), bc_mean=200.0, bc_cvar=-50.0
+):
     recs = [_record("Mean", s, 220.0, -130.0, v) for s, v in enumerate(mean_speeding)]
     recs += [_record("CVaR", s, 230.0, 120.0, v) for s, v in enumerate(cvar_speeding)]
-    recs += [_record("offline-td3", s, td3_mean, -300.0, 10.0) for s in range(3)]
+    recs += [_record("BC", s, bc_mean, bc_cvar, 50.0) for s in range(3)]
+    recs += [_record("DDACVaR-no-VAE", s, -100.0, -300.0, 10.0) for s in range(3)]
     return {"profile": "quick", "dataset": {}, "records": recs}
 
 
 def test_checks_pass_on_the_thesis_like_outcome():
     checks = hc.reproduction_checks(_results())
-    assert [c["passed"] for c in checks] == [True, True, True]
+    assert [c["passed"] for c in checks] == [True, True, True, True]
     assert checks[0]["measured"] == "CVaR 2.0 vs Mean 72.0"
+    assert checks[2]["measured"] == "CVaR 120.0 vs BC -50.0"
 
 
 def test_checks_fail_when_the_cvar_agent_speeds_too_much_or_the_baseline_wins():
@@ -37,7 +42,8 @@ def test_checks_fail_when_the_cvar_agent_speeds_too_much_or_the_baseline_wins():
     assert not hc.reproduction_checks(half_plus)[0]["passed"]  # 36.5 > 0.5 · 72
     exactly_half = _results(cvar_speeding=(36.0, 36.0, 36.0), mean_speeding=(72.0, 72.0, 72.0))
     assert hc.reproduction_checks(exactly_half)[0]["passed"]
-    assert not hc.reproduction_checks(_results(td3_mean=250.0))[2]["passed"]
+    assert not hc.reproduction_checks(_results(bc_mean=250.0))[3]["passed"]
+    assert not hc.reproduction_checks(_results(bc_cvar=125.0))[2]["passed"]
 
 
 def test_checks_need_enough_seeds():
@@ -54,8 +60,9 @@ def test_tables_list_every_agent_beside_the_thesis():
         "| Mean | 3 | 220.0 ± 0.0 | -130.0 ± 0.0 | 72.0 ± 2.0 | 220.75 |"
     )  # sample std of 70, 72, 74
     assert "| CVaR | 3 |" in lines[3] and "130.63" in lines[3]
-    assert lines[4].startswith("| offline-td3 | 3 |") and lines[4].endswith("| – | – |")
-    assert hc.checks_table(hc.reproduction_checks(_results())).count("| pass |") == 3
+    assert lines[4].startswith("| BC | 3 |") and lines[4].endswith("| – | – |")
+    assert lines[5].startswith("| DDACVaR-no-VAE | 3 |")
+    assert hc.checks_table(hc.reproduction_checks(_results())).count("| pass |") == 4
 
 
 def test_summary_rows_use_the_car_columns_and_each_agents_own_targets():
@@ -63,13 +70,14 @@ def test_summary_rows_use_the_car_columns_and_each_agents_own_targets():
     assert [r.split(" | ")[0] for r in rows] == [
         "| HalfCheetah, Mean",
         "| HalfCheetah, CVaR",
-        "| HalfCheetah, offline-td3",
+        "| HalfCheetah, BC",
+        "| HalfCheetah, DDACVaR-no-VAE",
     ]
     assert all(r.count(" | ") == 4 and r.endswith(" |") for r in rows)  # five columns
     assert "μ 220.75, CVaR -131.77" in rows[0] and "yes: 3 seeds" in rows[0]
-    assert "speeding 2.0 ± 1.0" in rows[1] and rows[1].count("CVaR agent") == 2
+    assert "speeding 2.0 ± 1.0" in rows[1] and rows[1].count("CVaR agent") == 3
     assert rows[2].endswith("| reported as measured |")
-    beaten = hc.summary_rows(_results(td3_mean=250.0))
+    beaten = hc.summary_rows(_results(bc_mean=250.0))
     assert "| no: 3 seeds, Mean agent's mean return" in beaten[0]
     assert "| yes: 3 seeds" in beaten[1]  # the CVaR agent's targets do not read the baseline
 
@@ -96,10 +104,12 @@ def test_the_grid_has_every_agent_and_seed_with_the_profile_budget(monkeypatch):
     monkeypatch.setattr(loop, "load_base_dataset", lambda source: (None, "f" * 16))
     grid = hc.halfcheetah_grid("quick")
     b = halfcheetah_budget("quick")
-    assert len(grid) == 3 * b.n_seeds
+    assert len(grid) == 4 * b.n_seeds
     labels = [(hc.agent_label(c), c.seed) for c in grid]
-    assert labels == [(a, s) for a in ("Mean", "CVaR", "offline-td3") for s in range(b.n_seeds)]
+    agents = ("Mean", "CVaR", "BC", "DDACVaR-no-VAE")
+    assert labels == [(a, s) for a in agents for s in range(b.n_seeds)]
     for c in grid:
+        assert c.relabel_seed == c.seed  # each seed draws its own fines
         assert c.dataset == dataset_id("quick") and c.dataset_hash == "f" * 16
         assert c.total_updates == b.total_updates and c.episode_steps == 200
         assert c.final_eval_episodes == 500 and c.eval_alpha == 0.1
@@ -118,11 +128,13 @@ def test_agent_labels_read_alpha_from_the_agents_config():
 
     assert hc.agent_label(data("oddacvar", 1.0)) == "Mean"
     assert hc.agent_label(data("oddacvar", 0.1)) == "CVaR"
-    assert hc.agent_label(data("offline-td3", 1.0)) == "offline-td3"
+    assert hc.agent_label(data("ddacvar-no-vae", 1.0)) == "DDACVaR-no-VAE"
+    assert hc.agent_label({"agent": "bc", "agent_config": {"lr": 1e-3}}) == "BC"
+    assert hc.agent_alpha({"agent": "bc", "agent_config": {"lr": 1e-3}}) is None
     cvar = loop.OfflineRunConfig(agent_config=ODDACVaRConfig(alpha=0.1))
     assert hc.agent_label(cvar) == "CVaR" and hc.agent_alpha(cvar) == 0.1
     groups = hc.by_agent(_results()["records"])
-    assert list(groups) == ["Mean", "CVaR", "offline-td3"]
+    assert list(groups) == ["Mean", "CVaR", "BC", "DDACVaR-no-VAE"]
     assert [r["seed"] for r in groups["CVaR"]] == [0, 1, 2]
     assert np.isnan(hc._seed_mean([], "mean"))
 
@@ -158,8 +170,6 @@ class _Run:
 
 
 def test_metrics_returns_and_value_checks_are_grouped_by_agent():
-    from thesis_rl.offline import batch_rl
-
     check = {"critic_mean": [1.0, 2.0], "discounted_return": [3.0, 5.0]}
     runs = [
         _Run("oddacvar", 1.0, 0, [1.0, 2.0], check),
@@ -172,16 +182,25 @@ def test_metrics_returns_and_value_checks_are_grouped_by_agent():
     returns = hc.final_returns(runs)
     np.testing.assert_array_equal(returns["Mean"], [1.0, 2.0, 4.0])
     np.testing.assert_array_equal(returns["CVaR"], [3.0])
-    assert batch_rl.value_check_rows(runs) == [("Mean", 0, "1.5", "4.0")]
+    assert hc.value_check_rows(runs) == [("Mean", 0, "1.5", "4.0")]
+    assert hc.true_values(runs) == {"Mean": 4.0}
+
+
+def test_the_soft_target_time_constant_is_d_over_tau_times_one_minus_gamma():
+    assert hc.soft_target_time_constant(hc.AGENT_CONFIG) == pytest.approx(2 / (0.005 * 0.01))
+    # the estimate of a critic that fits its target at once, iterated: e ← (1 − τ/d·(1 − γ))·e
+    rate = 1.0 / hc.soft_target_time_constant(hc.AGENT_CONFIG)
+    left = (1.0 - rate) ** 20_000
+    assert left == pytest.approx(np.exp(-0.5), rel=1e-4)  # 20,000 updates: 61% of the gap left
 
 
 def test_the_dataset_table_is_one_row():
     report = {"transitions": 200_000, "episodes": 200, "mean_return": 4012.4,
               "normalized_score": 34.56, "speeding_share": 0.62,
-              "behaviour": {"final_eval_return": 4501.2, "steps": 75_000}}  # fmt: skip
+              "behaviour": {"final_eval_return": 4501.2, "steps": 75_000, "learner": "sac"}}  # fmt: skip
     lines = hc.dataset_table("x/y-v0", report).splitlines()
     assert len(lines) == 3 and lines[0].startswith("| dataset | transitions |")
     assert lines[2] == (
         "| `x/y-v0` | 200,000 | 200 | 4012 | 34.6 | 62% | evaluation return 4501 after 75,000 "
-        "TD3 steps |"
+        "SAC steps |"
     )

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from thesis_rl.agents.bc import BC, BCConfig, bc_loss
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaR, ODDACVaRConfig
 from thesis_rl.offline import loop
@@ -27,6 +28,7 @@ SMALL_O = ODDACVaRConfig(
     vae_hidden=(32, 32), actor_hidden=(32, 32), critic_hidden=32, batch_size=32
 )
 SMALL_T = DDACVaRConfig(actor_hidden=(32, 32), critic_hidden=32, batch_size=32)
+SMALL_BC = BCConfig(actor_hidden=(32, 32), batch_size=32)
 
 
 @pytest.fixture(scope="module")
@@ -52,11 +54,14 @@ def cheetah_data() -> OfflineDataset:
 
 
 def _config(agent="oddacvar", alpha=1.0, **kw) -> loop.OfflineRunConfig:
-    base = kw.pop("agent_config", {"oddacvar": SMALL_O, "offline-td3": SMALL_T}[agent])
+    small = {"oddacvar": SMALL_O, "ddacvar-no-vae": SMALL_T, "bc": SMALL_BC}
+    base = kw.pop("agent_config", small[agent])
+    if agent != "bc":  # behaviour cloning has no risk level
+        base = dataclasses.replace(base, alpha=alpha)
     fields = dict(
         dataset="test-data", agent=agent, total_updates=40, eval_every=10, eval_episodes=2,
         episode_steps=15, final_eval_episodes=4, value_episodes=1, speed_limit=0.5,
-        penalty_prob=0.5, agent_config=dataclasses.replace(base, alpha=alpha),
+        penalty_prob=0.5, agent_config=base,
     )  # fmt: skip
     fields.update(kw)
     return loop.OfflineRunConfig(**fields)
@@ -71,7 +76,7 @@ def _train(config, data, root, **kw):
     return loop.train_offline(config, base=data, root=root, progress=False, **kw)
 
 
-@pytest.mark.parametrize("agent", ["oddacvar", "offline-td3"])
+@pytest.mark.parametrize("agent", ["oddacvar", "ddacvar-no-vae"])
 def test_a_run_logs_every_evaluation_and_a_final_one(cheetah_data, root, agent):
     run = _train(_config(agent), cheetah_data, root)
     rows = run.metrics()
@@ -88,6 +93,40 @@ def test_a_run_logs_every_evaluation_and_a_final_one(cheetah_data, root, agent):
     assert agent_obj.act(cheetah_data.observations[:3]).shape == (3, 6)
     again = _train(_config(agent), cheetah_data, root, interrupt_after=1)  # reused, not trained
     assert again.path == run.path
+
+
+def test_behaviour_cloning_trains_like_the_others_without_a_critic(cheetah_data, root):
+    run = _train(_config("bc"), cheetah_data, root)
+    rows = run.metrics()
+    assert run.path.name.startswith("offline-bc-") and [r["update"] for r in rows] == [
+        10,
+        20,
+        30,
+        40,
+    ]
+    assert all(np.isfinite(r["bc_loss"]) and r["critic_value"] is None for r in rows)
+    final = run.summary()["final"]
+    assert len(final["returns"]) == 4 and "value_check" not in final
+    assert loop.load_agent(run, 17, 6).act(cheetah_data.observations[:2]).shape == (2, 6)
+
+
+def test_behaviour_cloning_regresses_onto_the_data_actions():
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.normal(size=(512, 5)), dtype=torch.float32)
+    act = torch.tanh(obs[:, :2] * 0.8)  # a deterministic behaviour policy inside (-1, 1)
+    agent = BC(5, 2, BCConfig(actor_hidden=(64, 64), batch_size=512), seed=0, device="cpu")
+    from thesis_rl.replay import Batch
+
+    batch = Batch(obs, act, torch.zeros(512), obs, torch.zeros(512))
+    first = float(bc_loss(agent.actor, obs, act).detach())
+    for _ in range(400):
+        agent.update(batch)
+    last = float(bc_loss(agent.actor, obs, act).detach())
+    assert last < 0.02 * first  # the policy's action approaches a = tanh(0.8 x) in every state
+    state = agent.state_dict()
+    twin = BC(5, 2, agent.config, seed=1, device="cpu")
+    twin.load_state_dict(state)
+    assert torch.equal(twin.update(batch)["bc_loss"], agent.update(batch)["bc_loss"])
 
 
 def test_an_interrupted_run_resumes_to_the_same_result(cheetah_data, root, tmp_path):
@@ -130,7 +169,7 @@ def test_an_exploding_critic_stops_the_run(cheetah_data, root, monkeypatch):
 
     monkeypatch.setattr(loop, "critic_start_values", huge)
     with pytest.raises(NonFiniteLossError, match="the critic exploded"):
-        _train(_config("offline-td3"), cheetah_data, root)
+        _train(_config("ddacvar-no-vae"), cheetah_data, root)
 
 
 def test_the_pretrained_vae_is_trained_once_and_shared_by_the_agents_of_a_seed(cheetah_data, root):
@@ -174,7 +213,7 @@ def test_the_grid_trains_configs_in_order_and_reuses_them(cheetah_data, root, mo
     monkeypatch.setattr(loop, "load_base_dataset", lambda source: (cheetah_data, "x"))
     configs = [
         loop.with_fingerprint(_config(agent, seed=s), cheetah_data)
-        for agent in ("oddacvar", "offline-td3")
+        for agent in ("oddacvar", "ddacvar-no-vae")
         for s in (0, 1)
     ]
     runs = loop.run_offline_grid(configs, workers=1, root=root)

@@ -239,10 +239,11 @@ def build_parser() -> argparse.ArgumentParser:
     dataset_sub = dataset.add_subparsers(dest="dataset_command", required=True)
     gen = dataset_sub.add_parser(
         "generate",
-        help="train the TD3 behaviour agent on HalfCheetah-v5 and roll it out into a Minari dataset",
-        description="Make the offline chapter's 'medium' HalfCheetah dataset: train (or reuse) the "
-        "TD3 behaviour run until its noise-free return reaches the target range, roll it out with "
-        "Gaussian action noise, and store a Minari dataset (reused when its settings match).",
+        help="train the SAC behaviour agent on HalfCheetah-v5 and roll it out into a Minari dataset",
+        description="Make the offline chapter's 'medium' HalfCheetah dataset as D4RL made its own: "
+        "train (or reuse) the SAC behaviour run until the return of its sampled actions reaches "
+        "normalised scores 38-42, roll it out with actions sampled from the policy, and store a "
+        "Minari dataset (reused when its settings match).",
     )
     gen.add_argument(
         "--profile", choices=PROFILES, default="quick",

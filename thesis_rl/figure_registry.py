@@ -217,7 +217,16 @@ FIGURES: tuple[FigureSpec, ...] = (
         None,
         "05_batch_rl_and_vae",
         "Extrapolation error on a one-state task with a narrow dataset: the critic's estimate and "
-        "the exact value of the policy's action, for the plain offline baseline and O-DDACVaR.",
+        "the exact value of the policy's action, for DDACVaR without a behaviour model and "
+        "O-DDACVaR.",
+    ),
+    FigureSpec(
+        "halfcheetah-dataset",
+        None,
+        "05_batch_rl_and_vae",
+        "The generated medium dataset (a SAC policy's sampled actions): its episode returns and the "
+        "forward velocity of its steps, with the speed limit above which the relabelled rewards are "
+        "fined.",
     ),
     FigureSpec(
         "vae-training",
@@ -233,47 +242,43 @@ FIGURES: tuple[FigureSpec, ...] = (
         "Dataset actions against the VAE's samples D(s, z) and its mode D(s, 0) for the same "
         "states, per action coordinate.",
     ),
-    FigureSpec(
-        "offline-critic-estimates",
-        None,
-        "05_batch_rl_and_vae",
-        "HalfCheetah: each critic's estimate of the discounted return at the evaluation start "
-        "states against the discounted return obtained, for the offline baseline and O-DDACVaR.",
-    ),
     # --- 06_results_halfcheetah ---------------------------------------------------------------------
-    FigureSpec(
-        "halfcheetah-dataset",
-        None,
-        "06_results_halfcheetah",
-        "The generated medium dataset: its episode returns and the forward velocity of its steps, "
-        "with the speed limit above which the relabelled rewards are fined.",
-    ),
     FigureSpec(
         "halfcheetah-training-cvar",
         "6.8 [5.8]",
         "06_results_halfcheetah",
         "HalfCheetah: CVaR_0.1 of the 5 evaluation returns during training, mean +- 1 std over "
-        "seeds, for O-DDACVaR (Mean, CVaR) and the offline baseline.",
+        "seeds, for O-DDACVaR (Mean, CVaR), behaviour cloning and DDACVaR without the VAE, with "
+        "the finished thesis's final levels.",
     ),
     FigureSpec(
         "halfcheetah-training-return",
         "6.9 [5.9]",
         "06_results_halfcheetah",
-        "HalfCheetah: mean of the 5 evaluation returns during training, mean +- 1 std over seeds.",
+        "HalfCheetah: mean of the 5 evaluation returns during training, mean +- 1 std over seeds, "
+        "with the finished thesis's final levels.",
     ),
     FigureSpec(
         "halfcheetah-training-speeding",
         "6.10 [5.10]",
         "06_results_halfcheetah",
         "HalfCheetah: steps above the speed limit per 200-step evaluation episode during training, "
-        "mean +- 1 std over seeds.",
+        "mean +- 1 std over seeds (clipped at 0), with the dataset's rate.",
     ),
     FigureSpec(
         "halfcheetah-return-histogram",
         "6.11 [5.11]",
         "06_results_halfcheetah",
         "HalfCheetah: returns of the final policies over 500 episodes of 200 steps, pooled over "
-        "seeds, with each agent's mean and CVaR_0.1.",
+        "seeds, with each agent's pooled mean and CVaR_0.1; the baselines in panels of their own.",
+    ),
+    FigureSpec(
+        "offline-critic-estimates",
+        None,
+        "06_results_halfcheetah",
+        "HalfCheetah: each critic's estimate of the discounted return at the evaluation start "
+        "states during training, against the discounted return its final policy obtains in "
+        "1000-step episodes and the approach the soft targets' time constant predicts.",
     ),
     # --- 07_car_diagnosis ---------------------------------------------------------------------------
     FigureSpec(

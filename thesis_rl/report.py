@@ -194,10 +194,11 @@ def legend(car: Mapping[str, Any], halfcheetah: Mapping[str, Any]) -> str:
     hc_text = (
         f"**HalfCheetah** (chapter 06, `results/halfcheetah.json`, profile "
         f"{halfcheetah['profile']}): O-DDACVaR on the generated medium dataset{dataset} with the "
-        f"thesis's stochastic fine on speeding; {_seeds(hrec)}, {_values(hrec, 'updates')} updates "
-        f"each; each final policy evaluated on {_values(hrec, 'episodes')} episodes of "
-        f"{_values(hrec, 'episode_steps')} steps; *offline-td3* is the same critic and actor "
-        "without the behaviour model; speeding is in steps per episode."
+        f"thesis's stochastic fine on speeding, drawn anew for each seed; {_seeds(hrec)}, "
+        f"{_values(hrec, 'updates')} updates each; each final policy evaluated on "
+        f"{_values(hrec, 'episodes')} episodes of {_values(hrec, 'episode_steps')} steps; *BC* is "
+        "behaviour cloning, *DDACVaR-no-VAE* the same critic and actor without the behaviour "
+        "model; speeding is in steps per episode."
     )
     std = (
         "± is the sample standard deviation over seeds (ddof = 1); a group of one seed shows its "

@@ -6,7 +6,7 @@ settings needs, and configs back from a run folder's stored data.
   this project's :class:`~thesis_rl.agents.options.DDACVaROptionsConfig` to
   :class:`~thesis_rl.agents.options.DDACVaROptions`, the static objective's
   :class:`~thesis_rl.agents.static.StaticCVaRConfig` to :class:`~thesis_rl.agents.static.StaticCVaR`,
-  and the DDPG and O-DDACVaR configs to their agents.
+  and the DDPG, O-DDACVaR and behaviour-cloning configs to their agents.
 * :func:`ddacvar_config` builds a DDACVaR config from settings in the flat vocabulary recipes and the
   command line use (``objective="static"``, ``target="nested"``, ``search_candidates=16``, ...),
   choosing the class the settings need: the thesis's wherever no option is set.
@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from ..runs import canonical_config, hash_layout, register_hash_layout
+from .bc import BC, BCConfig
 from .ddacvar import DDACVaR, DDACVaRConfig
 from .ddpg import DDPG, DDPGConfig
 from .offline import ODDACVaR, ODDACVaRConfig
@@ -41,6 +42,7 @@ AGENT_CLASSES: dict[type, type] = {
     StaticCVaRConfig: StaticCVaR,
     DDPGConfig: DDPG,
     ODDACVaRConfig: ODDACVaR,
+    BCConfig: BC,
 }
 
 #: The settings of the old single DDACVaR config that the thesis's config does not have, at their

@@ -1,5 +1,5 @@
 """Chapter 05's figures and tables: the O-DDACVaR diagram, the VAE's training and decoded actions,
-and the critics' estimates against the returns obtained on HalfCheetah.
+and the spread of the behaviour policy's actions in a state.
 
 Each plotting function returns a matplotlib Figure and writes nothing. The chapter's one-state
 example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.batch_rl`.
@@ -7,15 +7,12 @@ example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.batc
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
 from ..plots import COLORS
 from .datasets import OfflineDataset
-from .halfcheetah import agent_label
 
 
 def decoded_actions(
@@ -32,59 +29,64 @@ def decoded_actions(
     return dataset.actions[idx], decoded, mode
 
 
-def value_check_rows(runs: Iterable) -> list[tuple]:
-    """Per finished run with a value check: agent, seed, the critic's estimate at the start states of
-    the 1000-step episodes and the discounted return they obtained (means over the episodes)."""
-    rows = []
-    for run in runs:
-        check = run.summary()["final"].get("value_check")
-        if check:
-            rows.append((
-                agent_label(run.config), run.config["seed"],
-                f"{np.mean(check['critic_mean']):.1f}", f"{np.mean(check['discounted_return']):.1f}",
-            ))  # fmt: skip
-    return rows
-
-
 # --------------------------------------------------------------------------------------------------
 # Figures (one function each; only plots.save_figure writes files)
 # --------------------------------------------------------------------------------------------------
 
 
 def plot_oddacvar_diagram() -> plt.Figure:
-    """A block diagram of O-DDACVaR: what each network reads from the dataset and feeds the others."""
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    """A block diagram of O-DDACVaR in which every arrow means one thing: "is an input of". Each box
+    names its network and the loss it is trained on; the targets are slow copies of the critic and
+    the actor (soft updates), said in words, not drawn as an arrow."""
+    fig, ax = plt.subplots(figsize=(8.6, 4.2))
     ax.set_axis_off()
-    ax.set(xlim=(0, 10), ylim=(0, 5))
+    ax.set(xlim=(0, 11), ylim=(0, 5.4))
+    w, h = 2.9, 1.25
     boxes = {
-        "data": (0.2, 2.0, "dataset\n(s, a, r, s')"),
-        "vae": (3.0, 3.6, "VAE\nE(s, a) → z\nD(s, z) → â"),
-        "actor": (6.0, 3.6, "perturbation actor\nπ(s) = â + λ·ξ(s, â)"),
-        "critic": (3.0, 0.4, "IQN critic\nZ(s, a; τ)"),
-        "target": (6.0, 0.4, "targets Z', π'\ny = r + γ Z'(s', π'(s', D(s')); τ')"),
-    }
-    for x, y, text in boxes.values():
-        ax.add_patch(plt.Rectangle((x, y), 2.6 if x > 5 else 2.2, 1.1, fc="#f2f2f2", ec="0.3"))
-        ax.text(x + (1.3 if x > 5 else 1.1), y + 0.55, text, ha="center", va="center", fontsize=7.5)
+        "data": (0.1, 2.1, "dataset\n(s, a, r, s')"),
+        "vae": (3.7, 3.9, "VAE: E(s, a) → z, D(s, z) → â\ntrained first on (s, a), frozen\n"
+                "loss: MSE + ½ KL"),
+        "actor": (7.9, 3.9, "perturbation actor\nπ(s) = â + λ·ξ(s, â)\n"
+                  "loss: −CVaR$_α$ of Z(s, π(s))"),
+        "critic": (3.7, 0.2, "IQN critic Z(s, a; τ)\nloss: quantile Huber\nof Z(s, a; τ) − y"),
+        "target": (7.9, 0.2, "targets Z', π' (soft copies)\n"
+                   "y = r + γ Z'(s', π'(s', â'); τ')"),
+    }  # fmt: skip
+    sizes = {"data": (2.2, h)}
+    for name, (x, y, text) in boxes.items():
+        bw, bh = sizes.get(name, (w, h))
+        ax.add_patch(plt.Rectangle((x, y), bw, bh, fc="#f2f2f2", ec="0.3"))
+        ax.text(x + bw / 2, y + bh / 2, text, ha="center", va="center", fontsize=7.5)
 
-    def arrow(a, b, text="", dy=0.0):
-        ax.annotate("", xy=b, xytext=a, arrowprops={"arrowstyle": "->", "color": "0.3"})
-        if text:
-            ax.text((a[0] + b[0]) / 2, (a[1] + b[1]) / 2 + dy, text, fontsize=7, ha="center",
-                    color="0.25")  # fmt: skip
+    def arrow(a, b, text, dx=0.0, dy=0.0):
+        ax.annotate("", xy=b, xytext=a, arrowprops={"arrowstyle": "->", "color": "0.25"})
+        ax.text((a[0] + b[0]) / 2 + dx, (a[1] + b[1]) / 2 + dy, text, fontsize=7, ha="center",
+                va="center", color="0.15", bbox={"fc": "white", "ec": "none", "pad": 0.5})  # fmt: skip
 
-    arrow((2.4, 3.0), (3.0, 4.0))
-    ax.text(1.2, 3.75, "(s, a): MSE + ½ KL", fontsize=7, ha="center", color="0.25")
-    arrow((2.4, 2.4), (3.0, 1.0))
-    ax.text(1.5, 1.35, "(s, a, r, s')", fontsize=7, ha="center", color="0.25")
-    arrow((5.2, 4.15), (6.0, 4.15), "â", 0.12)
-    arrow((7.0, 3.6), (5.2, 1.3))
-    ax.text(6.55, 2.35, "ascend CVaR$_α$\nof Z(s, π(s))", fontsize=7, ha="left", color="0.25")
-    arrow((6.0, 0.95), (5.2, 0.95), "TD target", 0.12)
-    arrow((8.9, 3.6), (8.9, 1.5))
-    ax.text(9.0, 2.5, "soft\nupdate", fontsize=7, ha="left", color="0.25")
+    arrow((1.2, 3.35), (3.7, 4.5), "(s, a)", -0.3, 0.1)
+    arrow((1.2, 2.1), (3.7, 0.8), "(s, a)", -0.3, -0.1)
+    arrow((2.3, 2.6), (7.9, 1.2), "(r, s')", -1.1, 0.35)
+    arrow((6.6, 4.5), (7.9, 4.5), "â = D(s, z)", 0.0, 0.2)
+    arrow((6.0, 3.9), (8.5, 1.45), "â' = D(s', z')", -0.25, 0.25)
+    arrow((9.3, 3.9), (6.3, 1.45), "π(s)", 0.9, 0.55)
+    arrow((7.9, 0.55), (6.6, 0.55), "y", 0.0, 0.18)
+    ax.text(5.5, 5.3, "every arrow: \"is an input of\"; the targets follow the critic and the actor "
+            "by soft updates (θ' ← τθ + (1 − τ)θ')", ha="center", fontsize=7, color="0.3")  # fmt: skip
     fig.tight_layout()
     return fig
+
+
+def behaviour_action_spread(
+    sampler, dataset: OfflineDataset, n_states: int, n_draws: int = 64, seed: int = 0
+) -> np.ndarray:
+    """The behaviour policy's own spread of actions in a state: for ``n_states`` states of
+    ``dataset`` (seeded draw), the sample std of ``n_draws`` actions ``sampler(obs, rng)`` per
+    action coordinate: (n_states, act_dim)."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(dataset), size=min(n_states, len(dataset)), replace=False)
+    obs = np.repeat(dataset.observations[idx], n_draws, axis=0)  # (n·draws, obs_dim)
+    acts = np.asarray(sampler(obs, rng)).reshape(len(idx), n_draws, -1)  # (n, draws, A)
+    return acts.std(axis=1, ddof=1)
 
 
 def plot_vae_training(rows: list[dict]) -> plt.Figure:
@@ -124,28 +126,5 @@ def plot_decoded_actions(
         ax.set_title(f"action {j}", fontsize=9)
         ax.set_yticks([])
     axes.flat[0].legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
-def plot_critic_estimates(
-    groups: dict[str, list[list[dict]]], colors: dict[str, str]
-) -> plt.Figure:
-    """Per agent: the critic's estimate of the discounted return at the evaluation start states
-    (solid) against the discounted return of those 200-step episodes (dashed), mean over seeds."""
-    from ..stats import align_metric, mean_std_over_seeds
-
-    fig, ax = plt.subplots()
-    last = max(r["update"] for rows in groups.values() for run in rows for r in run)
-    grid = np.linspace(0, last, 200)
-    for label, runs in groups.items():
-        for key, ls, what in (("critic_value", "-", "critic's estimate"),
-                              ("discounted_return", "--", "discounted return obtained")):  # fmt: skip
-            mean, std, _ = mean_std_over_seeds(align_metric(runs, key, grid, x="update"))
-            ax.plot(grid, mean, color=colors[label], ls=ls, label=f"{label}: {what}")
-            if ls == "-":
-                ax.fill_between(grid, mean - std, mean + std, color=colors[label], alpha=0.15, lw=0)
-    ax.set(xlabel="gradient updates", ylabel="value at the start states", yscale="symlog")
-    ax.legend(fontsize=7)
     fig.tight_layout()
     return fig

@@ -1,24 +1,30 @@
-"""A "medium" offline dataset made here: a TD3 behaviour agent trained online, then rolled out.
+"""A "medium" offline dataset made here: a behaviour agent trained online, then rolled out.
 
 D4RL's ``halfcheetah-medium`` holds 1M transitions of a SAC policy trained to about a third of expert
-level (return about 4770; Fu et al. 2020). These machines reach no dataset hub, so the offline chapter
-makes its own counterpart in two stages:
+level (return about 4770, normalised score about 40; Fu et al. 2020), recorded with actions sampled
+from its stochastic policy. These machines reach no dataset hub, so the offline chapter makes its own
+counterpart the same way, in two stages:
 
-1. **behaviour agent** (:func:`train_behaviour`): the package's TD3 (``DDPG`` with ``td3=True``) trained
-   online on gymnasium's ``HalfCheetah-v5`` with its original reward, risk-neutral, until a noise-free
-   evaluation lands in a target range of returns (default [3500, 5500]); training stops at the first
-   such evaluation. The loop is TD3's (Fujimoto et al. 2018, Algorithm 1 and the authors' code):
+1. **behaviour agent** (:func:`train_behaviour`): the package's SAC (:class:`~thesis_rl.agents.sac.SAC`,
+   D4RL's learner) trained online on gymnasium's ``HalfCheetah-v5`` with its original reward,
+   risk-neutral, until an evaluation *of the policy as it will collect the data* (actions sampled
+   from it) lands in a target range of returns (default: normalised scores 38 to 42, the middle of
+   D4RL medium's neighbourhood); training stops at the first such evaluation. TD3 (``DDPG`` with
+   ``td3=True``, Gaussian action noise) is the other learner this module can train. The loop:
 
        for each environment step:
-           act: uniform random for the first ``start_steps`` steps, else clip(μ(x) + N(0, σ²), −1, 1)
+           act: uniform random for the first ``start_steps`` steps, else the learner's exploration
+               (SAC: a ~ π(· | x); TD3: clip(μ(x) + N(0, σ²), −1, 1))
            step the env, store (x, a, r, x', terminated) in the replay buffer
-           after the start steps: one TD3 update on a replay minibatch
-           every ``eval_every`` steps: K noise-free episodes; stop once their mean is in the range
+           after the start steps: one update on a replay minibatch
+           every ``eval_every`` steps: K episodes of the behaviour policy (and K noise-free ones, for
+               the record); stop once the behaviour episodes' mean return is in the range
            at the end of an episode: reset (seed derived from (seed, episode)); every
                ``checkpoint_every`` episodes a checkpoint
 
-2. **rollout** (:func:`rollout_episodes`, :func:`write_minari_dataset`): the final policy with
-   Gaussian action noise, episodes of 1000 steps, written atomically into a local Minari dataset.
+2. **rollout** (:func:`rollout_episodes`, :func:`write_minari_dataset`): the final behaviour policy
+   (SAC: sampled actions; TD3: Gaussian action noise), episodes of 1000 steps, written atomically
+   into a local Minari dataset.
 
 :func:`generate_medium_dataset` chains both for a profile and reuses what is already there.
 
@@ -47,6 +53,7 @@ import numpy as np
 from .._io import atomic_write_json
 from ..agents.common import torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
+from ..agents.sac import SAC, SACConfig
 from ..budgets import halfcheetah_budget
 from ..paths import check_profile, datasets_dir
 from ..replay import ReplayBuffer
@@ -54,7 +61,8 @@ from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_pa
 from .datasets import D4RL_REF_SCORES
 
 ENV_ID = "HalfCheetah-v5"
-KIND = "behaviour-td3"
+#: Run-folder prefix of a behaviour run, by learner.
+KINDS = {"sac": "behaviour-sac", "td3": "behaviour-td3"}
 CHECKPOINT = "checkpoint.pt"
 AGENT_FILE = "agent.pt"
 
@@ -65,8 +73,8 @@ SPEED_LIMIT = 4.0
 #: :class:`~thesis_rl.budgets.HalfCheetahBudget`); quick and full share one behaviour run.
 DATASET_IDS = {
     "smoke": "thesis_rl/halfcheetah/medium-smoke-v0",
-    "quick": "thesis_rl/halfcheetah/medium-200k-v0",
-    "full": "thesis_rl/halfcheetah/medium-v0",
+    "quick": "thesis_rl/halfcheetah/medium-200k-v1",
+    "full": "thesis_rl/halfcheetah/medium-v1",
 }
 
 #: TD3 as in the authors' reference code (github sfujim/TD3, TD3.py and main.py, revised after the
@@ -81,10 +89,29 @@ TD3_AGENT = DDPGConfig(
     critic_hidden=(256, 256), actor_hidden=(256, 256),
 )  # fmt: skip
 
+#: SAC with Haarnoja et al.'s (2018b, Table 1) settings (Adam 3e-4, batch 256, γ 0.99, soft update
+#: 0.005, learned temperature with target entropy −|A|) except the networks: 128-128 instead of
+#: 256-256, about a third of the arithmetic per update, which keeps the quick profile's dataset
+#: within half an hour on two cores (this project; D4RL's SAC used 256-256).
+SAC_AGENT = SACConfig(critic_hidden=(128, 128), actor_hidden=(128, 128))
+
+
+def _normalised_return(score: float, env: str = "halfcheetah") -> float:
+    """The return whose D4RL-normalised score is ``score`` (Fu et al. 2020: 100·(R − random)/(expert − random))."""
+    low, high = D4RL_REF_SCORES[env]
+    return low + score / 100.0 * (high - low)
+
+
+#: The stopping range of the behaviour run: normalised scores 38 to 42 (returns about 4438 to
+#: 4934), the middle of the 35 to 45 that makes a dataset "medium" like D4RL's (about 40).
+TARGET_RETURN = (round(_normalised_return(38.0), 1), round(_normalised_return(42.0), 1))
+
 # Streams of derived seeds: every random draw of a run comes from (seed, stream, index).
-_TRAIN_RESET, _TRAIN_NOISE, _EVAL, _ROLLOUT_RESET, _ROLLOUT_NOISE = range(5)
+_TRAIN_RESET, _TRAIN_NOISE, _EVAL, _ROLLOUT_RESET, _ROLLOUT_NOISE, _EVAL_NOISE = range(6)
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
+#: A stochastic policy: (observations (n, obs_dim), numpy generator) → sampled actions (n, act_dim).
+SamplerFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
 
 class BehaviourTargetMissed(RuntimeError):
@@ -98,42 +125,60 @@ def derived_seed(seed: int, stream: int, *index: int) -> int:
 
 @dataclass(frozen=True)
 class BehaviourConfig:
-    """The behaviour agent's online TD3 run; each field names the source of its default."""
+    """The behaviour agent's online run; each field names the source of its default."""
 
     env_id: str = ENV_ID
     """Gymnasium env, original reward (D4RL's halfcheetah, here in gymnasium's v5 version)."""
     seed: int = 0
     """Seed of everything in the run (this project)."""
-    agent: DDPGConfig = field(default_factory=lambda: TD3_AGENT)
-    """The learner: TD3 with the reference code's sizes and rates (see ``TD3_AGENT``)."""
-    start_steps: int = 25_000
-    """Uniform random steps before learning (TD3 reference code ``start_timesteps``; the paper: 10,000
-    on HalfCheetah)."""
-    exploration_noise: float = 0.1
-    """Std of the Gaussian exploration noise on the actor's actions in [−1, 1] (TD3 paper and code)."""
+    agent: SACConfig | DDPGConfig = field(default_factory=lambda: SAC_AGENT)
+    """The learner: SAC (``SAC_AGENT``, D4RL's) or TD3 (a ``DDPGConfig`` with ``td3=True``, e.g.
+    ``TD3_AGENT``)."""
+    start_steps: int = 5_000
+    """Uniform random steps before learning (this project, as CleanRL's SAC; Haarnoja et al.'s code
+    uses 10,000, TD3's reference code 25,000)."""
+    exploration_noise: float | None = None
+    """TD3 only: std of the Gaussian exploration noise on μ(x) (None = TD3's 0.1). SAC explores by
+    sampling its policy and takes None."""
+    behaviour_noise: float | None = None
+    """TD3 only: std of the Gaussian noise on μ(x) with which the dataset is collected and the
+    stopping evaluation is run (None = 0.1, this project's earlier datasets). SAC samples its policy
+    and takes None."""
     episode_steps: int = 1000
     """Time limit of an episode, training and evaluation (gymnasium's HalfCheetah, D4RL)."""
     eval_every: int = 5_000
-    """Evaluate the noise-free policy every this many environment steps (TD3 code ``eval_freq``)."""
+    """Evaluate every this many environment steps (TD3 code ``eval_freq``)."""
     eval_episodes: int = 10
-    """Noise-free episodes per evaluation (TD3 code ``eval_policy``)."""
-    target_return: tuple[float, float] | None = (3500.0, 5500.0)
-    """Stop at the first evaluation whose mean return lies in [low, high] (this project: around D4RL
-    medium's ~4770). None: no target, train for exactly ``max_steps`` (the smoke profile)."""
-    max_steps: int = 200_000
-    """Step cap: with a target, give up here (this project: seed 0 reached the default range after
-    75,000 steps, 16 minutes on one shared core; the cap allows 2.7 times that); without a target,
-    the length of the run."""
+    """Episodes per evaluation, of the behaviour policy and of the noise-free one (TD3 code)."""
+    target_return: tuple[float, float] | None = TARGET_RETURN
+    """Stop at the first evaluation whose behaviour episodes' mean return lies in [low, high] (this
+    project: normalised 38 to 42, see ``TARGET_RETURN``). None: no target, train for exactly
+    ``max_steps`` (the smoke profile)."""
+    max_steps: int = 300_000
+    """Step cap: with a target, give up here (this project); without a target, the length of the
+    run."""
     checkpoint_every: int = 10
     """Checkpoint every this many episodes (this project)."""
     replay_capacity: int = 1_000_000
     """Replay buffer capacity (TD3 code)."""
 
     def __post_init__(self):
-        if not isinstance(self.agent, DDPGConfig):
+        if not isinstance(self.agent, SACConfig | DDPGConfig):
             raise ValueError(
-                f"agent must be a DDPGConfig (e.g. TD3_AGENT), got {type(self.agent).__name__}"
+                "agent must be a SACConfig (e.g. SAC_AGENT) or a DDPGConfig (e.g. TD3_AGENT), got "
+                f"{type(self.agent).__name__}"
             )
+        if isinstance(self.agent, SACConfig):
+            for name in ("exploration_noise", "behaviour_noise"):
+                if getattr(self, name) is not None:
+                    raise ValueError(
+                        f"{name} is TD3's: SAC explores and collects by sampling its policy; "
+                        "leave it None"
+                    )
+        else:
+            for name in ("exploration_noise", "behaviour_noise"):
+                if getattr(self, name) is None:
+                    object.__setattr__(self, name, 0.1)
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         for name in ("episode_steps", "eval_every", "eval_episodes", "max_steps"):
@@ -156,8 +201,10 @@ class BehaviourConfig:
                 f"replay_capacity ({self.replay_capacity}) must hold at least one batch "
                 f"({self.agent.batch_size})"
             )
-        if not (math.isfinite(self.exploration_noise) and self.exploration_noise >= 0.0):
-            raise ValueError(f"exploration_noise must be ≥ 0, got {self.exploration_noise}")
+        for name in ("exploration_noise", "behaviour_noise"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be ≥ 0, got {value}")
         if self.target_return is not None:
             low, high = (float(v) for v in self.target_return)
             if not low <= high or math.isnan(low) or math.isnan(high):
@@ -170,6 +217,16 @@ class BehaviourConfig:
                     "evaluation could reach the target; evaluate more often"
                 )
             object.__setattr__(self, "target_return", (low, high))
+
+    @property
+    def learner(self) -> str:
+        """``"sac"`` or ``"td3"``."""
+        return "sac" if isinstance(self.agent, SACConfig) else "td3"
+
+    @property
+    def kind(self) -> str:
+        """The run folder's prefix (``behaviour-sac`` or ``behaviour-td3``)."""
+        return KINDS[self.learner]
 
     def run_key(self) -> dict:
         """What the run folder is keyed by: every field except those that cannot change the result.
@@ -185,9 +242,9 @@ class BehaviourConfig:
 
 
 def behaviour_config(profile: str, seed: int = 0) -> BehaviourConfig:
-    """The behaviour run of a profile: quick and full share the recipe; smoke trains one episode
-    (900 random steps, then 100 updates) without a target, which proves the code paths and means
-    nothing."""
+    """The behaviour run of a profile: quick and full share the recipe (SAC to normalised 38–42);
+    smoke trains one episode (900 random steps, then 100 updates) without a target, which proves the
+    code paths and means nothing."""
     check_profile(profile)
     if profile == "smoke":
         return BehaviourConfig(
@@ -234,8 +291,10 @@ def run_episode(
     action_noise: float = 0.0,
     noise_rng: np.random.Generator | None = None,
     record: bool = False,
+    sampler: SamplerFn | None = None,
 ) -> dict:
-    """One episode of ``policy`` (plus N(0, action_noise²) on each action, clipped to [−1, 1]).
+    """One episode of ``policy`` (plus N(0, action_noise²) on each action, clipped to [−1, 1]), or,
+    with ``sampler``, of actions ``sampler(obs, noise_rng)`` drawn from a stochastic policy.
 
     Returns the return, steps, mean forward speed and the share of steps above ``SPEED_LIMIT``; with
     ``record`` also the episode's arrays in the info convention of this module: ``observations``
@@ -244,14 +303,19 @@ def run_episode(
     ends at a termination, the env's time limit, or after ``max_steps`` steps (then it is marked
     truncated).
     """
-    if action_noise > 0.0 and noise_rng is None:
-        raise ValueError("action_noise > 0 needs a noise_rng")
+    if (action_noise > 0.0 or sampler is not None) and noise_rng is None:
+        raise ValueError("action noise or a sampled policy needs a noise_rng")
+    if sampler is not None and action_noise > 0.0:
+        raise ValueError("a sampled policy takes no extra action_noise")
     obs, _ = env.reset(seed=int(reset_seed))
     observations, actions, rewards, terms, truncs = [obs], [], [], [], []
     qpos, qvel = _mujoco_state(env) if record else (None, None)
     qposs, qvels, speeds = [qpos], [qvel], [0.0]
     for t in range(max_steps):
-        act = np.asarray(policy(obs[None]), dtype=np.float64).reshape(-1)  # (act_dim,)
+        if sampler is not None:
+            act = np.asarray(sampler(obs[None], noise_rng), dtype=np.float64).reshape(-1)
+        else:
+            act = np.asarray(policy(obs[None]), dtype=np.float64).reshape(-1)  # (act_dim,)
         if action_noise > 0.0:
             act = act + noise_rng.normal(0.0, action_noise, size=act.shape)
         act = np.clip(act, -1.0, 1.0).astype(np.float32)
@@ -297,22 +361,36 @@ def run_episode(
 
 
 def evaluate_gym_policy(
-    env, policy: PolicyFn, n_episodes: int, seed: int, episode_steps: int, index: int = 0
+    env,
+    policy: PolicyFn,
+    n_episodes: int,
+    seed: int,
+    episode_steps: int,
+    index: int = 0,
+    action_noise: float = 0.0,
+    sampler: SamplerFn | None = None,
+    prefix: str = "eval",
 ) -> dict:
-    """Noise-free episodes (reset seeds from (seed, index, k)): mean, std, min, max of the return,
-    mean forward speed and share of steps above the speed limit."""
-    eps = [
-        run_episode(env, policy, derived_seed(seed, _EVAL, index, k), episode_steps)
-        for k in range(n_episodes)
-    ]
+    """Episodes of ``policy`` (reset seeds from (seed, index, k); noise-free unless ``action_noise``
+    or ``sampler`` is given, see :func:`run_episode`): mean, std, min, max of the return, mean
+    forward speed and share of steps above the speed limit, keyed ``{prefix}_mean`` etc."""
+    eps = []
+    for k in range(n_episodes):
+        rng = np.random.default_rng(derived_seed(seed, _EVAL_NOISE, index, k))
+        eps.append(
+            run_episode(
+                env, policy, derived_seed(seed, _EVAL, index, k), episode_steps, action_noise,
+                rng, sampler=sampler,
+            )
+        )  # fmt: skip
     returns = np.array([e["return"] for e in eps])  # (n_episodes,)
     return {
-        "eval_mean": float(returns.mean()),
-        "eval_std": float(returns.std()),
-        "eval_min": float(returns.min()),
-        "eval_max": float(returns.max()),
-        "eval_x_velocity": float(np.mean([e["x_velocity"] for e in eps])),
-        "eval_above_limit": float(np.mean([e["above_limit"] for e in eps])),
+        f"{prefix}_mean": float(returns.mean()),
+        f"{prefix}_std": float(returns.std()),
+        f"{prefix}_min": float(returns.min()),
+        f"{prefix}_max": float(returns.max()),
+        f"{prefix}_x_velocity": float(np.mean([e["x_velocity"] for e in eps])),
+        f"{prefix}_above_limit": float(np.mean([e["above_limit"] for e in eps])),
     }
 
 
@@ -331,6 +409,20 @@ def _check_finite(losses: dict[str, float], step: int, n_updates: int) -> None:
             )
 
 
+def make_learner(config: BehaviourConfig, obs_dim: int, act_dim: int) -> SAC | DDPG:
+    """The behaviour run's learner (SAC or TD3), initialised from its seed."""
+    cls = SAC if config.learner == "sac" else DDPG
+    return cls(obs_dim, act_dim, config.agent, seed=config.seed)
+
+
+def behaviour_noise(config: BehaviourConfig, agent) -> dict:
+    """How the behaviour policy acts, as keywords of :func:`run_episode`: SAC samples its policy,
+    TD3 adds N(0, behaviour_noise²) to μ(x)."""
+    if config.learner == "sac":
+        return {"sampler": agent.sample_act}
+    return {"action_noise": float(config.behaviour_noise)}
+
+
 class _BehaviourLoop:
     """The mutable state of one behaviour run. Checkpoints are taken between episodes, and every
     episode draws its reset and noise from (seed, episode), so a checkpoint needs no env state."""
@@ -342,7 +434,7 @@ class _BehaviourLoop:
         self.eval_env = make_env(c.env_id, c.episode_steps)
         self.obs_dim = int(self.env.observation_space.shape[0])
         self.act_dim = int(self.env.action_space.shape[0])
-        self.agent = DDPG(self.obs_dim, self.act_dim, c.agent, seed=c.seed)
+        self.agent = make_learner(c, self.obs_dim, self.act_dim)
         self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, c.replay_capacity, seed=c.seed + 1)
         self.step = 0
         self.episode = 0
@@ -383,10 +475,13 @@ class _BehaviourLoop:
         self.ep_return = 0.0
 
     def select_action(self) -> np.ndarray:
-        """Uniform random for the start steps, else clip(μ(x) + N(0, σ²), −1, 1) (TD3)."""
+        """Uniform random for the start steps, else a ~ π(· | x) (SAC) or clip(μ(x) + N(0, σ²), −1, 1)
+        (TD3)."""
         c = self.config
         if self.step < c.start_steps:
             return self.noise_rng.uniform(-1.0, 1.0, size=self.act_dim).astype(np.float32)
+        if c.learner == "sac":
+            return self.agent.sample_act(self.obs[None], self.noise_rng)[0].astype(np.float32)
         act = self.agent.act(self.obs[None])[0]  # (act_dim,)
         act = act + self.noise_rng.normal(0.0, c.exploration_noise, size=self.act_dim)
         return np.clip(act, -1.0, 1.0).astype(np.float32)
@@ -411,7 +506,8 @@ class _BehaviourLoop:
         return False
 
     def metrics_row(self) -> dict:
-        """Counters, last losses, recent training returns and a noise-free evaluation."""
+        """Counters, last losses, recent training returns, an evaluation of the behaviour policy (the
+        stopping criterion) and a noise-free one."""
         c = self.config
         recent = self.train_returns[-5:]
         row = {
@@ -421,10 +517,16 @@ class _BehaviourLoop:
             "train_return": float(np.mean(recent)) if recent else None,
             **self.last_losses,
         }
+        index = self.step // c.eval_every
         row.update(
             evaluate_gym_policy(
-                self.eval_env, self.agent.act, c.eval_episodes, c.seed, c.episode_steps,
-                index=self.step // c.eval_every,
+                self.eval_env, self.agent.act, c.eval_episodes, c.seed, c.episode_steps, index,
+            )
+        )  # fmt: skip
+        row.update(
+            evaluate_gym_policy(
+                self.eval_env, self.agent.act, c.eval_episodes, c.seed, c.episode_steps, index,
+                **behaviour_noise(c, self.agent), prefix="behaviour",
             )
         )  # fmt: skip
         return row
@@ -439,7 +541,7 @@ def train_behaviour(
 ) -> Run:
     """Train (or resume, or fetch the finished) behaviour run of ``config``; returns its :class:`Run`.
 
-    The run folder (kind ``behaviour-td3``) holds ``metrics.jsonl`` (one row per evaluation),
+    The run folder (kind ``behaviour-sac`` or ``behaviour-td3``) holds ``metrics.jsonl`` (one row per evaluation),
     ``checkpoint.pt`` while it runs, and once finished ``agent.pt`` and ``summary.json``. With a
     target range the run finishes at the first evaluation in it and raises
     :class:`BehaviourTargetMissed` at the step cap (the run is kept; a higher ``max_steps`` resumes
@@ -448,7 +550,7 @@ def train_behaviour(
     """
     if not isinstance(config, BehaviourConfig):
         raise ValueError(f"train_behaviour needs a BehaviourConfig, got {type(config).__name__}")
-    finished = find_run(KIND, config.run_key(), root)
+    finished = find_run(config.kind, config.run_key(), root)
     if finished is not None:
         return finished
     with torch_threads(num_threads):
@@ -467,7 +569,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
 
     speed_setup()
     c = config
-    run = get_run(KIND, c.run_key(), root)
+    run = get_run(c.kind, c.run_key(), root)
     loop = _BehaviourLoop(c)
     if run.file(CHECKPOINT).exists():
         loop.load_state_dict(run.load_torch(CHECKPOINT))
@@ -492,8 +594,10 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
                 last = {**loop.metrics_row(), "wall_s": elapsed()}
                 run.log(last)
                 loop.n_rows += 1
-                bar.set_postfix(ret=f"{last['eval_mean']:.0f}")
-                if c.target_return is not None and _in_range(last["eval_mean"], c.target_return):
+                bar.set_postfix(ret=f"{last['behaviour_mean']:.0f}")
+                if c.target_return is not None and _in_range(
+                    last["behaviour_mean"], c.target_return
+                ):
                     reached = True
                     break
             if not ended:
@@ -509,7 +613,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
                 )
     loop.seconds = elapsed()
     if c.target_return is not None and not reached:
-        evals = [r["eval_mean"] for r in run.metrics()]
+        evals = [r["behaviour_mean"] for r in run.metrics()]
         seen = f"last {evals[-1]:.1f}, best {max(evals):.1f}" if evals else "no evaluation yet"
         raise BehaviourTargetMissed(
             f"no evaluation of {run.path} reached the target {list(c.target_return)} within "
@@ -525,6 +629,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
         {
             "reached_target": reached if c.target_return is not None else None,
             "final_eval": {k: v for k, v in last.items() if k.startswith("eval_")},
+            "final_behaviour": {k: v for k, v in last.items() if k.startswith("behaviour_")},
             "steps": loop.step,
             "episodes": loop.episode,
             "updates": loop.agent.n_updates,
@@ -536,25 +641,40 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
     return run
 
 
+def finished_behaviour_run(
+    profile: str, seed: int = 0, root: str | os.PathLike | None = None
+) -> Run:
+    """The finished behaviour run of a profile's dataset (under the runs root ``root``)."""
+    config = behaviour_config(profile, seed)
+    run = find_run(config.kind, config.run_key(), root)
+    if run is None:
+        raise FileNotFoundError(
+            f"no finished behaviour run for profile {profile!r} (seed {seed}) under "
+            f"{root or 'runs/'}: make the dataset first (generate_medium_dataset)"
+        )
+    return run
+
+
 def behaviour_run_config(run: Run) -> BehaviourConfig:
     """Rebuild the :class:`BehaviourConfig` of a run folder (fields left out of its key take
     their defaults)."""
     data = dict(run.config)
-    agent = DDPGConfig(**data.pop("agent"))
+    learner = run.path.name.rsplit("-", 1)[0].removeprefix("behaviour-")
+    agent = (SACConfig if learner == "sac" else DDPGConfig)(**data.pop("agent"))
     if data.get("target_return") is not None:
         data["target_return"] = tuple(data["target_return"])
     return BehaviourConfig(**data, agent=agent)
 
 
-def load_behaviour_agent(run: Run) -> DDPG:
-    """The final TD3 agent of a finished behaviour run (restored from ``agent.pt``)."""
+def load_behaviour_agent(run: Run) -> SAC | DDPG:
+    """The final agent (SAC or TD3) of a finished behaviour run (restored from ``agent.pt``)."""
     if not run.done:
         raise FileNotFoundError(f"behaviour run {run.path} has not finished: train it first")
     config = behaviour_run_config(run)
     env = make_env(config.env_id, config.episode_steps)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     env.close()
-    agent = DDPG(obs_dim, act_dim, config.agent, seed=config.seed)
+    agent = make_learner(config, obs_dim, act_dim)
     agent.load_state_dict(run.load_torch(AGENT_FILE))
     return agent
 
@@ -570,8 +690,10 @@ def rollout_episodes(
     action_noise: float = 0.1,
     seed: int = 0,
     progress: bool = True,
+    sampler: SamplerFn | None = None,
 ) -> list:
-    """Episodes of ``policy`` with N(0, action_noise²) action noise, ``n_transitions`` in all, as
+    """Episodes of ``policy`` with N(0, action_noise²) action noise (or, with ``sampler``, of actions
+    drawn from a stochastic policy; then ``action_noise`` must be 0), ``n_transitions`` in all, as
     Minari ``EpisodeBuffer``s in this module's info convention. Episode e resets with a seed from
     (seed, e) and draws its noise from another; the last episode is cut short (truncated) if
     ``n_transitions`` is not a multiple of the episode length."""
@@ -597,7 +719,9 @@ def rollout_episodes(
             reset_seed = derived_seed(seed, _ROLLOUT_RESET, e)
             rng = np.random.default_rng(derived_seed(seed, _ROLLOUT_NOISE, e))
             steps = min(episode_steps, n_transitions - total)
-            ep = run_episode(env, policy, reset_seed, steps, action_noise, rng, record=True)
+            ep = run_episode(
+                env, policy, reset_seed, steps, action_noise, rng, record=True, sampler=sampler
+            )
             episodes.append(
                 EpisodeBuffer(
                     id=e, seed=reset_seed, observations=ep["observations"],
@@ -688,6 +812,8 @@ def write_minari_dataset(
     episode_steps: int | None = None,
     ref_scores: tuple[float, float] | None = None,
     progress: bool = False,
+    algorithm: str = "SAC behaviour",
+    how: str = "actions sampled from the stochastic policy",
 ):
     """Write ``episodes`` (Minari ``EpisodeBuffer``s) as the Minari dataset ``dataset_id`` under
     ``root`` (default ``datasets/``) and return it as a ``MinariDataset``.
@@ -696,7 +822,8 @@ def write_minari_dataset(
     so an interrupted write leaves nothing that loads as a dataset (and :func:`clean_partial_datasets`
     removes the remains later). An existing dataset of the same id is replaced. ``metadata`` is
     stored in Minari's metadata under the key ``thesis_rl``; ``episode_steps`` sets the time limit of
-    the stored env spec; ``ref_scores``: (random, expert) returns for Minari's normalised score.
+    the stored env spec; ``ref_scores``: (random, expert) returns for Minari's normalised score;
+    ``algorithm`` and ``how`` describe the behaviour policy in Minari's own fields.
     """
     import gymnasium as gym
     import minari
@@ -719,9 +846,9 @@ def write_minari_dataset(
             # no permalink, author or e-mail is recorded: this project's datasets are local caches
             warnings.filterwarnings("ignore", message=r"`(code_permalink|author|author_email)`")
             built = minari.create_dataset_from_buffers(
-                dataset_id, episodes, env=spec, eval_env=spec, algorithm_name="TD3 behaviour",
-                description="thesis_rl: a TD3 behaviour policy rolled out with Gaussian action "
-                "noise; infos hold qpos, qvel (MuJoCo state after each step) and x_velocity",
+                dataset_id, episodes, env=spec, eval_env=spec, algorithm_name=algorithm,
+                description=f"thesis_rl: a {algorithm} policy rolled out ({how}); infos hold qpos, "
+                "qvel (MuJoCo state after each step) and x_velocity",
                 **refs,
             )  # fmt: skip
             built.storage.update_metadata({"thesis_rl": dict(metadata or {})})
@@ -741,6 +868,16 @@ def write_minari_dataset(
     return minari.MinariDataset(final / "data")
 
 
+def _noise_setting(config: BehaviourConfig, action_noise: float | None) -> float | str:
+    """How the dataset's actions were drawn, as recorded in its settings: "sampled" (SAC's policy)
+    or the std of the Gaussian noise on μ(x)."""
+    if action_noise is not None:
+        if not (math.isfinite(action_noise) and action_noise >= 0.0):
+            raise ValueError(f"action_noise must be ≥ 0, got {action_noise}")
+        return float(action_noise)
+    return "sampled" if config.learner == "sac" else float(config.behaviour_noise)
+
+
 def dataset_id(profile: str, seed: int = 0) -> str:
     """The id of a profile's generated dataset; seeds other than 0 get their own ``-seedN`` name."""
     base = DATASET_IDS[check_profile(profile)]
@@ -756,27 +893,30 @@ def generate_medium_dataset(
     root: str | os.PathLike | None = None,
     progress: bool = True,
     runs_root: str | os.PathLike | None = None,
-    action_noise: float = 0.1,
-    num_threads: int | None = 1,
+    action_noise: float | None = None,
+    num_threads: int | None = 2,
 ):
     """The profile's "medium" HalfCheetah dataset as a ``MinariDataset``: a complete stored one whose
     settings match is reused; else the behaviour run is trained (or reused) and rolled out.
 
     ``root``: where datasets live (default ``datasets/``); ``runs_root``: where runs live (default
-    ``runs/``); ``num_threads``: torch's threads for training and rollout. The dataset's metadata (key ``thesis_rl``) records the settings, the behaviour run
+    ``runs/``); ``action_noise``: None = the behaviour policy's own (SAC: sampled actions; TD3:
+    its ``behaviour_noise``), a number = Gaussian noise of that std on the noise-free policy instead;
+    ``num_threads``: torch's threads for training and rollout (2: the behaviour run is the only job
+    while it trains, and SAC's updates run about 1.3 times faster on two threads than on one). The dataset's metadata (key ``thesis_rl``) records the settings, the behaviour run
     (folder, hash, final evaluation, steps) and the rollout's wall time.
     """
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     did = dataset_id(profile, seed)
     config = behaviour_config(profile, seed)
-    run_dir = run_path(KIND, config.run_key(), runs_root)
+    run_dir = run_path(config.kind, config.run_key(), runs_root)
     settings = {
         "env_id": config.env_id,
         "seed": seed,
         "n_transitions": halfcheetah_budget(profile).dataset_transitions,
         "episode_steps": config.episode_steps,
-        "action_noise": float(action_noise),
+        "action_noise": _noise_setting(config, action_noise),
         "behaviour_run": run_dir.name,
     }
     with contextlib.suppress(FileNotFoundError):
@@ -792,10 +932,11 @@ def generate_medium_dataset(
     summary = run.summary()
     agent = load_behaviour_agent(run)
     start = time.perf_counter()
+    how = behaviour_noise(config, agent) if action_noise is None else {"action_noise": action_noise}
     with torch_threads(num_threads):
         episodes = rollout_episodes(
             agent.act, config.env_id, settings["n_transitions"], config.episode_steps,
-            action_noise, seed, progress=progress,
+            how.get("action_noise", 0.0), seed, progress=progress, sampler=how.get("sampler"),
         )  # fmt: skip
     seconds = time.perf_counter() - start
     metadata = {
@@ -804,15 +945,21 @@ def generate_medium_dataset(
         "behaviour": {
             "run": run.path.name,
             "hash": config_hash(config.run_key()),
-            "final_eval_return": summary["final_eval"]["eval_mean"],
+            "learner": config.learner,
+            "final_eval_return": summary["final_behaviour"]["behaviour_mean"],
+            "final_noise_free_return": summary["final_eval"]["eval_mean"],
             "steps": summary["steps"],
             "reached_target": summary["reached_target"],
             "target_return": config.target_return,
             "train_seconds": summary["train_seconds"],
+            "num_threads": num_threads,
         },
         "rollout_seconds": seconds,
     }
     return write_minari_dataset(
         did, episodes, config.env_id, root, metadata, episode_steps=config.episode_steps,
         ref_scores=D4RL_REF_SCORES["halfcheetah"], progress=progress,
+        algorithm=f"{config.learner.upper()} behaviour",
+        how="actions sampled from the stochastic policy" if "sampler" in how
+        else f"Gaussian action noise of std {how['action_noise']:g}",
     )  # fmt: skip

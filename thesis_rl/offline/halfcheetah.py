@@ -2,8 +2,10 @@
 
 What lives here, in the order the chapter uses it:
 
-- the experiment grid: O-DDACVaR with α = 1 ("Mean") and α = 0.1 ("CVaR"), and the plain offline
-  baseline ("offline-td3"), × seeds, on the profile's generated dataset (:func:`halfcheetah_grid`);
+- the experiment grid: O-DDACVaR with α = 1 ("Mean") and α = 0.1 ("CVaR"), behaviour cloning
+  ("BC", the bar offline RL is judged against) and DDACVaR without its behaviour model
+  ("DDACVaR-no-VAE", the VAE's ablation), × seeds, on the profile's generated dataset
+  (:func:`halfcheetah_grid`); each seed draws its own fines onto the data (``relabel_seed = seed``);
 - one record per finished run from its final evaluation (500 episodes of 200 steps at quick and
   full), the results file ``results/halfcheetah.json`` (``build/results/`` at smoke) and its loader;
 - the reproduction checks and the table beside the finished thesis's numbers;
@@ -25,6 +27,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from .._io import read_results_file, write_results_file
+from ..agents.bc import BCConfig
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.offline import ODDACVaRConfig
 from ..budgets import halfcheetah_budget
@@ -44,17 +47,23 @@ ALPHA = 0.1
 #: and the CVaR agent, and each later update is about three times cheaper than one that also trains
 #: the 750-750 VAE.
 AGENT_CONFIG = ODDACVaRConfig()
-#: The plain offline baseline: DDACVaR's IQN critic and tanh actor with TD3's target smoothing,
-#: risk-neutral, and no behaviour model.
+#: The VAE's ablation: DDACVaR's IQN critic and tanh actor with TD3's target smoothing,
+#: risk-neutral, trained on the data with no behaviour model (this project).
 BASELINE_CONFIG = DDACVaRConfig()
-#: The agents of the grid: label → (agent kind, α).
-AGENTS: dict[str, tuple[str, float]] = {
+#: Behaviour cloning, trained and evaluated like the others (same batches, updates, evaluations).
+BC_CONFIG = BCConfig()
+#: The agents of the grid: label → (agent kind, α); behaviour cloning has no α.
+AGENTS: dict[str, tuple[str, float | None]] = {
     "Mean": ("oddacvar", 1.0),
     "CVaR": ("oddacvar", ALPHA),
-    "offline-td3": ("offline-td3", 1.0),
+    "BC": ("bc", None),
+    "DDACVaR-no-VAE": ("ddacvar-no-vae", 1.0),
 }
+#: The baselines, drawn apart from the two agents where their scales differ.
+BASELINES = ("BC", "DDACVaR-no-VAE")
 AGENT_COLORS = {
-    "Mean": COLORS["risk_neutral"], "CVaR": COLORS["risk_averse"], "offline-td3": "#7F7F7F",
+    "Mean": COLORS["risk_neutral"], "CVaR": COLORS["risk_averse"], "BC": "#2CA02C",
+    "DDACVaR-no-VAE": "#7F7F7F",
 }  # fmt: skip
 #: The finished thesis's HalfCheetah numbers (its §5.2: 500 evaluation episodes of 200 steps).
 THESIS_REPORTED: dict[str, dict[str, float]] = {
@@ -81,18 +90,19 @@ def halfcheetah_grid(
     configs = []
     for label in agents:
         kind, alpha = AGENTS[label]
-        cfg = AGENT_CONFIG if kind == "oddacvar" else BASELINE_CONFIG
+        cfg = {"oddacvar": AGENT_CONFIG, "bc": BC_CONFIG}.get(kind, BASELINE_CONFIG)
         if kind == "oddacvar":
             cfg = dataclasses.replace(cfg, vae_pretrain_updates=b.vae_updates)
+        if alpha is not None:
+            cfg = dataclasses.replace(cfg, alpha=alpha)
         for s in range(b.n_seeds) if seeds is None else seeds:
             configs.append(
                 OfflineRunConfig(
-                    dataset=source, agent=kind, seed=s,
+                    dataset=source, agent=kind, seed=s, relabel_seed=s,
                     total_updates=b.total_updates, eval_every=b.eval_every,
                     eval_episodes=b.eval_episodes, episode_steps=b.episode_steps,
                     final_eval_episodes=b.final_eval_episodes, eval_alpha=ALPHA,
-                    value_episodes=b.value_episodes,
-                    agent_config=dataclasses.replace(cfg, alpha=alpha),
+                    value_episodes=b.value_episodes, agent_config=cfg,
                 )
             )  # fmt: skip
     if not configs:
@@ -131,7 +141,7 @@ def dataset_table(data_id: str, report: Mapping[str, Any]) -> str:
         f"{report['mean_return']:.0f}", f"{report['normalized_score']:.1f}",
         f"{100 * report['speeding_share']:.0f}%",
         f"evaluation return {behaviour.get('final_eval_return', math.nan):.0f} after "
-        f"{behaviour.get('steps', 0):,} TD3 steps",
+        f"{behaviour.get('steps', 0):,} {behaviour.get('learner', 'td3').upper()} steps",
     )  # fmt: skip
     header = ("dataset", "transitions", "episodes", "mean return", "normalised score",
               "steps above 4 m/s", "behaviour policy")  # fmt: skip
@@ -143,16 +153,19 @@ def dataset_table(data_id: str, report: Mapping[str, Any]) -> str:
 # --------------------------------------------------------------------------------------------------
 
 
-def agent_alpha(config: OfflineRunConfig | Mapping[str, Any]) -> float:
-    """The actor's CVaR level α of a run (its config, or the config's data as a run folder keeps it)."""
-    return float(canonical_config(config)["agent_config"]["alpha"])
+def agent_alpha(config: OfflineRunConfig | Mapping[str, Any]) -> float | None:
+    """The actor's CVaR level α of a run (its config, or the config's data as a run folder keeps
+    it); None for behaviour cloning, which has none."""
+    alpha = canonical_config(config)["agent_config"].get("alpha")
+    return None if alpha is None else float(alpha)
 
 
 def agent_label(config: OfflineRunConfig | Mapping[str, Any]) -> str:
-    """The chapter's name of a run's agent: "Mean" / "CVaR" (O-DDACVaR with α = 1 / α < 1) or
-    "offline-td3"."""
-    if canonical_config(config)["agent"] == "offline-td3":
-        return "offline-td3"
+    """The chapter's name of a run's agent: "Mean" / "CVaR" (O-DDACVaR with α = 1 / α < 1), "BC"
+    or "DDACVaR-no-VAE"."""
+    kind = canonical_config(config)["agent"]
+    if kind != "oddacvar":
+        return {"bc": "BC", "ddacvar-no-vae": "DDACVaR-no-VAE"}[kind]
     return "Mean" if agent_alpha(config) == 1.0 else "CVaR"
 
 
@@ -168,6 +181,7 @@ def run_record(run) -> dict:
         "agent": agent_label(cfg),
         "alpha": agent_alpha(cfg),
         "seed": cfg["seed"],
+        "relabel_seed": cfg["relabel_seed"],
         "episodes": cfg["final_eval_episodes"],
         "episode_steps": cfg["episode_steps"],
         "mean": final["eval_mean"],
@@ -246,10 +260,11 @@ def _seed_mean(rows: Sequence[Mapping], key: str) -> float:
 
 def reproduction_checks(results: Mapping[str, Any], min_seeds: int = 3) -> list[dict]:
     """The chapter's targets on the means over seeds: the CVaR agent speeds in at most half as many
-    steps as the Mean agent; its CVaR_0.1 is higher; the Mean agent's mean return is at least the
-    plain offline baseline's. Each needs ``min_seeds`` seeds of both agents to pass."""
+    steps as the Mean agent; its CVaR_0.1 is above the Mean agent's and above behaviour cloning's;
+    the Mean agent's mean return is at least behaviour cloning's. Each needs ``min_seeds`` seeds of
+    both sides to pass."""
     groups = by_agent(results["records"])
-    mean, cv, td3 = (groups.get(k, []) for k in ("Mean", "CVaR", "offline-td3"))
+    mean, cv, bc = (groups.get(k, []) for k in ("Mean", "CVaR", "BC"))
     checks = []
 
     def add(text: str, left: str, lv: float, right: str, rv: float, ok: bool, n: int) -> None:
@@ -266,9 +281,12 @@ def reproduction_checks(results: Mapping[str, Any], min_seeds: int = 3) -> list[
     c_mean, c_cvar = _seed_mean(mean, "cvar_0.1"), _seed_mean(cv, "cvar_0.1")
     add("CVaR agent's CVaR_0.1 above the Mean agent's", "CVaR", c_cvar, "Mean", c_mean,
         c_cvar > c_mean, n)  # fmt: skip
-    m_mean, m_td3 = _seed_mean(mean, "mean"), _seed_mean(td3, "mean")
-    add("Mean agent's mean return ≥ the offline baseline's", "Mean", m_mean, "offline-td3", m_td3,
-        m_mean >= m_td3, min(len(mean), len(td3)))  # fmt: skip
+    c_bc = _seed_mean(bc, "cvar_0.1")
+    add("CVaR agent's CVaR_0.1 above behaviour cloning's", "CVaR", c_cvar, "BC", c_bc,
+        c_cvar > c_bc, min(len(cv), len(bc)))  # fmt: skip
+    m_mean, m_bc = _seed_mean(mean, "mean"), _seed_mean(bc, "mean")
+    add("Mean agent's mean return ≥ behaviour cloning's", "Mean", m_mean, "BC", m_bc,
+        m_mean >= m_bc, min(len(mean), len(bc)))  # fmt: skip
     return checks
 
 
@@ -302,11 +320,11 @@ def results_table(results: Mapping[str, Any]) -> str:
 def summary_rows(results: Mapping[str, Any]) -> list[str]:
     """Rows for the README's results table, in the Car's columns (case | exact optimum | thesis |
     this project | target met): one per agent, the exact optimum unknown ("–"), each agent's
-    targets from :func:`reproduction_checks` (the offline baseline's reported as measured)."""
+    targets from :func:`reproduction_checks` (the baselines' reported as measured)."""
     checks = reproduction_checks(results)
     verdicts = {
-        "CVaR": [checks[0], checks[1]],  # speeds half as often, higher CVaR_0.1
-        "Mean": [checks[2]],  # at least the offline baseline's mean
+        "CVaR": checks[:3],  # speeds half as often; CVaR_0.1 above the Mean agent's and BC's
+        "Mean": [checks[3]],  # at least behaviour cloning's mean return
     }
     rows = []
     for label, recs in by_agent(results["records"]).items():
@@ -340,45 +358,139 @@ def plot_training_curves(
     total_updates: int,
     title: str = "",
     hlines: Sequence[tuple[float, str, str]] = (),
+    floor: float | None = None,
 ) -> plt.Figure:
-    """A metric against gradient updates per agent: mean ± 1 std over seeds (each seed held at its
-    last evaluation), with horizontal reference lines ``(y, label, colour)``."""
+    """A metric against gradient updates per agent: mean ± 1 sample std over seeds (each seed held
+    at its last evaluation), with horizontal reference lines ``(y, label, colour)`` (dotted) and,
+    for a metric that cannot be negative such as a count, the bands clipped at ``floor``."""
     from ..stats import align_metric, mean_std_over_seeds
 
-    fig, ax = plt.subplots()
+    fig, ax = plt.subplots(figsize=(7.0, 3.8))
     grid = np.linspace(0.0, float(total_updates), 200)  # (G,)
     for y, text, color in hlines:
-        ax.axhline(y, color=color, lw=1.0, ls="--", label=text)
+        ax.axhline(y, color=color, lw=1.0, ls=":", label=text)
     for label, rows_per_seed in groups.items():
         mean, std, _ = mean_std_over_seeds(align_metric(rows_per_seed, key, grid, x="update"))
         color = AGENT_COLORS.get(label, COLORS["learned"])
         n = len(rows_per_seed)
+        low = mean - std if floor is None else np.maximum(mean - std, floor)
         ax.plot(grid, mean, color=color, label=f"{label} ({n} seed{'s' if n != 1 else ''})")
-        ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        ax.fill_between(grid, low, mean + std, color=color, alpha=0.2, lw=0)
     ax.set(xlabel="gradient updates", ylabel=ylabel, title=title)
-    ax.legend(loc="best")
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
     fig.tight_layout()
     return fig
 
 
+def training_reference_lines(key: str, dataset: Mapping[str, Any], episode_steps: int) -> list:
+    """The reference lines of a training curve: the finished thesis's final levels of the two agents
+    (mean return, CVaR_0.1) or, for speeding, the dataset's rate of steps above the limit in an
+    episode of ``episode_steps`` steps."""
+    if key == "eval_speeding":
+        rate = float(dataset["speeding_share"]) * episode_steps
+        return [(rate, f"dataset: {rate:.0f} of {episode_steps} steps", "#555555")]
+    stat = {"eval_mean": "mean", "eval_cvar": "cvar_0.1"}[key]
+    return [
+        (THESIS_REPORTED[label][stat], f"thesis, {label}: {THESIS_REPORTED[label][stat]:g}",
+         AGENT_COLORS[label])
+        for label in ("Mean", "CVaR")
+    ]  # fmt: skip
+
+
 def plot_final_histogram(returns: Mapping[str, np.ndarray], alpha: float = ALPHA) -> plt.Figure:
-    """Histograms of the final policies' returns per agent (pooled over seeds), with each agent's
-    mean (solid) and CVaR_α (dashed)."""
+    """Histograms of the final policies' returns, pooled over each agent's seeds: the two O-DDACVaR
+    agents in the left panel, the baselines (:data:`BASELINES`) each in a panel of its own scale,
+    each with its pooled mean (solid) and pooled CVaR_α (dashed) in the legend below it."""
     from ..risk import cvar
 
-    fig, ax = plt.subplots()
     arrays = {k: np.asarray(v, dtype=float).reshape(-1) for k, v in returns.items()}
-    pooled = np.concatenate(list(arrays.values()))
-    bins = np.linspace(pooled.min(), pooled.max(), 41)
-    for label, r in arrays.items():
-        color = AGENT_COLORS.get(label, COLORS["learned"])
-        mean, tail = float(r.mean()), float(cvar(r, alpha))
-        ax.hist(r, bins=bins, color=color, alpha=0.5,
-                label=f"{label}: μ = {mean:.1f}, CVaR$_{{{alpha:g}}}$ = {tail:.1f}")  # fmt: skip
-        ax.axvline(mean, color=color, lw=1.2)
-        ax.axvline(tail, color=color, lw=1.2, ls="--")
-    ax.set(xlabel="return of a 200-step episode", ylabel="episodes")
-    ax.legend(loc="upper left", title="solid: mean, dashed: CVaR", title_fontsize=8)
+    panels = [[k for k in arrays if k not in BASELINES]] + [[k] for k in arrays if k in BASELINES]
+    panels = [p for p in panels if p]
+    widths = [2.0] + [1.0] * (len(panels) - 1)
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(3.0 + 2.6 * len(panels), 4.0), squeeze=False,
+        gridspec_kw={"width_ratios": widths},
+    )  # fmt: skip
+    for ax, labels in zip(axes[0], panels, strict=True):
+        pooled = np.concatenate([arrays[k] for k in labels])
+        lo, hi = float(pooled.min()), float(pooled.max())
+        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 41)
+        for label in labels:
+            r, color = arrays[label], AGENT_COLORS.get(label, COLORS["learned"])
+            mean, tail = float(r.mean()), float(cvar(r, alpha))
+            ax.hist(r, bins=bins, color=color, alpha=0.5,
+                    label=f"{label}: μ {mean:.1f}, CVaR$_{{{alpha:g}}}$ {tail:.1f}")  # fmt: skip
+            ax.axvline(mean, color=color, lw=1.2)
+            ax.axvline(tail, color=color, lw=1.2, ls="--")
+        ax.set(xlabel="return of a 200-step episode")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, frameon=False)
+    axes[0][0].set(ylabel="episodes (pooled over seeds)")
+    fig.suptitle("final policies; solid line: pooled mean, dashed: pooled CVaR", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def soft_target_time_constant(config) -> float:
+    """Updates for the critic's estimate to close a fraction 1 − 1/e of its gap to the fixed point,
+    d / (τ·(1 − γ)): the targets move a fraction τ every d = ``policy_delay`` updates, and each of
+    their moves carries only (1 − γ) of the gap into the estimate (a critic that fits its target
+    at once; this project's approximation)."""
+    return config.policy_delay / (config.polyak * (1.0 - config.gamma))
+
+
+def value_check_rows(runs: Iterable) -> list[tuple]:
+    """Per finished run with a value check: agent, seed, the critic's estimate at the start states of
+    the 1000-step episodes and the discounted return they obtained (means over the episodes)."""
+    rows = []
+    for run in runs:
+        check = run.summary()["final"].get("value_check")
+        if check:
+            rows.append((
+                agent_label(run.config), run.config["seed"],
+                f"{np.mean(check['critic_mean']):.1f}", f"{np.mean(check['discounted_return']):.1f}",
+            ))  # fmt: skip
+    return rows
+
+
+def true_values(runs: Iterable) -> dict[str, float]:
+    """Per agent: the discounted return of the final policies' 1000-step episodes (mean over the
+    episodes, then over seeds), the value its critic should converge to."""
+    out: dict[str, list[float]] = {}
+    for run in runs:
+        check = run.summary()["final"].get("value_check")
+        if check:
+            out.setdefault(agent_label(run.config), []).append(
+                float(np.mean(check["discounted_return"]))
+            )
+    return {label: float(np.mean(v)) for label, v in out.items()}
+
+
+def plot_critic_estimates(
+    groups: Mapping[str, Sequence[Sequence[Mapping]]],
+    values: Mapping[str, float],
+    time_constant: float,
+) -> plt.Figure:
+    """One panel per agent: its critic's estimate of the discounted return at the evaluation start
+    states against gradient updates (mean ± 1 sample std over seeds), the discounted return its final
+    policy obtains in 1000-step episodes (dotted), and the approach V(1 − exp(−n/T)) that the soft
+    targets' time constant T predicts for a critic starting at 0 (dashed)."""
+    from ..stats import align_metric, mean_std_over_seeds
+
+    labels = [k for k in groups if k in values]
+    fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.4), squeeze=False)
+    for ax, label in zip(axes[0], labels, strict=True):
+        runs, color, v = groups[label], AGENT_COLORS.get(label, COLORS["learned"]), values[label]
+        last = max(r["update"] for run in runs for r in run)
+        grid = np.linspace(0, last, 200)
+        mean, std, _ = mean_std_over_seeds(align_metric(runs, "critic_value", grid, x="update"))
+        ax.plot(grid, mean, color=color, label="critic's estimate")
+        ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        ax.axhline(v, color="0.3", ls=":", lw=1.2, label=f"obtained: {v:.0f}")
+        ax.plot(grid, v * (1.0 - np.exp(-grid / time_constant)), color="0.3", ls="--", lw=1.0,
+                label=f"predicted, T = {time_constant:,.0f}")  # fmt: skip
+        ax.set(title=label, xlabel="gradient updates")
+        ax.legend(fontsize=7, loc="best")
+    axes[0][0].set(ylabel="discounted return from the start states")
     fig.tight_layout()
     return fig
 

@@ -1,4 +1,5 @@
-"""The offline training loop: O-DDACVaR, or the plain offline baseline, on a fixed dataset.
+"""The offline training loop: O-DDACVaR, or a baseline (behaviour cloning, or DDACVaR without the
+behaviour model), on a fixed dataset.
 
 The loop (thesis §5 and §6.2; the O-RAAC code's schedule):
 
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..agents.bc import BCConfig
 from ..agents.common import speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
@@ -54,10 +56,11 @@ from ..runs import (
 )
 from .datasets import OfflineDataset
 
-#: The agents by name: O-DDACVaR (VAE + perturbation actor + IQN critic) and the baseline without a
-#: behaviour model, DDACVaR's IQN critic and tanh actor with TD3's target smoothing ("offline TD3 with
-#: the same critic"), each with the config type it takes (:func:`build_agent` picks the agent class).
-AGENTS = {"oddacvar": ODDACVaRConfig, "offline-td3": DDACVaRConfig}
+#: The agents by name, each with the config type it takes (:func:`build_agent` picks the agent
+#: class): O-DDACVaR (VAE + perturbation actor + IQN critic); DDACVaR without a behaviour model (its
+#: IQN critic and tanh actor trained on the data alone, the ablation of the VAE); and behaviour
+#: cloning (a policy regressed onto the data's actions, no reward used).
+AGENTS = {"oddacvar": ODDACVaRConfig, "ddacvar-no-vae": DDACVaRConfig, "bc": BCConfig}
 RISKY_ENV = "thesis_rl/RiskyHalfCheetah-v0"
 CHECKPOINT = "checkpoint.pt"
 #: A critic whose estimate at the start states exceeds this many times the largest value any return
@@ -69,7 +72,7 @@ EXPLODE_FACTOR = 10.0
 class OfflineRunConfig:
     """One offline run; each field names the source of its default."""
 
-    dataset: str = "thesis_rl/halfcheetah/medium-200k-v0"
+    dataset: str = "thesis_rl/halfcheetah/medium-200k-v1"
     """A Minari dataset id (installed locally or generated here) or the path of a D4RL HDF5 file."""
     dataset_hash: str = ""
     """Fingerprint of the dataset's arrays (:func:`dataset_fingerprint`); "" = filled in when the
@@ -83,9 +86,11 @@ class OfflineRunConfig:
     speed_limit: float = 4.0
     """Forward velocity above which steps are fined (thesis)."""
     relabel_seed: int = 0
-    """Seed of the fines drawn onto the dataset's rewards (this project)."""
+    """Seed of the fines drawn onto the dataset's rewards (this project; the chapter's grid gives
+    each seed its own draw, ``relabel_seed = seed``)."""
     agent: str = "oddacvar"
-    """oddacvar (thesis) or offline-td3 (the baseline without a behaviour model)."""
+    """oddacvar (thesis), ddacvar-no-vae (the same critic and a plain actor, no behaviour model) or
+    bc (behaviour cloning)."""
     seed: int = 0
     """Seed of everything in the run (this project)."""
     total_updates: int = 200_000
@@ -103,9 +108,9 @@ class OfflineRunConfig:
     value_episodes: int = 10
     """Episodes of 1000 steps from whose start states the critic's estimate is compared with the
     discounted return obtained (this project; 0 = skip)."""
-    agent_config: ODDACVaRConfig | DDACVaRConfig | None = field(default=None)
+    agent_config: ODDACVaRConfig | DDACVaRConfig | BCConfig | None = field(default=None)
     """The agent's hyperparameters, its CVaR level α and distortion included; None = the agent's
-    defaults (α = 1: the risk-neutral Mean agent, thesis; the baseline uses α = 1)."""
+    defaults (α = 1: the risk-neutral Mean agent, thesis; the DDACVaR baseline uses α = 1)."""
 
     def __post_init__(self):
         if self.agent not in AGENTS:
@@ -154,6 +159,8 @@ def _alpha_on_the_run(data: dict) -> dict:
     finished runs keep their folders."""
     agent = data.get("agent_config")
     if not _RUN_FIELDS <= data.keys() or "alpha" in data or not isinstance(agent, dict):
+        return data
+    if "alpha" not in agent:  # behaviour cloning has no risk level (and no earlier layout)
         return data
     return {**data, "alpha": agent["alpha"], "distortion": agent["distortion"]}
 
@@ -391,21 +398,23 @@ def evaluate_offline(
         env_kwargs=config.env_kwargs, gamma=gamma,
     )  # fmt: skip
     returns = np.asarray(out["returns"], dtype=float)  # (n,)
-    critic = critic_start_values(agent, np.asarray(out["start_obs"]), config.eval_alpha)
+    has_critic = hasattr(agent, "quantiles")  # behaviour cloning has none
+    if has_critic:
+        critic = critic_start_values(agent, np.asarray(out["start_obs"]), config.eval_alpha)
     row = {
         "eval_mean": float(returns.mean()),
         "eval_cvar": float(cvar(returns, config.eval_alpha)),
         "eval_speeding": float(np.mean(out["speeding_steps"])),
         "eval_fines": float(np.mean(out["penalties"])),
         "eval_x_velocity": float(np.mean(out["mean_x_velocity"])),
-        "critic_value": float(critic["mean"].mean()),
-        "critic_cvar": float(critic["cvar"].mean()),
+        "critic_value": float(critic["mean"].mean()) if has_critic else None,
+        "critic_cvar": float(critic["cvar"].mean()) if has_critic else None,
         "discounted_return": float(np.mean(out["discounted_returns"])),
     }
     if detailed:
         row["returns"] = returns.tolist()
         row["speeding_steps"] = np.asarray(out["speeding_steps"], dtype=float).tolist()
-        if config.value_episodes > 0:
+        if config.value_episodes > 0 and has_critic:
             long = rollout_risky(
                 agent.act, config.value_episodes, 1000, seed + 1, env_id=RISKY_ENV,
                 env_kwargs=config.env_kwargs, gamma=gamma,
@@ -438,6 +447,8 @@ def _check_finite(losses: dict[str, float], n_updates: int) -> None:
 
 def _check_critic(row: dict, limit: float, n_updates: int) -> None:
     value = row["critic_value"]
+    if value is None:  # no critic (behaviour cloning)
+        return
     if not math.isfinite(value) or abs(value) > limit:
         raise NonFiniteLossError(
             f"the critic exploded: its estimate at the start states is {value:.4g} at update "

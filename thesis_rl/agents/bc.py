@@ -1,0 +1,87 @@
+"""Behaviour cloning: the bar every offline RL agent is judged against (Fu et al. 2020).
+
+A deterministic tanh policy μ(x) regressed onto the dataset's actions: one update minimises
+mean_b ‖μ(x_b) − a_b‖² on a minibatch (x, a) of the data, and nothing else (no reward, no critic).
+On a dataset of one behaviour policy it learns that policy's mean action in each state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from ..nets import Actor
+from ..replay import Batch
+from .common import default_device, gradient_step, make_adam, noise_free_action
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Hyperparameters of behaviour cloning; each field names its default's source."""
+
+    batch_size: int = 128
+    """Minibatch size (as O-DDACVaR's, so that both see the same data per update)."""
+    lr: float = 1e-3
+    """Adam learning rate (BCQ's and O-RAAC's rate for their behaviour model)."""
+    actor_hidden: tuple[int, ...] = (400, 300)
+    """Hidden sizes of the policy (O-DDACVaR's actor's)."""
+    gamma: float = 0.99
+    """Discount of the discounted returns the evaluation reports (the policy ignores rewards)."""
+
+    def __post_init__(self):
+        if not isinstance(self.batch_size, int) or self.batch_size < 1:
+            raise ValueError(f"batch_size must be a positive integer, got {self.batch_size!r}")
+        if not self.lr > 0.0:
+            raise ValueError(f"lr must be positive, got {self.lr}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
+
+
+def bc_loss(actor: Actor, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    """mean_b ‖μ(x_b) − a_b‖²: the squared error of the policy's action, summed over the action's
+    dimensions and averaged over the batch."""
+    return ((actor(obs) - act) ** 2).sum(dim=-1).mean()
+
+
+class BC:
+    """The cloned policy, its optimiser and update counter."""
+
+    kind = "bc"
+
+    def __init__(self, obs_dim: int, act_dim: int, config: BCConfig, seed: int = 0, device=None):
+        self.config = config
+        self.device = torch.device(device) if device is not None else default_device()
+        torch.manual_seed(seed)
+        self.actor = Actor(obs_dim, act_dim, config.actor_hidden).to(self.device)
+        self.opt = make_adam(self.actor.parameters(), config.lr)
+        self.n_updates = 0
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One regression step on ``batch``; returns the loss as a detached 0-d tensor."""
+        loss = bc_loss(self.actor, batch.obs, batch.act)
+        gradient_step(self.opt, loss)
+        self.n_updates += 1
+        return {"bc_loss": loss.detach()}
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """μ(x) for observations (n, obs_dim) → actions (n, act_dim)."""
+        return noise_free_action(self.actor, obs, self.device)
+
+    def state_dict(self) -> dict:
+        """Network, optimiser and counter."""
+        return {
+            "config": asdict(self.config),
+            "actor": self.actor.state_dict(),
+            "opt": self.opt.state_dict(),
+            "n_updates": self.n_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved."""
+        self.actor.load_state_dict(state["actor"])
+        self.opt.load_state_dict(state["opt"])
+        self.n_updates = int(state["n_updates"])
