@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from . import speed
+from .draws import normal
 
 
 def mlp(
@@ -175,7 +176,7 @@ class VAE(nn.Module):
         """D(x, z) of shape (B, act_dim); ``z=None`` draws z ~ N(0, I) clipped to ±latent_clip."""
         if z is None:
             shape = (obs.shape[0], self.latent_dim)
-            z = torch.randn(shape, generator=generator, device=obs.device, dtype=obs.dtype)
+            z = normal(shape, generator, obs.device, obs.dtype)
             z = z.clamp(-self.latent_clip, self.latent_clip)  # (B, L)
         return self.max_action * torch.tanh(self.decoder(torch.cat([obs, z], dim=-1)))
 
@@ -189,7 +190,7 @@ class VAE(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Reconstruction D(x, μ + σ ⊙ ε) (reparameterisation trick), μ and log σ, each (B, ·)."""
         mean, log_std = self.encode(obs, act)  # (B, L) each
-        eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        eps = normal(mean.shape, generator, mean.device, mean.dtype)
         z = mean + log_std.exp() * eps  # (B, L)
         return self.decode(obs, z), mean, log_std
 

@@ -32,6 +32,8 @@ import numpy as np
 import torch
 from scipy import optimize, special
 
+from .draws import uniform
+
 # ------------------------------------------------------------------------------------------------
 # Input checks and the two array libraries
 # ------------------------------------------------------------------------------------------------
@@ -649,19 +651,18 @@ def sample_taus(distortion, shape, generator=None, *, device=None, dtype=None):
 
     The mean of ``Z(beta(tilde_tau))`` over these levels estimates the distorted expectation; for
     ``cvar`` the levels are uniform on ``[0, alpha]`` and the mean estimates ``CVaR_alpha``. A
-    ``torch.Generator`` (or ``None``: torch's global generator) gives a torch tensor of ``shape`` (on
-    ``device``, default the generator's; ``dtype`` default torch's default); a
+    ``torch.Generator`` (or ``None``: torch's global generator) gives a torch tensor of ``shape``
+    (drawn on the generator's device and moved to ``device``, default the generator's;
+    :mod:`thesis_rl.draws`; ``dtype`` default torch's default); a
     ``numpy.random.Generator`` gives a float64 numpy array.
     """
     d = as_distortion(distortion)
     if isinstance(generator, np.random.Generator):
         return level_map(d, generator.random(shape))
     if generator is None or isinstance(generator, torch.Generator):
-        if device is None:
-            device = generator.device if generator is not None else "cpu"
         dtype = dtype or torch.get_default_dtype()
         size = (shape,) if isinstance(shape, int) else tuple(shape)
-        u = torch.rand(size, generator=generator, device=device, dtype=dtype)
+        u = uniform(size, generator, device, dtype)  # drawn where the generator lives
         return level_map(d, u)
     raise ValueError(
         f"generator must be a torch.Generator, a numpy.random.Generator or None, got {generator!r}"

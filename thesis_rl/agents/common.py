@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from .. import speed
+from ..draws import normal
 
 
 def default_device() -> torch.device:
@@ -146,7 +147,7 @@ def smoothed_target_action(
     next_act = actor_targ(next_obs)  # (B, act_dim)
     if noise_std <= 0.0:
         return next_act
-    eps = torch.randn(next_act.shape, generator=generator, device=next_act.device) * noise_std
+    eps = normal(next_act.shape, generator, next_act.device) * noise_std  # (B, act_dim)
     eps = eps.clamp(-noise_clip, noise_clip)  # (B, act_dim)
     return (next_act + eps).clamp(-max_action, max_action)
 

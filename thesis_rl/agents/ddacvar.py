@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..draws import uniform
 from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
 from ..replay import Batch
@@ -125,7 +126,7 @@ def uniform_taus(
     batch_size: int, n: int, generator: torch.Generator | None = None, device="cpu"
 ) -> torch.Tensor:
     """τ ~ U[0, 1] of shape (B, n): the levels of the critic's TD loss (thesis eq. 3.3)."""
-    return torch.rand(batch_size, n, generator=generator, device=device)  # (B, n)
+    return uniform((batch_size, n), generator, device)  # (B, n)
 
 
 @torch.no_grad()
@@ -209,7 +210,7 @@ class DDACVaR:
         self.critic_targ = make_target(self.critic)
         self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
-        self.generator = torch.Generator(device=self.device)
+        self.generator = torch.Generator()  # on the CPU: the same draws on any device
         self.generator.manual_seed(seed + 1)
         self.n_updates = 0
 

@@ -137,7 +137,7 @@ class DDPG:
         self.critics_targ = make_target(self.critics)
         self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = make_adam(self.critics.parameters(), config.critic_lr)
-        self.generator = torch.Generator(device=self.device)
+        self.generator = torch.Generator()  # on the CPU: the same draws on any device
         self.generator.manual_seed(seed + 1)
         self.n_updates = 0
 

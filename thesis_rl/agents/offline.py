@@ -250,7 +250,7 @@ class ODDACVaR:
         self.actor_opt = make_adam(self.actor.parameters(), c.actor_lr)
         self.critic_opt = make_adam(self.critic.parameters(), c.critic_lr)
         self.vae_opt = make_adam(self.vae.parameters(), c.vae_lr)
-        self.generator = torch.Generator(device=self.device)
+        self.generator = torch.Generator()  # on the CPU: the same draws on any device
         self.generator.manual_seed(seed + 1)
         self.stopper = VAEStopper()
         self.vae_trainable = c.vae_pretrain_updates == 0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import torch
 
+from ..draws import uniform
 from ..nets import Actor, IQNCritic
 from ..risk import Distortion, level_map
 from .common import actor_action
@@ -40,7 +41,7 @@ def candidate_actions(
     one) and uniform draws in the others."""
     if m < 1:
         raise ValueError(f"the number of candidate actions must be positive, got {m}")
-    u = torch.rand(m, act_dim, generator=generator, device=device)  # (M, A)
+    u = uniform((m, act_dim), generator, device)  # (M, A)
     u[:, 0] = (torch.arange(m, device=u.device) + u[:, 0]) / m  # one draw per slice
     return (2.0 * u - 1.0) * max_action  # (M, A)
 

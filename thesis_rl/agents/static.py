@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..draws import uniform
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
 from .common import frozen, gradient_step, soft_update
@@ -96,7 +97,7 @@ def draw_thresholds(
     c evolves deterministically, c' = (c − r)/γ, so every stored transition is a valid transition
     of the augmented state for every c; drawing c afresh for each replayed transition teaches the
     critic and the actor all thresholds from the same data (threshold relabelling, this project)."""
-    u = torch.rand(batch_size, generator=generator, device=device)  # (B,)
+    u = uniform(batch_size, generator, device)  # (B,)
     return low + (high - low) * u
 
 

@@ -39,6 +39,7 @@ from ..agents.common import speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
+from ..draws import integers
 from ..nets import VAE
 from ..quantile import quantile_midpoints
 from ..replay import Batch
@@ -226,14 +227,12 @@ class DatasetSampler:
         self.size = len(dataset)
         if self.size == 0:
             raise ValueError("cannot sample from an empty dataset")
-        self.generator = torch.Generator(device=device)
+        self.generator = torch.Generator()  # on the CPU: the same minibatches on any device
         self.generator.manual_seed(seed)
 
     def sample(self, batch_size: int) -> Batch:
         """A minibatch of ``batch_size`` transitions drawn uniformly with replacement."""
-        idx = torch.randint(
-            self.size, (batch_size,), generator=self.generator, device=self.obs.device
-        )  # (B,)
+        idx = integers(self.size, (batch_size,), self.generator, self.obs.device)  # (B,)
         return Batch(
             self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.done[idx]
         )
@@ -327,7 +326,7 @@ def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
     from ..agents.common import gradient_step, make_adam
 
     opt = make_adam(vae.parameters(), config.vae_lr)
-    gen = torch.Generator(device=device)
+    gen = torch.Generator()  # on the CPU: the same draws on any device
     gen.manual_seed(config.seed + 11)
     sampler = DatasetSampler(dataset, config.seed + 12, device)
     rows, start = [], time.perf_counter()
