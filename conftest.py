@@ -3,6 +3,8 @@
 - Headless matplotlib, no dataset hub, and profile smoke for everything a test runs: the profile is
   forced, not defaulted, so a ``THESIS_RL_PROFILE=quick`` left in the shell cannot make the tests
   train at quick.
+- The local executor for every grid (``THESIS_RL_EXECUTOR``, forced): ``tests/test_executors.py``
+  names the others.
 - Every notebook nbval executes runs in a kernel whose project root (``THESIS_RL_ROOT``) is a
   temporary folder made for this pytest session: its figures, results, runs and datasets go there,
   never to the checkout's ``results/``, ``figures/`` or ``build/``, and nothing left there by an
@@ -24,6 +26,9 @@ import pytest
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ["THESIS_RL_PROFILE"] = "smoke"
+os.environ["THESIS_RL_EXECUTOR"] = "local"
+for _name in ("THESIS_RL_WORKERS", "THESIS_RL_RAY_ADDRESS", "THESIS_RL_GPUS_PER_TASK"):
+    os.environ.pop(_name, None)  # a cluster's settings left in the shell do not reach the tests
 
 _CACHE = pytest.StashKey[Path]()
 

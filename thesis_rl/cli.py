@@ -6,11 +6,19 @@ import argparse
 import sys
 from pathlib import Path
 
+from .executors import EXECUTORS
 from .paths import PROFILES
+
+
+def _executor_options(args: argparse.Namespace) -> dict:
+    """The executor options given on the command line (the others come from the environment)."""
+    names = {"address": args.address, "partition": args.partition, "time_limit": args.time_limit}
+    return {k: v for k, v in names.items() if v is not None}
 
 
 def _figures(args: argparse.Namespace) -> int:
     from . import figures
+    from .executors import ExecutorError
 
     if args.list:
         for spec in figures.FIGURES:
@@ -23,8 +31,12 @@ def _figures(args: argparse.Namespace) -> int:
             keep_going=args.keep_going,
             seed=args.seed,
             progress=not args.quiet,
+            executor=args.executor,
+            workers=args.workers,
+            device=args.device,
+            **_executor_options(args),
         )
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, ExecutorError) as exc:
         print(f"thesis-rl figures: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 2
 
@@ -33,6 +45,7 @@ def _car(args: argparse.Namespace) -> int:
     from .agents.ddacvar import DDACVaRConfig
     from .car import variants as cv
     from .car.loop import CarRunConfig
+    from .executors import ExecutorError, GridError, executor_from, run_device
 
     try:
         cases = [cv.parse_case(c) for c in args.case]
@@ -49,15 +62,28 @@ def _car(args: argparse.Namespace) -> int:
         configs = variant.configs()  # bad settings fail here, before anything trains
         if args.workers < 1:
             raise ValueError(f"--workers must be a positive integer, got {args.workers}")
+        options = _executor_options(args)
+        ex = executor_from(args.executor, args.workers, **options)  # a bad choice fails here
+        run_device(args.device)
     except ValueError as exc:
         print(f"thesis-rl car: {exc}", file=sys.stderr)
         return 2
     print(
-        f"{len(configs)} runs at profile {args.profile}, {configs[0].total_steps} steps each "
-        "(finished runs are reused)",
+        f"{len(configs)} runs at profile {args.profile}, {configs[0].total_steps} steps each, "
+        f"executor {ex.name} (finished runs are reused)",
         file=sys.stderr,
     )
-    results = cv.run_variant(variant, workers=args.workers, root=args.runs, out=args.out)
+    try:
+        results = cv.run_variant(
+            variant, workers=args.workers, root=args.runs, out=args.out, executor=ex.name,
+            device=args.device, **options,
+        )  # fmt: skip
+    except (ValueError, ExecutorError) as exc:
+        print(f"thesis-rl car: {exc}", file=sys.stderr)
+        return 2
+    except GridError as exc:
+        print(f"thesis-rl car: {exc}", file=sys.stderr)
+        return 1
     print(cv.variant_report(results, None if args.selection == "both" else args.selection))
     if args.out is not None:
         print(f"results written to {args.out}", file=sys.stderr)
@@ -65,16 +91,19 @@ def _car(args: argparse.Namespace) -> int:
 
 
 def _dataset_generate(args: argparse.Namespace) -> int:
-    from .car.loop import NonFiniteLossError
+    from .executors import ExecutorError
     from .offline import generate as gen
+    from .runs import NonFiniteLossError
 
     try:
-        dataset = gen.generate_medium_dataset(
-            profile=args.profile, seed=args.seed, root=args.datasets, runs_root=args.runs
-        )
-    except (ValueError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
+        made = gen.submit_medium_dataset(
+            profile=args.profile, seed=args.seed, root=args.datasets, runs_root=args.runs,
+            executor=args.executor, **_executor_options(args),
+        )  # fmt: skip
+        dataset = gen.load_generated_dataset(made, args.datasets)
+    except (ValueError, ExecutorError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
         print(f"thesis-rl dataset generate: {exc}", file=sys.stderr)
-        return 2 if isinstance(exc, ValueError) else 1
+        return 2 if isinstance(exc, ValueError | ExecutorError) else 1
     from .offline.datasets import load_minari
 
     _print_report(load_minari(dataset.id, root=args.datasets))
@@ -149,6 +178,36 @@ def _readme(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_executor_arguments(parser: argparse.ArgumentParser, device: bool = True) -> None:
+    """--executor and its options (and --device): where the runs train."""
+    group = parser.add_argument_group(
+        "where the runs train", "see docs/cluster.md; each flag's default comes from its variable"
+    )
+    group.add_argument(
+        "--executor", choices=EXECUTORS, default=None,
+        help="local processes (the default; $THESIS_RL_EXECUTOR), a Ray cluster, or Slurm jobs "
+        "through submitit",
+    )  # fmt: skip
+    group.add_argument(
+        "--address", default=None, metavar="HOST:PORT",
+        help="ray: the cluster to join (or auto); default: start a local one ($THESIS_RL_RAY_ADDRESS)",
+    )  # fmt: skip
+    group.add_argument(
+        "--partition",
+        default=None,
+        help="submitit: the Slurm partition ($THESIS_RL_SLURM_PARTITION)",
+    )
+    group.add_argument(
+        "--time-limit", type=int, default=None, metavar="MINUTES",
+        help="submitit: each job's time limit (default 1440; $THESIS_RL_SLURM_TIME)",
+    )  # fmt: skip
+    if device:
+        group.add_argument(
+            "--device", choices=("cpu", "cuda"), default=None,
+            help="train the runs on this device (default cpu; $THESIS_RL_DEVICE)",
+        )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests)."""
     parser = argparse.ArgumentParser(prog="thesis-rl", description=__doc__)
@@ -173,6 +232,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--quiet", action="store_true",
         help="no progress bars (cells of each chapter, its training runs), one line per chapter",
     )  # fmt: skip
+    fig.add_argument(
+        "--workers", type=int, default=None,
+        help="runs trained side by side in every grid (default: each chapter's profile's; "
+        "$THESIS_RL_WORKERS)",
+    )  # fmt: skip
+    _add_executor_arguments(fig)
     fig.set_defaults(func=_figures)
     car = sub.add_parser(
         "car",
@@ -217,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--runs", default=None, help="run cache folder (default: the chapter's, runs/)"
     )
     car.add_argument("--out", default=None, help="also write the results as JSON here")
+    _add_executor_arguments(car)
     car.set_defaults(func=_car)
     book = sub.add_parser(
         "book",
@@ -252,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0, help="seed of the behaviour run and rollout")
     gen.add_argument("--datasets", default=None, help="dataset folder (default: datasets/)")
     gen.add_argument("--runs", default=None, help="run cache folder (default: runs/)")
+    _add_executor_arguments(gen, device=False)
     gen.set_defaults(func=_dataset_generate)
     info = dataset_sub.add_parser(
         "info",

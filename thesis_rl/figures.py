@@ -125,9 +125,18 @@ def run_batch(
     seed: int | None = None,
     out_dir: Path | None = None,
     progress: bool = False,
+    executor: str | None = None,
+    workers: int | None = None,
+    device: str | None = None,
+    **options,
 ) -> int:
     """Execute every chapter (or those producing ``only``) and regenerate the figures; 0 on success.
-    ``progress``: see :func:`run_notebook` (the command line turns it on)."""
+    ``progress``: see :func:`run_notebook` (the command line turns it on). ``executor`` (and its
+    ``options``), ``workers`` and ``device`` reach every grid of the chapters through their
+    variables (:func:`thesis_rl.executors.batch_environment`, checked before the first chapter)."""
+    from .executors import batch_environment
+    from .paths import datasets_dir, runs_dir, runs_root
+
     check_profile(profile)
     wanted = set(only or [])
     for slug in wanted:
@@ -139,6 +148,21 @@ def run_batch(
     if wanted:
         stems = {figure_spec(s).notebook for s in wanted}
         notebooks = [nb for nb in notebooks if nb.stem in stems]
+    shared = (runs_root(profile) or runs_dir(), datasets_dir())
+    env = batch_environment(executor, workers, device, shared, **options)
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        return _run_chapters(notebooks, profile, seed, out_dir, progress, keep_going)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_chapters(notebooks, profile, seed, out_dir, progress, keep_going) -> int:
     out_dir = out_dir or executed_dir(profile)
     failures: list[str] = []
     t_all = time.perf_counter()

@@ -8,10 +8,16 @@ Every file is written atomically (temporary file, then rename).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
+import socket
+import sys
+import threading
+import time
+import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -161,30 +167,162 @@ def run_parallel(
     progress: bool = False,
     desc: str = "runs",
 ) -> list:
-    """``[fn(item) for item in items]`` in ``workers`` processes (1: in this process), with an
-    optional bar counting finished items. Processes start with "spawn" (safe with torch's threads),
-    so ``fn`` and the items must be picklable, and a script calling this needs the usual
-    ``if __name__ == "__main__":`` guard (notebooks do not)."""
-    if workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers}")
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    """``[fn(item) for item in items]`` as one grid of :func:`thesis_rl.executors.run_grid` on the
+    executor ``$THESIS_RL_EXECUTOR`` names (default: ``workers`` local processes; 1: this process),
+    with an optional bar counting finished items. ``fn`` and the items must be picklable, and a
+    script calling this needs the usual ``if __name__ == "__main__":`` guard (notebooks do not)."""
+    from .executors import run_grid
 
-    from tqdm import tqdm
+    return run_grid(fn, items, workers=workers, progress=progress, desc=desc)
 
-    out = []
-    with tqdm(total=len(items), disable=not progress or not items, desc=desc, unit="run") as bar:
-        if workers == 1 or len(items) <= 1:
-            for item in items:
-                out.append(fn(item))
-                bar.update(1)
-        elif items:
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=ctx) as pool:
-                for result in pool.map(fn, items):
-                    out.append(result)
-                    bar.update(1)
-    return out
+
+# --- one trainer per run folder ------------------------------------------------------------------
+
+#: The lock file inside a run folder while a process trains it (:func:`run_lock`).
+LOCK = "lock"
+#: Seconds between the holder's refreshes of its lock file's modification time.
+LOCK_HEARTBEAT_S = 30.0
+#: A lock file not refreshed for this long is stale whoever holds it (a crashed host cannot say).
+LOCK_STALE_S = 600.0
+
+
+class RunLocked(TimeoutError):
+    """Another process holds the run folder's lock (and the caller asked not to wait, or no longer)."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+class _RunLock:
+    """A lock file created with ``O_CREAT | O_EXCL`` (atomic on local disks and on NFS) that names
+    its holder (host, pid, token); a thread refreshes its modification time while it is held."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK
+        self.me = {"host": socket.gethostname(), "pid": os.getpid(), "token": uuid.uuid4().hex}
+        self._created_folder = False
+        self._stop = None
+
+    def holder(self) -> tuple[dict | None, float | None]:
+        """The lock file's content (None while it is being written) and its modification time
+        (None once the file is gone)."""
+        try:
+            text, mtime = self.path.read_text(), self.path.stat().st_mtime
+        except FileNotFoundError:
+            return None, None
+        try:
+            info = json.loads(text)
+        except json.JSONDecodeError:
+            info = None
+        return (info if isinstance(info, dict) else None), mtime
+
+    def stale(self, info: dict | None, mtime: float) -> bool:
+        """A lock not refreshed for :data:`LOCK_STALE_S`, or one of a dead process on this host."""
+        if time.time() - mtime > LOCK_STALE_S:
+            return True
+        if not info or info.get("host") != self.me["host"] or not isinstance(info.get("pid"), int):
+            return False
+        return not _pid_alive(info["pid"])
+
+    def _try_create(self) -> bool:
+        if not self.folder.exists():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._created_folder = True
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            return False
+        except FileNotFoundError:  # a releasing holder just removed the empty folder: again
+            return False
+        with os.fdopen(fd, "w") as f:
+            json.dump({**self.me, "since": time.time()}, f)
+        return True
+
+    def _break(self, info: dict | None) -> None:
+        """Remove the stale lock ``info``: rename it aside (atomic, so one process wins), then
+        check that what moved is the stale lock and not a new one taken meanwhile (put back)."""
+        aside = self.path.with_name(f"{LOCK}.stale-{self.me['token']}")
+        try:
+            os.rename(self.path, aside)
+        except FileNotFoundError:
+            return
+        try:
+            moved = json.loads(aside.read_text())
+        except (json.JSONDecodeError, OSError):
+            moved = None
+        if moved is not None and (info is None or moved.get("token") != info.get("token")):
+            with contextlib.suppress(FileExistsError):
+                os.link(aside, self.path)  # a live lock: restore it
+        aside.unlink(missing_ok=True)
+
+    def acquire(self, wait: bool = True, timeout: float | None = None, poll: float = 0.5) -> None:
+        """Take the lock, waiting (``poll`` seconds between looks) while a live process holds it;
+        :class:`RunLocked` if ``wait`` is False or ``timeout`` seconds pass."""
+        start, told = time.monotonic(), False
+        while not self._try_create():
+            info, mtime = self.holder()
+            if mtime is None:
+                continue  # released between our two looks
+            if self.stale(info, mtime):
+                self._break(info)
+                continue
+            who = "a process" if info is None else f"pid {info.get('pid')} on {info.get('host')}"
+            if not wait or (timeout is not None and time.monotonic() - start > timeout):
+                raise RunLocked(
+                    f"{self.folder.name} is being trained by {who} (lock file {self.path}); "
+                    f"if that process is gone, delete the lock file (it counts as stale after "
+                    f"{LOCK_STALE_S:.0f} s without a refresh)"
+                )
+            if not told:
+                print(f"waiting for {self.folder.name}: {who} trains it", file=sys.stderr)
+                told = True
+            time.sleep(poll)
+        self._stop = threading.Event()
+        threading.Thread(target=self._heartbeat, args=(self._stop,), daemon=True).start()
+
+    def _heartbeat(self, stop) -> None:
+        while not stop.wait(LOCK_HEARTBEAT_S):
+            try:
+                os.utime(self.path)
+            except FileNotFoundError:
+                return
+
+    def release(self) -> None:
+        """Drop the lock if it is still ours, and the folder if the lock made it and it is empty."""
+        if self._stop is not None:
+            self._stop.set()
+        info, _ = self.holder()
+        if info is not None and info.get("token") == self.me["token"]:
+            self.path.unlink(missing_ok=True)
+        if self._created_folder:
+            with contextlib.suppress(OSError):
+                self.folder.rmdir()  # only if empty
+
+
+@contextlib.contextmanager
+def run_lock(
+    folder: str | os.PathLike, wait: bool = True, timeout: float | None = None, poll: float = 0.5
+):
+    """Hold the lock of run folder ``folder`` inside the block, so that two grids never train one
+    config at once (the second waits, then finds the run finished). The lock is the file ``lock``
+    in the folder, created atomically and naming its host and pid. A lock left by a dead process
+    on this host is taken over at once; one from another host only once its holder has stopped
+    refreshing it for :data:`LOCK_STALE_S` seconds (a host cannot see another's processes).
+    ``wait=False`` or ``timeout`` (seconds): raise :class:`RunLocked` instead of waiting."""
+    lock = _RunLock(Path(folder))
+    lock.acquire(wait, timeout, poll)
+    try:
+        yield lock
+    finally:
+        lock.release()
 
 
 def run_path(kind: str, config: Any, root: str | os.PathLike | None = None) -> Path:

@@ -35,6 +35,7 @@ from ..agents.ddacvar import DDACVaRConfig
 from ..agents.ddpg import DDPGConfig
 from ..agents.factory import build_agent, config_from_data
 from ..envs.car import CarEnv, car_params
+from ..executors import train_runs
 from ..replay import ReplayBuffer
 from ..runs import (
     NonFiniteLossError,
@@ -43,8 +44,6 @@ from ..runs import (
     find_run,
     get_run,
     register_hash_layout,
-    run_parallel,
-    run_path,
 )
 from .evaluate import evaluate_agent, start_obs
 
@@ -521,27 +520,26 @@ def run_config(run: Run) -> CarRunConfig:
     return CarRunConfig(**data, agent_config=config_from_data(AGENTS[data["agent"]], agent_cfg))
 
 
-def _train_in_worker(args: tuple[CarRunConfig, str | None]) -> str:
-    config, root = args
-    return str(train_car(config, progress=False, root=root).path)
-
-
 def run_car_grid(
     configs: list[CarRunConfig],
     workers: int = 2,
     root: str | Path | None = None,
     progress: bool = False,
+    executor: str | None = None,
+    device=None,
+    **options,
 ) -> list[Run]:
-    """Train the configs not finished yet in ``workers`` processes (each single-threaded,
-    :func:`thesis_rl.runs.run_parallel`) and return every config's run in the order given.
-    Finished runs are reused; results do not depend on the number of workers. ``progress``: a bar
-    that counts finished runs. A script that calls this needs the usual
-    ``if __name__ == "__main__":`` guard (notebooks do not)."""
-    root_s = None if root is None else str(root)
-    todo = {run_path(c.kind, c, root): c for c in configs if find_run(c.kind, c, root) is None}
-    run_parallel(
-        _train_in_worker, [(c, root_s) for c in todo.values()], workers, progress, desc="runs"
-    )
+    """Train the configs not finished yet as one grid of :func:`thesis_rl.executors.train_runs`
+    (``executor``: local processes, each single-threaded, by default; ray or submitit; its
+    ``options``) and return every config's run in the order given. Finished runs are reused;
+    results do not depend on the executor or the number of workers. ``device``: the runs' device
+    (default ``$THESIS_RL_DEVICE``, else the CPU). ``progress``: a bar that counts finished runs.
+    A script that calls this needs the usual ``if __name__ == "__main__":`` guard (notebooks do
+    not)."""
+    train_runs(
+        train_car, configs, root, workers, progress, "runs", executor=executor, device=device,
+        **options,
+    )  # fmt: skip
     runs = [find_run(c.kind, c, root) for c in configs]
     assert all(r is not None for r in runs)
     return runs

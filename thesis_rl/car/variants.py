@@ -214,14 +214,20 @@ def run_variant(
     root: str | Path | None = None,
     out: str | Path | None = None,
     progress: bool = True,
+    executor: str | None = None,
+    device=None,
+    **options,
 ) -> dict:
     """Train the variant's runs (reusing finished ones) and return their results; write them to
-    ``out`` (atomically) when given. ``root``: the run cache (default: the chapter's)."""
+    ``out`` (atomically) when given. ``root``: the run cache (default: the chapter's);
+    ``executor``, ``device`` and the executor's ``options``: see :func:`~.loop.run_car_grid`."""
     from .loop import run_car_grid
 
     configs = variant.configs()
     root = runs_root(variant.profile) if root is None else root
-    runs = run_car_grid(configs, workers=workers, root=root, progress=progress)
+    runs = run_car_grid(
+        configs, workers, root, progress, executor=executor, device=device, **options
+    )  # fmt: skip
     results = results_from_runs(runs, variant.profile)
     results["variant"] = {
         "objective": variant.objective,

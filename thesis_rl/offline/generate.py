@@ -816,3 +816,32 @@ def generate_medium_dataset(
         did, episodes, config.env_id, root, metadata, episode_steps=config.episode_steps,
         ref_scores=D4RL_REF_SCORES["halfcheetah"], progress=progress,
     )  # fmt: skip
+
+
+def _generate_task(args: tuple) -> str:
+    profile, seed, root, runs_root, action_noise, progress = args
+    return generate_medium_dataset(profile, seed, root, progress, runs_root, action_noise).id
+
+
+def submit_medium_dataset(
+    profile: str = "quick",
+    seed: int = 0,
+    root: str | os.PathLike | None = None,
+    progress: bool = True,
+    runs_root: str | os.PathLike | None = None,
+    action_noise: float = 0.1,
+    executor: str | None = None,
+    **options,
+) -> str:
+    """:func:`generate_medium_dataset` as one task of :func:`thesis_rl.executors.run_one` on
+    ``executor`` (default ``$THESIS_RL_EXECUTOR``, else in this process), holding the behaviour
+    run's lock; returns the dataset's id. Remote workers must see both folders."""
+    from ..executors import executor_from, run_one
+    from ..paths import runs_dir
+
+    ex = executor_from(executor, **options)
+    folders = (Path(root or datasets_dir()).absolute(), Path(runs_root or runs_dir()).absolute())
+    lock = run_path(KIND, behaviour_config(profile, seed).run_key(), folders[1])
+    task = (profile, seed, str(folders[0]), str(folders[1]), action_noise,
+            progress and ex.name == "local")  # fmt: skip
+    return run_one(_generate_task, task, ex, "dataset", lock=lock, shared=folders)

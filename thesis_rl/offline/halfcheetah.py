@@ -102,24 +102,25 @@ def halfcheetah_grid(
 
 
 def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple[str, Any, dict]:
-    """The profile's generated medium dataset: made (or reused) under ``datasets/``, loaded as an
+    """The profile's generated medium dataset: made (or reused) under ``datasets/``, as one task on
+    the grids' executor (:func:`~.generate.submit_medium_dataset`), loaded here as an
     :class:`~thesis_rl.offline.datasets.OfflineDataset` (plain rewards) and reported as D4RL does.
     Returns (dataset id, dataset, report)."""
     from .datasets import dataset_report
-    from .generate import generate_medium_dataset
+    from .generate import submit_medium_dataset
     from .loop import load_base_dataset
 
-    made = generate_medium_dataset(
+    made_id = submit_medium_dataset(
         profile, seed=seed, runs_root=runs_root(profile), progress=progress
     )
-    base, fingerprint = load_base_dataset(made.id)
-    report = {"id": made.id, "fingerprint": fingerprint, **dataset_report(base)}
+    base, fingerprint = load_base_dataset(made_id)
+    report = {"id": made_id, "fingerprint": fingerprint, **dataset_report(base)}
     stored = base.metadata.get("minari", {}).get("thesis_rl", {})  # what the generator recorded
     behaviour = stored.get("behaviour") or {}
     # timings stay out: the results file must not change when nothing but the clock did
     report["behaviour"] = {k: v for k, v in behaviour.items() if not k.endswith("seconds")}
     report["generation"] = stored.get("settings")
-    return made.id, base, report
+    return made_id, base, report
 
 
 def dataset_table(data_id: str, report: Mapping[str, Any]) -> str:

@@ -40,6 +40,7 @@ from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
 from ..draws import integers
+from ..executors import train_runs
 from ..nets import VAE
 from ..quantile import quantile_midpoints
 from ..replay import Batch
@@ -51,7 +52,6 @@ from ..runs import (
     find_run,
     get_run,
     register_hash_layout,
-    run_parallel,
 )
 from .datasets import OfflineDataset
 
@@ -567,35 +567,29 @@ def load_agent(run: Run, obs_dim: int, act_dim: int, device=None):
     return agent
 
 
-def _train_in_worker(args: tuple) -> str:
-    fn, config, root = args
-    return str(fn(config, progress=False, root=root).path)
-
-
 def run_offline_grid(
     configs: list[OfflineRunConfig],
     workers: int = 2,
     root: str | Path | None = None,
     progress: bool = False,
+    executor: str | None = None,
+    device=None,
+    **options,
 ) -> list[Run]:
-    """Train every config (finished runs are reused) in ``workers`` processes and return the runs
-    in the order given: first the distinct VAEs the O-DDACVaR runs share, then the runs themselves.
+    """Train every config (finished runs are reused) as grids of
+    :func:`thesis_rl.executors.train_runs` (``executor`` and its ``options``: local processes by
+    default; ``device``: default ``$THESIS_RL_DEVICE``, else the CPU) and return the runs in the
+    order given: first the distinct VAEs the O-DDACVaR runs share, then the runs themselves.
     The configs need their ``dataset_hash`` (:func:`with_fingerprint`)."""
     if any(not c.dataset_hash for c in configs):
         raise ValueError("run_offline_grid needs configs with dataset_hash set (with_fingerprint)")
-    root_s = None if root is None else str(root)
     vaes = list(dict.fromkeys(
         VAERunConfig.of(c) for c in configs
         if c.agent == "oddacvar" and c.agent_config.vae_pretrain_updates > 0
     ))  # fmt: skip
-    todo_v = [v for v in vaes if find_run("vae", v, root) is None]
-    run_parallel(
-        _train_in_worker, [(train_vae, v, root_s) for v in todo_v], workers, progress, "VAEs"
-    )
-    todo = [c for c in configs if find_run(c.kind, c, root) is None]
-    run_parallel(
-        _train_in_worker, [(train_offline, c, root_s) for c in todo], workers, progress, "runs"
-    )
+    grid = dict(executor=executor, device=device, **options)
+    train_runs(train_vae, vaes, root, workers, progress, "VAEs", kind="vae", **grid)
+    train_runs(train_offline, configs, root, workers, progress, "runs", **grid)
     runs = [find_run(c.kind, c, root) for c in configs]
     assert all(r is not None for r in runs)
     return runs

@@ -1,0 +1,367 @@
+"""The grid runner's executors: the same smoke grids trained in this process, on a real local Ray
+cluster and as submitit's local jobs give the same runs; stage order; failures; bad choices fail
+before anything trains; the per-run-folder lock, with two processes."""
+
+import dataclasses
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import thesis_rl
+from thesis_rl import executors
+from thesis_rl.car import variants as cv
+from thesis_rl.cli import main
+from thesis_rl.executors import ExecutorError, GridError, executor_from, run_grid
+from thesis_rl.runs import LOCK, LOCK_STALE_S, RunLocked, run_lock, run_path
+
+torch.set_num_threads(1)
+ROOT = Path(thesis_rl.__file__).resolve().parents[1]
+#: The smoke Car grid of the tests: the CVaR agent on the draft Car at P = 0.2, seeds 0 and 1.
+CAR_ARGS = ["car", "--profile", "smoke", "--case", "draft:0.2", "--agent", "CVaR", "--seeds", "0-1"]
+TIMINGS = ("train_seconds", "updates_per_second", "seconds")
+
+
+def _env() -> dict:
+    return {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A real local Ray cluster of two CPUs for the module's tests (the grids join it)."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def _plain(obj):
+    """Tensors as nested lists, so that two saved states compare with ==."""
+    if isinstance(obj, torch.Tensor):
+        return obj.tolist()
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _run_folder(path: Path) -> dict:
+    """Everything a run folder says except timings: metrics, summary and the agent's state."""
+    summary = json.loads((path / "summary.json").read_text())
+    return {
+        "metrics": (path / "metrics.jsonl").read_text(),
+        "summary": {k: v for k, v in summary.items() if k not in TIMINGS},
+        "agent": _plain(torch.load(path / "agent.pt", weights_only=False)),
+    }
+
+
+def test_the_car_grid_trains_the_same_runs_locally_on_ray_and_with_submitit(
+    tmp_path, ray_cluster, monkeypatch, capsys
+):
+    """`thesis-rl car` with each executor writes the same records, and the run folders hold the
+    same metrics, summaries and weights (the local grid runs in this process)."""
+    pytest.importorskip("submitit")
+    monkeypatch.setenv("THESIS_RL_SUBMITIT_CLUSTER", "local")
+    made = {}
+    for name, extra in (("local", ["--workers", "1"]), ("ray", []), ("submitit", [])):
+        runs, out = tmp_path / name / "runs", tmp_path / name / "car.json"
+        argv = [*CAR_ARGS, "--executor", name, *extra, "--runs", str(runs), "--out", str(out)]
+        assert main(argv) == 0, capsys.readouterr().err
+        folders = sorted(p for p in runs.iterdir() if p.name.startswith("car-"))
+        assert len(folders) == 2 and not any((p / LOCK).exists() for p in folders)
+        made[name] = (json.loads(out.read_text()), {p.name: _run_folder(p) for p in folders})
+    assert not list((tmp_path / "ray" / "runs").glob(".thesis-rl-preflight-*"))  # tokens removed
+    assert made["ray"] == made["local"]
+    assert made["submitit"] == made["local"]
+
+
+def _d4rl_file(path: Path) -> Path:
+    """300 transitions of HalfCheetah-v5 under random actions (3 episodes), as a D4RL file."""
+    import gymnasium as gym
+    import h5py
+
+    env = gym.make("HalfCheetah-v5")
+    rng = np.random.default_rng(0)
+    cols = {k: [] for k in ("observations", "actions", "rewards", "next_observations", "xv")}
+    timeouts = []
+    for ep in range(3):
+        obs, _ = env.reset(seed=ep)
+        for t in range(100):
+            act = rng.uniform(-1, 1, 6).astype(np.float32)
+            nxt, rew, _, _, info = env.step(act)
+            for k, v in zip(cols, (obs, act, rew, nxt, info["x_velocity"]), strict=True):
+                cols[k].append(v)
+            timeouts.append(t == 99)
+            obs = nxt
+    with h5py.File(path, "w") as f:
+        for k in ("observations", "actions", "rewards", "next_observations"):
+            f[k] = np.asarray(cols[k], np.float32)
+        f["terminals"] = np.zeros(300, bool)
+        f["timeouts"] = np.asarray(timeouts)
+        f["infos/x_velocity"] = np.asarray(cols["xv"], np.float32)
+    return path
+
+
+def test_the_offline_grid_trains_the_vaes_first_and_the_same_runs_on_ray(
+    tmp_path, ray_cluster, monkeypatch
+):
+    from thesis_rl.agents.offline import ODDACVaRConfig
+    from thesis_rl.offline import loop
+
+    data = _d4rl_file(tmp_path / "halfcheetah-tiny.hdf5")
+    agent = ODDACVaRConfig(
+        vae_hidden=(32, 32), actor_hidden=(32, 32), critic_hidden=32, batch_size=32,
+        vae_pretrain_updates=20,
+    )  # fmt: skip
+    base, _ = loop.load_base_dataset(str(data))
+    configs = [
+        loop.with_fingerprint(loop.OfflineRunConfig(
+            dataset=str(data), total_updates=20, eval_every=10, eval_episodes=2, episode_steps=10,
+            final_eval_episodes=2, value_episodes=0, speed_limit=0.5, penalty_prob=0.5,
+            agent_config=dataclasses.replace(agent, alpha=alpha),
+        ), base)
+        for alpha in (1.0, 0.1)
+    ]  # fmt: skip
+    stages, real = [], loop.train_runs
+
+    def spy(train, stage_configs, root, *args, **kwargs):
+        if train is loop.train_offline:  # every VAE has finished before an offline run starts
+            vaes = {loop.VAERunConfig.of(c) for c in stage_configs}
+            stages.append(("runs", all(loop.find_run("vae", v, root) for v in vaes)))
+        else:
+            stages.append(("VAEs", len(stage_configs)))
+        return real(train, stage_configs, root, *args, **kwargs)
+
+    monkeypatch.setattr(loop, "train_runs", spy)
+    on_ray = loop.run_offline_grid(configs, root=tmp_path / "ray", executor="ray")
+    assert stages == [("VAEs", 1), ("runs", True)]  # one VAE shared by both agents
+    here = loop.run_offline_grid(configs, workers=1, root=tmp_path / "local", executor="local")
+    for a, b in zip(on_ray, here, strict=True):
+        assert a.path.name == b.path.name and a.metrics() == b.metrics()
+        assert a.summary()["final"] == b.summary()["final"]
+        wa, wb = a.load_torch("agent.pt"), b.load_torch("agent.pt")
+        assert all(
+            torch.equal(wa[n][k], wb[n][k]) for n in ("actor", "critic", "vae") for k in wa[n]
+        )
+
+
+def test_the_dataset_stage_runs_as_one_task_on_ray_and_makes_the_pinned_dataset(
+    tmp_path, ray_cluster, monkeypatch, capsys
+):
+    """`thesis-rl dataset generate --executor ray` trains the behaviour run and rolls it out on a
+    worker; the dataset it stores is the one the golden test pins."""
+    from test_golden import GOLDEN_SMOKE_FINGERPRINT
+
+    from thesis_rl.offline.datasets import load_dataset
+    from thesis_rl.offline.generate import dataset_id
+    from thesis_rl.offline.loop import dataset_fingerprint
+
+    monkeypatch.setenv("THESIS_RL_DATASETS", str(tmp_path / "datasets"))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    argv = ["dataset", "generate", "--profile", "smoke", "--executor", "ray", "--runs",
+            str(tmp_path / "runs")]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    assert "transitions   3000" in capsys.readouterr().out
+    assert dataset_fingerprint(load_dataset(dataset_id("smoke"))) == GOLDEN_SMOKE_FINGERPRINT
+    (behaviour,) = (tmp_path / "runs").glob("behaviour-td3-*")
+    assert not (behaviour / LOCK).exists()
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_a_failing_task_reports_its_traceback_while_the_others_finish(executor, request, capfd):
+    if executor == "ray":
+        request.getfixturevalue("ray_cluster")
+    with pytest.raises(GridError) as info:
+        run_grid(math.sqrt, [4.0, -1.0, 9.0], executor, workers=1, labels=["a", "b", "c"])
+    err = info.value
+    assert err.results == [2.0, None, 3.0]  # the others finished
+    (failure,) = err.failures
+    assert (failure.index, failure.label) == (1, "b") and isinstance(failure.error, ValueError)
+    assert "1 of 3 runs failed" in str(err) and "b (on " in str(err)
+    assert "math domain error" in capfd.readouterr().err  # the traceback, as it happened
+
+
+def test_a_bad_executor_fails_within_seconds_without_writing_runs(tmp_path, monkeypatch):
+    runs = tmp_path / "runs"
+    start = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "thesis_rl.cli", *CAR_ARGS, "--executor", "nope", "--runs", str(runs),
+         "--out", str(tmp_path / "out.json")],
+        capture_output=True, text=True, env=_env(), timeout=60,
+    )  # fmt: skip
+    assert time.perf_counter() - start < 30  # the interpreter's start included
+    assert done.returncode == 2 and "invalid choice: 'nope'" in done.stderr
+    monkeypatch.setenv("THESIS_RL_EXECUTOR", "nope")  # the chapters' grids read the variable
+    from thesis_rl.car.loop import run_car_grid
+
+    with pytest.raises(ValueError, match="unknown executor 'nope'"):
+        run_car_grid(cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), (0,)).configs(), root=runs)
+    assert main([*CAR_ARGS, "--runs", str(runs)]) == 2
+    assert not runs.exists() and not (tmp_path / "out.json").exists()
+
+
+def test_options_and_missing_pieces_fail_before_any_task_starts(tmp_path, monkeypatch):
+    marker = tmp_path / "ran"
+    with pytest.raises(ValueError, match="does not take"):
+        executor_from("local", address="head:6379")
+    with pytest.raises(ValueError, match="time limit"):
+        executor_from("submitit", time_limit=0)
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(ExecutorError, match="pip install 'ray"):
+        run_grid(marker.write_text, ["x"], "ray")
+    monkeypatch.setenv("PATH", str(tmp_path))  # no sbatch anywhere
+    with pytest.raises(ExecutorError, match="THESIS_RL_SUBMITIT_CLUSTER=local"):
+        run_grid(marker.write_text, ["x"], "submitit")
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    start = time.perf_counter()
+    with pytest.raises(ExecutorError, match="ray start --head"):
+        executors._probe(f"127.0.0.1:{port}")
+    assert time.perf_counter() - start < 10 and not marker.exists()
+
+
+def test_the_preflight_refuses_workers_that_do_not_see_the_runs_or_run_other_code(
+    tmp_path, ray_cluster, monkeypatch
+):
+    marker = tmp_path / "ran"
+
+    @__import__("contextlib").contextmanager
+    def unseen(paths):  # tokens the workers cannot find: as if the folder were not shared
+        yield {str(tmp_path / "elsewhere"): "token"}
+
+    with monkeypatch.context() as m:
+        m.setattr(executors, "_tokens", unseen)
+        with pytest.raises(ExecutorError, match="do not see .*elsewhere"):
+            run_grid(marker.write_text, ["x"], "ray", shared=[tmp_path])
+    monkeypatch.setattr(executors, "_expected", lambda: {"code": "0", "package": "?", "torch": "?"})
+    with pytest.raises(ExecutorError, match="other thesis_rl code"):
+        run_grid(marker.write_text, ["x"], "ray", shared=[tmp_path])
+    assert not marker.exists()
+
+
+def test_the_figure_batch_hands_its_executor_and_device_to_every_chapter(
+    tmp_path, ray_cluster, monkeypatch, capsys
+):
+    from thesis_rl import figures
+
+    env = executors.batch_environment("local", workers=3, device="cpu")
+    assert env == {
+        "THESIS_RL_EXECUTOR": "local",
+        "THESIS_RL_WORKERS": "3",
+        "THESIS_RL_DEVICE": "cpu",
+    }
+    on_ray = executors.batch_environment("ray", shared=[tmp_path])  # the chapters join this cluster
+    assert on_ray["THESIS_RL_RAY_ADDRESS"] == ray_cluster.get_runtime_context().gcs_address
+    seen = {}
+
+    def chapters(*args):
+        seen.update({k: os.environ.get(k) for k in env})
+        return 0
+
+    monkeypatch.setattr(figures, "_run_chapters", chapters)
+    argv = ["figures", "--profile", "smoke", "--workers", "3", "--device", "cpu", "--quiet"]
+    assert main(argv) == 0
+    assert seen == env and os.environ["THESIS_RL_DEVICE"] == "cpu"  # (the tests' own setting)
+    assert "THESIS_RL_WORKERS" not in os.environ  # restored after the batch
+    with pytest.raises(SystemExit):
+        main(["figures", "--executor", "nope"])
+    if not torch.cuda.is_available():
+        assert main(["figures", "--profile", "smoke", "--device", "cuda"]) == 2
+        assert "torch sees no GPU" in capsys.readouterr().err
+
+
+# --- the lock ------------------------------------------------------------------------------------
+
+HOLDER = """
+import sys, time
+from pathlib import Path
+from thesis_rl.runs import run_lock
+folder, log, seconds = Path(sys.argv[1]), Path(sys.argv[2]), float(sys.argv[3])
+with run_lock(folder, poll=0.05):
+    start = time.time()
+    time.sleep(seconds)
+    log.open("a").write(f"{start} {time.time()}\\n")
+"""
+
+
+def _holder(folder: Path, log: Path, seconds: float) -> subprocess.Popen:
+    args = [sys.executable, "-c", textwrap.dedent(HOLDER), str(folder), str(log), str(seconds)]
+    return subprocess.Popen(args, env=_env())
+
+
+def _wait_for(path: Path, timeout: float = 60.0) -> None:
+    start = time.monotonic()
+    while not path.exists():
+        assert time.monotonic() - start < timeout, f"{path} never appeared"
+        time.sleep(0.02)
+
+
+def test_two_processes_never_hold_one_run_folder_at_once(tmp_path):
+    folder, log = tmp_path / "runs" / "car-ddacvar-0", tmp_path / "log"
+    first = _holder(folder, log, 1.0)
+    _wait_for(folder / LOCK)
+    second = _holder(folder, log, 0.2)  # starts while the first holds the lock: it waits
+    assert first.wait(60) == 0 and second.wait(60) == 0
+    (a_start, a_end), (b_start, b_end) = sorted(
+        tuple(map(float, line.split())) for line in log.read_text().splitlines()
+    )
+    assert a_end <= b_start  # one after the other
+    with run_lock(tmp_path / "fresh"):
+        assert (tmp_path / "fresh" / LOCK).exists()
+    assert not (tmp_path / "fresh").exists()  # the lock made the folder, and left it empty
+
+
+def test_a_grid_waits_for_a_run_folder_another_process_holds(tmp_path):
+    from thesis_rl.car.loop import run_car_grid
+
+    (config,) = cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), (0,)).configs()
+    folder, log = run_path(config.kind, config, tmp_path / "runs"), tmp_path / "log"
+    holder = _holder(folder, log, 1.0)
+    _wait_for(folder / LOCK)
+    (run,) = run_car_grid([config], workers=1, root=tmp_path / "runs")
+    assert holder.wait(60) == 0
+    released = float(log.read_text().split()[1])
+    assert (run.path / "config.json").stat().st_mtime >= released - 0.05  # trained after it
+    assert run.done and not (run.path / LOCK).exists()
+
+
+def _lock_file(folder: Path, host: str, pid: int, age: float = 0.0) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK
+    path.write_text(json.dumps({"host": host, "pid": pid, "token": "old", "since": 0}))
+    os.utime(path, (time.time() - age, time.time() - age))
+    return path
+
+
+def test_stale_locks_are_taken_over_and_live_ones_from_other_hosts_are_not(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    _lock_file(tmp_path / "a", socket.gethostname(), dead.pid)  # a dead process on this host
+    with run_lock(tmp_path / "a", timeout=2) as lock:
+        assert json.loads(lock.path.read_text())["pid"] == os.getpid()
+    assert not (tmp_path / "a" / LOCK).exists()
+    _lock_file(tmp_path / "b", "another-host", 1)  # fresh: its holder may be alive there
+    with pytest.raises(RunLocked, match="pid 1 on another-host"):
+        with run_lock(tmp_path / "b", timeout=0.3, poll=0.05):
+            pass
+    with pytest.raises(RunLocked):
+        with run_lock(tmp_path / "b", wait=False):
+            pass
+    _lock_file(tmp_path / "c", "another-host", 1, age=LOCK_STALE_S + 60)  # never refreshed
+    with run_lock(tmp_path / "c", timeout=2):
+        pass
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == []  # nothing left behind
