@@ -3,6 +3,9 @@
 - Headless matplotlib, no dataset hub, and profile smoke for everything a test runs: the profile is
   forced, not defaulted, so a ``THESIS_RL_PROFILE=quick`` left in the shell cannot make the tests
   train at quick.
+- The CPU for everything a test builds or trains without naming a device (``THESIS_RL_DEVICE``,
+  forced likewise): the tests pin CPU numbers bit for bit, also on a machine with a GPU, and the
+  unit tests say ``device="cpu"`` themselves; the CUDA tests (``tests/test_cuda.py``) name theirs.
 - The local executor for every grid (``THESIS_RL_EXECUTOR``, forced): ``tests/test_executors.py``
   names the others.
 - Every notebook nbval executes runs in a kernel whose project root (``THESIS_RL_ROOT``) is a
@@ -26,6 +29,7 @@ import pytest
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ["THESIS_RL_PROFILE"] = "smoke"
+os.environ["THESIS_RL_DEVICE"] = "cpu"
 os.environ["THESIS_RL_EXECUTOR"] = "local"
 for _name in ("THESIS_RL_WORKERS", "THESIS_RL_RAY_ADDRESS", "THESIS_RL_GPUS_PER_TASK"):
     os.environ.pop(_name, None)  # a cluster's settings left in the shell do not reach the tests

@@ -193,7 +193,7 @@ def test_nested_target_is_reward_plus_the_tail_mean():
     assert full.shape == (8, 32) and nested.shape == (8, 1) and not nested.requires_grad
     torch.testing.assert_close(nested[:, 0], full.mean(dim=1))
     cfg = DDACVaROptionsConfig(alpha=0.1, target="nested", critic_hidden=32, **SMALL)
-    agent = DDACVaROptions(2, 1, cfg)
+    agent = DDACVaROptions(2, 1, cfg, device="cpu")
     for i in range(2):
         out = agent.update(_batch(16, seed=i))
     assert torch.isfinite(out["critic_loss"]) and torch.isfinite(out["actor_loss"])
@@ -437,13 +437,14 @@ def test_search_actor_loss_pulls_a_saturated_actor_straight_through_tanh():
 
 def test_ddacvar_update_with_the_action_search():
     cfg = DDACVaROptionsConfig(alpha=0.1, search_candidates=8, critic_hidden=32, **SMALL)
-    a, b = DDACVaROptions(2, 1, cfg, seed=3), DDACVaROptions(2, 1, cfg, seed=3)
+    a = DDACVaROptions(2, 1, cfg, seed=3, device="cpu")
+    b = DDACVaROptions(2, 1, cfg, seed=3, device="cpu")
     batch = _batch(32)
     out = [a.update(batch) for _ in range(4)]
     assert "search_loss" in out[1] and torch.isfinite(out[1]["search_loss"])
     assert "search_loss" not in out[0]  # the actor steps every policy_delay updates
     assert [b.update(batch) for _ in range(4)] == out  # seeded: identical
-    plain = DDACVaR(2, 1, DDACVaRConfig(alpha=0.1, critic_hidden=32, **SMALL), seed=3)
+    plain = DDACVaR(2, 1, DDACVaRConfig(alpha=0.1, critic_hidden=32, **SMALL), seed=3, device="cpu")
     assert "search_loss" not in plain.update(batch) | plain.update(batch)
 
 
@@ -456,7 +457,7 @@ def test_the_searched_target_action_is_not_smoothed():
         cfg = DDACVaROptionsConfig(
             alpha=0.1, search_candidates=search, target_noise=noise, critic_hidden=32, **SMALL
         )
-        agent = DDACVaROptions(2, 1, cfg, seed=5)
+        agent = DDACVaROptions(2, 1, cfg, seed=5, device="cpu")
         return [agent.update(batch) for _ in range(4)]
 
     assert losses(8, 0.0) == losses(8, 0.3)

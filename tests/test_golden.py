@@ -76,7 +76,7 @@ def _same(key: str, got, want) -> bool:
 @pytest.mark.parametrize("reference", [False, True], ids=["optimised", "reference"])
 def test_tiny_car_run_is_pinned(tmp_path, reference):
     with speed.reference(reference):
-        run = train_car(GOLDEN_CAR, progress=False, root=tmp_path)
+        run = train_car(GOLDEN_CAR, progress=False, root=tmp_path, device="cpu")
     rows, summary = run.metrics(), run.summary()
     assert [sorted(r) for r in rows] == [sorted(r) for r in GOLDEN_ROWS]
     for i, (got, want) in enumerate(zip(rows, GOLDEN_ROWS, strict=True)):

@@ -68,7 +68,7 @@ def root(tmp_path):
 
 
 def _train(config, data, root, **kw):
-    return loop.train_offline(config, base=data, root=root, progress=False, **kw)
+    return loop.train_offline(config, base=data, root=root, progress=False, device="cpu", **kw)
 
 
 @pytest.mark.parametrize("agent", ["oddacvar", "offline-td3"])
@@ -84,7 +84,7 @@ def test_a_run_logs_every_evaluation_and_a_final_one(cheetah_data, root, agent):
     assert len(final["value_check"]["critic_mean"]) == 1
     assert run.config["dataset_hash"] == loop.dataset_fingerprint(cheetah_data)
     assert not run.file(loop.CHECKPOINT).exists() and run.file("agent.pt").exists()
-    agent_obj = loop.load_agent(run, 17, 6)
+    agent_obj = loop.load_agent(run, 17, 6, device="cpu")
     assert agent_obj.act(cheetah_data.observations[:3]).shape == (3, 6)
     again = _train(_config(agent), cheetah_data, root, interrupt_after=1)  # reused, not trained
     assert again.path == run.path
@@ -140,7 +140,7 @@ def test_the_pretrained_vae_is_trained_once_and_shared_by_the_agents_of_a_seed(c
     ]
     vae_cfgs = {loop.VAERunConfig.of(c) for c in configs}
     assert len(vae_cfgs) == 1
-    vae_run = loop.train_vae(vae_cfgs.pop(), cheetah_data, root, progress=False)
+    vae_run = loop.train_vae(vae_cfgs.pop(), cheetah_data, root, progress=False, device="cpu")
     assert [r["update"] for r in vae_run.metrics()] == [30]
     runs = [_train(c, cheetah_data, root) for c in configs]
     weights = vae_run.load_torch("vae.pt")

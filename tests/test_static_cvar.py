@@ -314,6 +314,8 @@ def test_the_static_agent_sees_the_threshold_and_the_thesis_agent_does_not():
     obs = np.array([[0.0, 0.0, 5.0]], dtype=np.float32)
     q = agent.quantiles(obs, np.array([0.1, 0.9]))
     np.testing.assert_array_equal(q, agent.quantiles(obs[:, :2], np.array([0.1, 0.9])))
-    thesis = build_agent(DDACVaRConfig(alpha=0.1, critic_hidden=16, actor_hidden=(16,)), 2, 1)
+    thesis = build_agent(
+        DDACVaRConfig(alpha=0.1, critic_hidden=16, actor_hidden=(16,)), 2, 1, device="cpu"
+    )
     assert thesis.actor.net[0].in_features == 2 and not getattr(thesis, "static", False)
     assert "threshold" not in thesis.state_dict()

@@ -42,8 +42,8 @@ def _config(**kw) -> CarRunConfig:
 
 
 def test_same_config_same_metrics(tmp_path):
-    a = train_car(_config(), progress=False, root=tmp_path / "a")
-    b = train_car(_config(), progress=False, root=tmp_path / "b")
+    a = train_car(_config(), progress=False, device="cpu", root=tmp_path / "a")
+    b = train_car(_config(), progress=False, device="cpu", root=tmp_path / "b")
     rows = a.metrics()
     assert len(rows) >= 6 and rows == b.metrics()  # ≥ 14 episodes of ≤ 30 steps, evaluated every 2
     assert a.summary()["final"] == b.summary()["final"]
@@ -52,44 +52,51 @@ def test_same_config_same_metrics(tmp_path):
     assert {"eval_mean", "eval_cvar", "eval_speeding", "critic_cvar", "exact_cvar"} <= set(rows[0])
     assert a.summary()["updates"] == 420 - 100 and a.summary()["steps"] == 420
     assert sum(a.summary()["final"]["histogram"]["counts"]) == 50
-    c = train_car(_config(seed=1), progress=False, root=tmp_path / "a")
+    c = train_car(_config(seed=1), progress=False, device="cpu", root=tmp_path / "a")
     assert c.metrics() != rows
 
 
 def test_the_optimised_update_trains_exactly_the_reference_run(tmp_path):
     """The fast building blocks change no number: the same trajectories, losses and evaluations."""
-    fast = train_car(_config(), progress=False, root=tmp_path / "fast")
+    fast = train_car(_config(), progress=False, device="cpu", root=tmp_path / "fast")
     with speed.reference():
-        plain = train_car(_config(), progress=False, root=tmp_path / "plain")
+        plain = train_car(_config(), progress=False, device="cpu", root=tmp_path / "plain")
     assert fast.metrics() == plain.metrics()
     assert fast.summary()["final"] == plain.summary()["final"]
 
 
 def test_finished_runs_are_cached(tmp_path, monkeypatch):
-    run = train_car(_config(), progress=False, root=tmp_path)
+    run = train_car(_config(), progress=False, device="cpu", root=tmp_path)
     assert run.done and not run.file(CHECKPOINT).exists()
 
     def boom(*args, **kwargs):
         raise AssertionError("a finished run must not be retrained")
 
     monkeypatch.setattr(train, "_Loop", boom)
-    again = train_car(_config(), progress=False, root=tmp_path)
+    again = train_car(_config(), progress=False, device="cpu", root=tmp_path)
     assert again.path == run.path and again.summary() == run.summary()
-    agent = load_agent(run)
+    agent = load_agent(run, device="cpu")
     assert isinstance(agent, DDACVaR) and run_config(run) == _config()
 
 
 def test_killed_run_resumes_to_the_same_metrics(tmp_path):
     cfg = _config(random_start_prob=0.5)  # exploring starts: their generator is checkpointed too
-    reference = train_car(cfg, progress=False, root=tmp_path / "ref")
+    reference = train_car(cfg, progress=False, device="cpu", root=tmp_path / "ref")
     with pytest.raises(TrainingInterrupted):
         # checkpoint at episode 6; killed after episode 7 (its later rows must be discarded)
         train_car(
-            cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3, interrupt_after=7
+            cfg,
+            progress=False,
+            device="cpu",
+            root=tmp_path / "kill",
+            checkpoint_every=3,
+            interrupt_after=7,
         )
     partial = train.get_run(cfg.kind, cfg, tmp_path / "kill")
     assert partial.file(CHECKPOINT).exists() and not partial.done
-    resumed = train_car(cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3)
+    resumed = train_car(
+        cfg, progress=False, device="cpu", root=tmp_path / "kill", checkpoint_every=3
+    )
     assert resumed.metrics() == reference.metrics()
     assert resumed.summary()["final"] == reference.summary()["final"]
 
@@ -108,7 +115,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monk
     monkeypatch.setattr(DDACVaR, "update", poisoned)
     cfg = _config()
     with pytest.raises(NonFiniteLossError, match="critic_loss became nan"):
-        train_car(cfg, progress=False, root=tmp_path, checkpoint_every=2)
+        train_car(cfg, progress=False, device="cpu", root=tmp_path, checkpoint_every=2)
     run = train.get_run(cfg.kind, cfg, tmp_path)
     assert not run.done
     state = run.load_torch(CHECKPOINT)
@@ -178,7 +185,7 @@ def test_epsilon_uniform_exploration_replaces_the_noisy_action():
 
 def test_the_thesis_selection_keeps_the_best_windowed_checkpoint(tmp_path):
     cfg = _config(select_metric="eval_cvar", select_window=2)
-    run = train_car(cfg, progress=False, root=tmp_path)
+    run = train_car(cfg, progress=False, device="cpu", root=tmp_path)
     rows, best = run.metrics(), run.summary()["best"]
     scores = [r["eval_cvar"] for r in rows]
     windows = [np.mean(scores[i - 1 : i + 1]) for i in range(1, len(scores))]
@@ -186,19 +193,19 @@ def test_the_thesis_selection_keeps_the_best_windowed_checkpoint(tmp_path):
     assert best["score"] == pytest.approx(max(windows))
     assert (best["episode"], best["step"]) == (rows[k]["episode"], rows[k]["step"])
     assert sum(best["histogram"]["counts"]) == 50  # re-evaluated on the final evaluation's size
-    selected, final = load_agent(run, selection="best"), load_agent(run)
+    selected, final = load_agent(run, device="cpu", selection="best"), load_agent(run, device="cpu")
     assert selected.n_updates == rows[k]["updates"] and final.n_updates == 420 - 100
     # the same run without the selection trains the same way
-    plain = train_car(_config(), progress=False, root=tmp_path / "plain")
+    plain = train_car(_config(), progress=False, device="cpu", root=tmp_path / "plain")
     assert plain.metrics() == rows and plain.summary()["final"] == run.summary()["final"]
     assert "best" not in plain.summary()
     with pytest.raises(FileNotFoundError, match="select_metric"):
-        load_agent(plain, selection="best")
+        load_agent(plain, device="cpu", selection="best")
 
 
 def test_selection_patience_stops_looking_and_survives_a_resume(tmp_path):
     cfg = _config(select_metric="eval_mean", select_patience=2)
-    reference = train_car(cfg, progress=False, root=tmp_path / "ref")
+    reference = train_car(cfg, progress=False, device="cpu", root=tmp_path / "ref")
     rows, best = reference.metrics(), reference.summary()["best"]
     # the selection is that of early stopping: the best row before the first gap of > 2 episodes
     chosen, value = rows[0], rows[0]["eval_mean"]
@@ -210,16 +217,25 @@ def test_selection_patience_stops_looking_and_survives_a_resume(tmp_path):
     assert (best["episode"], best["score"]) == (chosen["episode"], value)
     with pytest.raises(TrainingInterrupted):
         train_car(
-            cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3, interrupt_after=7
+            cfg,
+            progress=False,
+            device="cpu",
+            root=tmp_path / "kill",
+            checkpoint_every=3,
+            interrupt_after=7,
         )
-    resumed = train_car(cfg, progress=False, root=tmp_path / "kill", checkpoint_every=3)
+    resumed = train_car(
+        cfg, progress=False, device="cpu", root=tmp_path / "kill", checkpoint_every=3
+    )
     assert resumed.summary()["best"] == best
     with pytest.raises(ValueError, match="select_metric"):
         _config(select_metric="eval_speeding")
 
 
 def test_the_curriculum_fines_every_speeding_step_first():
-    loop = train._Loop(_config(penalty_prob=0.0, curriculum_steps=150, warmup_steps=300), "cpu")
+    loop = train._Loop(
+        _config(penalty_prob=0.0, curriculum_steps=150, warmup_steps=300), device="cpu"
+    )
     fined = []
     while loop.step < 300:
         before = loop.step
@@ -236,14 +252,14 @@ def test_the_curriculum_fines_every_speeding_step_first():
 
 def test_a_static_agent_run_tracks_its_threshold(tmp_path):
     agent_cfg = StaticCVaRConfig(batch_size=32, critic_hidden=32, actor_hidden=(32, 32))
-    run = train_car(_config(agent_config=agent_cfg), progress=False, root=tmp_path)
+    run = train_car(_config(agent_config=agent_cfg), progress=False, device="cpu", root=tmp_path)
     rows = run.metrics()
     assert all("threshold" in r for r in rows)
-    agent = load_agent(run)
+    agent = load_agent(run, device="cpu")
     assert agent.threshold == rows[-1]["threshold"]
     final = run.summary()["final"]
     assert final["exact_mean"] is None or math.isfinite(final["exact_mean"])
-    loop = train._Loop(_config(agent_config=agent_cfg, warmup_steps=0), "cpu")
+    loop = train._Loop(_config(agent_config=agent_cfg, warmup_steps=0), device="cpu")
     c0 = loop.threshold
     loop.env_step()
     rew = float(loop.buffer.rew[0])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+import os
 
 import numpy as np
 import torch
@@ -26,7 +27,12 @@ from ..draws import normal
 
 
 def default_device() -> torch.device:
-    """CUDA when available, else the CPU (the Car runs are meant for the CPU)."""
+    """The device an agent built without one uses: ``$THESIS_RL_DEVICE`` when set (``thesis-rl
+    figures --device`` sets it for the chapters; the tests set cpu), else CUDA when available,
+    else the CPU."""
+    named = os.environ.get("THESIS_RL_DEVICE")
+    if named:
+        return torch.device(named)
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
