@@ -647,6 +647,27 @@ def run_one(
         raise failure.error from None
 
 
+def grid_executor(
+    executor: str | None = None, workers: int = 2, device: Any = None, **options: Any
+) -> tuple[Executor, str]:
+    """The :class:`Executor` (:func:`executor_from`) and device (:func:`run_device`) of a grid of
+    runs. On CUDA, a local grid needs a GPU here, and a remote task asks for one (Ray hides the
+    GPUs from a task that does not): ``gpus_per_task``, default 1."""
+    ex = executor_from(executor, workers, **options)
+    device = run_device(device)
+    if device.startswith("cuda"):
+        if ex.name == "local":
+            import torch
+
+            if not torch.cuda.is_available():
+                raise ValueError(
+                    f"device {device} asked for (--device, or ${DEVICE_ENV}), but torch sees no GPU"
+                )
+        elif ex.options.get("gpus_per_task") is None:
+            ex = dataclasses.replace(ex, options={**ex.options, "gpus_per_task": 1.0})
+    return ex, device
+
+
 def _train_task(args: tuple) -> str:
     train, config, root, device = args
     return str(train(config, progress=False, root=root, device=device).path)
@@ -670,18 +691,7 @@ def train_runs(
     :func:`run_device`. Remote workers must see ``root`` and, if it exists, the datasets folder."""
     from .runs import find_run, run_path
 
-    ex = executor_from(executor, workers, **options)
-    device = run_device(device)
-    if device.startswith("cuda"):
-        if ex.name == "local":
-            import torch
-
-            if not torch.cuda.is_available():
-                raise ValueError(
-                    f"device {device} asked for (--device, or ${DEVICE_ENV}), but torch sees no GPU"
-                )
-        elif ex.options.get("gpus_per_task") is None:  # a remote task sees a GPU only if it asks
-            ex = dataclasses.replace(ex, options={**ex.options, "gpus_per_task": 1.0})
+    ex, device = grid_executor(executor, workers, device, **options)
     base = Path(root).absolute() if root is not None else runs_dir()
     todo: dict[Path, Any] = {}
     for c in configs:

@@ -3,7 +3,8 @@
 ``runs/<kind>-<hash>/`` holds ``config.json``, ``metrics.jsonl`` (one row per evaluation),
 artefacts such as checkpoints, and ``summary.json`` once the run has finished. A run is a pure function
 of its config (seed included), so a finished run with the same config is reused instead of retrained.
-Every file is written atomically (temporary file, then rename).
+Every file is written atomically (temporary file, then rename). While a grid's task trains a run, the
+folder also holds ``lock`` (:func:`run_lock`), so that two grids never train one config at once.
 """
 
 from __future__ import annotations

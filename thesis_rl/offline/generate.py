@@ -836,10 +836,10 @@ def submit_medium_dataset(
     """:func:`generate_medium_dataset` as one task of :func:`thesis_rl.executors.run_one` on
     ``executor`` (default ``$THESIS_RL_EXECUTOR``, else in this process), holding the behaviour
     run's lock; returns the dataset's id. Remote workers must see both folders."""
-    from ..executors import executor_from, run_one
+    from ..executors import grid_executor, run_one
     from ..paths import runs_dir
 
-    ex = executor_from(executor, **options)
+    ex, _ = grid_executor(executor, **options)  # the behaviour agent's device: $THESIS_RL_DEVICE
     folders = (Path(root or datasets_dir()).absolute(), Path(runs_root or runs_dir()).absolute())
     lock = run_path(KIND, behaviour_config(profile, seed).run_key(), folders[1])
     task = (profile, seed, str(folders[0]), str(folders[1]), action_noise,
