@@ -16,16 +16,23 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+import os
 
 import numpy as np
 import torch
 from torch import nn
 
 from .. import speed
+from ..draws import normal
 
 
 def default_device() -> torch.device:
-    """CUDA when available, else the CPU (the Car runs are meant for the CPU)."""
+    """The device an agent built without one uses: ``$THESIS_RL_DEVICE`` when set (``thesis-rl
+    figures --device`` sets it for the chapters; the tests set cpu), else CUDA when available,
+    else the CPU."""
+    named = os.environ.get("THESIS_RL_DEVICE")
+    if named:
+        return torch.device(named)
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
@@ -146,7 +153,7 @@ def smoothed_target_action(
     next_act = actor_targ(next_obs)  # (B, act_dim)
     if noise_std <= 0.0:
         return next_act
-    eps = torch.randn(next_act.shape, generator=generator, device=next_act.device) * noise_std
+    eps = normal(next_act.shape, generator, next_act.device) * noise_std  # (B, act_dim)
     eps = eps.clamp(-noise_clip, noise_clip)  # (B, act_dim)
     return (next_act + eps).clamp(-max_action, max_action)
 
