@@ -166,7 +166,7 @@ save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 # hundred updates and ended at the edge of the action box, $a \approx 1$, worth −10 exactly. Its
 # critic rated that action higher the longer it trained. Nothing in the data says what $a = 1$ is
 # worth, and each TD target feeds the optimistic guess back in. O-DDACVaR's actor stayed within
-# λ of the data, near $a = -0.55$, worth about 3.9. Its critic's estimate rose towards that
+# λ of the data, near $a = -0.55$, worth 3.8 to 4.1. Its critic's estimate rose towards that
 # value from below: it starts near zero, and the soft targets close the gap slowly at
 # $\gamma = 0.9$. The VAE-free critic's error has a sign: it overestimates. O-DDACVaR gives up the
 # better actions that lie outside the data, since it cannot know they are better.
@@ -222,7 +222,15 @@ print(
 )
 
 # %% [markdown]
-# SPREAD_PROSE
+# At profile quick (seed 0) the dataset holds 200 episodes with a mean return of 4558, a normalised
+# score of 39.0 against D4RL medium's 40, and 84% of its steps run faster than 4 m/s. The stopped
+# policy's own evaluation returned 4725 after 80,000 steps; the dataset's mean is lower because a
+# few of its episodes stumble (the left tail of the histogram). In a state, the SAC policy spreads
+# its actions by 0.14 per coordinate on average (0.09 to 0.25 by coordinate), more than the
+# σ = 0.1 of Gaussian noise this project's earlier TD3 dataset used, but far from uniform: SAC's
+# learned temperature holds the policy's entropy at its target $-|A| = -6$, so a medium SAC policy
+# is nearly deterministic too. D4RL's files cannot be read here, so its spread is not measured;
+# this dataset was made by the same kind of learner and stopped at the same level.
 #
 # ## 4. The behaviour model: a conditional VAE
 #
@@ -299,7 +307,13 @@ save_figure(fig, "vae-training", profile=PROFILE)
 # that this project's earlier TD3 dataset added, but the printed share says how often a
 # coordinate's variance in a state clears 0.125, and the KL curve says what the VAE made of it.
 #
-# KL_PROSE
+# On this dataset only 9.8% of the (state, coordinate) pairs have an action variance above 0.125,
+# and the KL term fell to $1.6 \cdot 10^{-6}$ (seed 0, 10,000 updates), as it did on the earlier TD3
+# data ($2.8$ to $4.5 \cdot 10^{-6}$ over seeds 0–2). The residual of the data about the VAE's mode, printed below, has a
+# standard deviation of 0.14 to 0.30 per coordinate, a variance of 0.02 to 0.09: below 0.125 in
+# every coordinate, so by the argument above the latent is not worth its KL. With a stochastic
+# behaviour policy too, the VAE acts as a deterministic behaviour clone $D(s)$, and O-DDACVaR is
+# that clone plus the actor's trust region of ±λ.
 #
 # Are the decoded actions like the dataset's? For a sample of the dataset's states we compare, per
 # action coordinate, the actions in the data with the VAE's samples $D(s, z)$ and its mode
@@ -318,7 +332,11 @@ fig = br.plot_decoded_actions(data_actions, decoded, mode)
 save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
-# DECODE_PROSE
+# The data's actions pile up at ±1 in most coordinates: the SAC policy's means sit deep in tanh's
+# saturation, so its sampled actions are nearly bang-bang, as the earlier TD3 data were. The VAE's
+# samples differ from its mode by about 0.01 per coordinate: the latent is unused, so samples and
+# mode coincide, and both follow the data's histograms with a little less weight at the edges. BCQ's clipping of the
+# latent and the thesis's $z = 0$ at evaluation change nothing here.
 #
 # ## 5. The perturbation actor and the critic's target
 #

@@ -136,36 +136,47 @@ groups = hc.metrics_by_agent(RUNS)
 # dataset's own rate.
 
 # %%
-CURVES = (
-    ("eval_cvar", "halfcheetah-training-cvar", "CVaR$_{0.1}$ of 5 evaluation returns", None),
-    ("eval_mean", "halfcheetah-training-return", "mean of 5 evaluation returns", None),
-    ("eval_speeding", "halfcheetah-training-speeding", "steps above 4 m/s per episode", 0.0),
-)
-figures = {}
-for key, slug, ylabel, floor in CURVES:
-    lines = hc.training_reference_lines(key, REPORT, BUDGET.episode_steps)
-    figures[slug] = hc.plot_training_curves(
-        groups, key, ylabel, BUDGET.total_updates, hlines=lines, floor=floor
-    )
-
-# %%
-save_figure(figures["halfcheetah-training-cvar"], "halfcheetah-training-cvar", profile=PROFILE)
+fig = hc.plot_training_curves(
+    groups, "eval_cvar", "CVaR$_{0.1}$ of 5 evaluation returns", BUDGET.total_updates,
+    hlines=hc.training_reference_lines("eval_cvar", REPORT, BUDGET.episode_steps),
+)  # fmt: skip
+save_figure(fig, "halfcheetah-training-cvar", profile=PROFILE)
 
 # %% [markdown]
-# CVAR_CURVE_PROSE
+# The CVaR agent's tail separates from the rest within 2000 updates: at profile quick (seeds 0–2)
+# its CVaR_0.1 of the evaluation episodes sits between about 330 and 400 for most of training and
+# ends near 250, above the thesis's final 130.63. The Mean agent's stays between about −150 and
+# 70, around the thesis's −131.77; behaviour cloning's swings between −600 and 180, and the
+# VAE-free agent's drifts down to −120 as its cheetah stops moving.
 
 # %%
-save_figure(figures["halfcheetah-training-return"], "halfcheetah-training-return", profile=PROFILE)
+fig = hc.plot_training_curves(
+    groups, "eval_mean", "mean of 5 evaluation returns", BUDGET.total_updates,
+    hlines=hc.training_reference_lines("eval_mean", REPORT, BUDGET.episode_steps),
+)  # fmt: skip
+save_figure(fig, "halfcheetah-training-return", profile=PROFILE)
 
 # %% [markdown]
-# RETURN_CURVE_PROSE
+# The mean returns tell the same story: the CVaR agent runs at about 400 to 430 for most of
+# training, then falls to about 290 in the last 2000 updates (seeds 0 and 1 end lower, seed 2
+# holds); the Mean agent and behaviour cloning stay between about 30 and 330, mostly below the
+# thesis's 220.75; DDACVaR-no-VAE ends near −117.
 
 # %%
-fig = figures["halfcheetah-training-speeding"]
+fig = hc.plot_training_curves(
+    groups, "eval_speeding", "steps above 4 m/s per episode", BUDGET.total_updates,
+    hlines=hc.training_reference_lines("eval_speeding", REPORT, BUDGET.episode_steps), floor=0.0,
+)  # fmt: skip
 save_figure(fig, "halfcheetah-training-speeding", profile=PROFILE)
 
 # %% [markdown]
-# SPEEDING_CURVE_PROSE
+# Behaviour cloning speeds like the data: about 155 of 200 steps against the dataset's 168, and
+# the fines that come with them (at 5% per step, about 8 per episode) are why its returns swing so
+# widely. The CVaR agent stops speeding within 3000 updates and stays at about 0. The Mean agent
+# starts near 8 steps and drifts up to about 30, with a band that spans 0 to 70 over its seeds: its
+# actor may move at most λ = 0.5 from the proposals of a behaviour model of data that speed in 84%
+# of their steps, and nothing in its objective pushes it away from the fast ones faster than the
+# fines in its critic's targets do. The VAE-free agent never reaches 4 m/s.
 #
 # ## 4. The final policies
 #
@@ -200,7 +211,15 @@ show_table(
 )  # fmt: skip
 
 # %% [markdown]
-# HISTOGRAM_PROSE
+# The CVaR agent's pooled CVaR_0.1, 151.8, is far below the mean of its seeds' CVaRs, 224.2,
+# because its seeds differ: seed 2's policy returns 422 on average, seeds 0 and 1 return 223 and
+# 196, and the worst tenth of the pooled episodes comes almost all from those two. The Mean
+# agent's seeds are closer (pooled −95.3, per seed −88.9 on average), behaviour cloning's closer
+# still (−404.7 and −404.3). The left panel shows the thesis's picture: the CVaR agent's returns
+# sit to the right of the Mean agent's, and its lower tail is cut off where the Mean agent's
+# fined episodes are. Behaviour cloning's histogram is as wide as the fines make it, about 1600
+# from end to end; the VAE-free agent's spans only 10, all of it negative: a cheetah that pushes every joint
+# to its limit and goes nowhere.
 #
 # ## 5. What the critics believe
 #
@@ -222,7 +241,15 @@ fig = hc.plot_critic_estimates(groups, hc.true_values(RUNS), T)
 save_figure(fig, "offline-critic-estimates", profile=PROFILE)
 
 # %% [markdown]
-# CRITIC_PROSE
+# At profile quick the Mean agent's critics end at 38 on average (27 to 48 over seeds 0–2)
+# against the 53 their policies obtain, ahead of the 21 the time constant predicts; their
+# estimates grow slowly at first and faster later, unlike the prediction's steady approach, which
+# assumes a fixed policy and a critic that fits its target at once; neither holds here. The CVaR
+# agent's critics end between −2 and 10 while their policies obtain 127 on average: they underestimate by far
+# more than the soft targets explain, and this project has not measured why. Both O-DDACVaR
+# critics err from below. The VAE-free critics err from above, and increasingly: their estimates
+# reach 117 to 212 while their policies obtain −55 to −60, the extrapolation error of chapter 05's
+# one-state task at the scale of HalfCheetah.
 #
 # ## 6. Reproduction targets
 #
@@ -237,7 +264,27 @@ display(Markdown(hc.checks_table(CHECKS)))
 # %% [markdown]
 # ## Summary
 #
-# SUMMARY_PROSE
+# At profile quick (seeds 0–2, 20,000 updates, this project's dataset) the thesis's offline result
+# holds on every target:
+#
+# - the CVaR agent all but stops speeding (0.6 steps per episode against the Mean agent's 25.4)
+#   and its CVaR_0.1 is far above the Mean agent's (224.2 against −88.9) and behaviour cloning's
+#   (−404.3);
+# - the Mean agent returns more than behaviour cloning, 118.6 against 103.4, on the means over
+#   seeds; not seed by seed: its seeds 0 and 1 return less than every seed of behaviour cloning,
+#   and the margin is seed 2's;
+# - without its behaviour model the same critic and actor collapse (−116.9), their critics
+#   overestimating as extrapolation error predicts.
+#
+# What differs from the thesis: its Mean agent returned 220.75 and its CVaR agent 238.18, with
+# CVaR_0.1 of −131.77 and 130.63; here the CVaR agent returns more than the thesis's (280.4) and
+# the Mean agent less (118.6). A step above the speed limit costs 5 in expectation and gains at
+# most $v - 4$, so running fast does not pay on average either; the CVaR agent's higher mean is
+# the mean-optimal choice too. The Mean agent does not find it within 20,000 updates because it
+# learns from data that speed in 84% of their steps, within λ of what they do. The differences in
+# scale have three sources this project cannot remove: its dataset is its own (normalised score
+# 39.0 against D4RL's 40, 84% of steps above the limit), the budget is a tenth of O-RAAC's
+# 200,000 updates, and three seeds give wide bands.
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -176,7 +176,7 @@ def test_the_dataset_stage_runs_as_one_task_on_ray_and_makes_the_pinned_dataset(
     assert main(argv) == 0, capsys.readouterr().err
     assert "transitions   3000" in capsys.readouterr().out
     assert dataset_fingerprint(load_dataset(dataset_id("smoke"))) == GOLDEN_SMOKE_FINGERPRINT
-    (behaviour,) = (tmp_path / "runs").glob("behaviour-td3-*")
+    (behaviour,) = (tmp_path / "runs").glob("behaviour-sac-*")
     assert not (behaviour / LOCK).exists()
 
 

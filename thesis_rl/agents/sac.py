@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .. import draws
 from ..nets import ScalarCritic, mlp
 from ..replay import Batch
 from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
@@ -88,7 +89,7 @@ class GaussianActor(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised action a = tanh(m + s·ε), ε ~ N(0, I), and log π(a | x): (B, act_dim), (B,)."""
         mean, std = self(obs)
-        eps = torch.randn(mean.shape, generator=generator, device=mean.device)
+        eps = draws.normal(mean.shape, generator, mean.device)
         return squashed_sample(mean, std, eps)
 
 
@@ -124,7 +125,7 @@ class SAC:
         self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = make_adam(self.critics.parameters(), config.critic_lr)
         self.alpha_opt = make_adam([self.log_alpha], config.alpha_lr)
-        self.generator = torch.Generator(device=self.device)
+        self.generator = torch.Generator()  # on the CPU: the same draws on any device
         self.generator.manual_seed(seed + 1)
         self.n_updates = 0
 

@@ -976,7 +976,7 @@ def submit_medium_dataset(
     root: str | os.PathLike | None = None,
     progress: bool = True,
     runs_root: str | os.PathLike | None = None,
-    action_noise: float = 0.1,
+    action_noise: float | None = None,
     executor: str | None = None,
     **options,
 ) -> str:
@@ -988,7 +988,8 @@ def submit_medium_dataset(
 
     ex, _ = grid_executor(executor, **options)  # the behaviour agent's device: $THESIS_RL_DEVICE
     folders = (Path(root or datasets_dir()).absolute(), Path(runs_root or runs_dir()).absolute())
-    lock = run_path(KIND, behaviour_config(profile, seed).run_key(), folders[1])
+    config = behaviour_config(profile, seed)
+    lock = run_path(config.kind, config.run_key(), folders[1])
     task = (profile, seed, str(folders[0]), str(folders[1]), action_noise,
             progress and ex.name == "local")  # fmt: skip
     return run_one(_generate_task, task, ex, "dataset", lock=lock, shared=folders)

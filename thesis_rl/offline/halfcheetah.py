@@ -505,13 +505,13 @@ def plot_dataset(base, speed_limit: float = 4.0) -> plt.Figure:
     ax_r.axvline(float(np.mean(returns)), color=COLORS["exact"], lw=1.2,
                  label=f"mean {np.mean(returns):.0f}")  # fmt: skip
     ax_r.set(xlabel="episode return (plain reward)", ylabel="episodes")
-    ax_r.legend()
+    ax_r.legend(loc="upper left")
     speed = np.asarray(base.extras["x_velocity"], dtype=float)
     share = float(np.mean(speed > speed_limit))
     ax_v.hist(speed, bins=60, color=COLORS["learned"])
     ax_v.axvline(speed_limit, color=COLORS["cvar"], lw=1.2, ls="--",
                  label=f"speed limit {speed_limit:g} ({100 * share:.0f}% of steps above)")  # fmt: skip
     ax_v.set(xlabel="forward velocity of a step", ylabel="steps")
-    ax_v.legend(fontsize=7)
+    ax_v.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return fig
