@@ -175,7 +175,7 @@ print(f"CVaR_0.1 = {z_cvar:.4f}  (closed form {example.cvar(ALPHA):.4f})")
 
 # %%
 fig = examples.plot_cvar_why(example, ALPHA)
-save_figure(fig, "cvar-why", profile=PROFILE)
+_ = save_figure(fig, "cvar-why", profile=PROFILE)
 
 # %% [markdown]
 # ## 3. Three forms of the same number
@@ -230,7 +230,7 @@ forms_01 = [
 
 # %%
 fig = examples.plot_rockafellar_uryasev(example, samples, dice)
-save_figure(fig, "cvar-rockafellar-uryasev", profile=PROFILE)
+_ = save_figure(fig, "cvar-rockafellar-uryasev", profile=PROFILE)
 
 # %% [markdown]
 # ## 4. The dual form: a worst case over reweightings
@@ -263,7 +263,7 @@ print(
 
 # %%
 fig = examples.plot_dual_envelope(small, small_p, ALPHA_LP)
-save_figure(fig, "cvar-dual-envelope", profile=PROFILE)
+_ = save_figure(fig, "cvar-dual-envelope", profile=PROFILE)
 
 # %% [markdown]
 # ## 5. Coherence
@@ -359,7 +359,7 @@ distortions = [
 
 # %%
 fig = examples.plot_distortion_weights(distortions)
-save_figure(fig, "distortion-weights", profile=PROFILE)
+_ = save_figure(fig, "distortion-weights", profile=PROFILE)
 
 # %% [markdown]
 # Each distorted expectation of the running example, three ways: quadrature of

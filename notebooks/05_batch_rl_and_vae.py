@@ -89,7 +89,7 @@ SPREAD_STATES = {"smoke": 100, "quick": 2000, "full": 5000}[PROFILE]
 
 # %%
 fig = br.plot_oddacvar_diagram()
-save_figure(fig, "oddacvar-diagram", profile=PROFILE)
+_ = save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 
 # %% [markdown]
 # ## 2. Why fixed data break an off-policy critic
@@ -159,7 +159,7 @@ colors = {
     "DDACVaR-no-VAE": hc.AGENT_COLORS["DDACVaR-no-VAE"], "O-DDACVaR": hc.AGENT_COLORS["Mean"],
 }  # fmt: skip
 fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
-save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
+_ = save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 
 # %% [markdown]
 # At profile quick (three seeds, 4000 updates) the VAE-free actor left the data within a few
@@ -198,7 +198,7 @@ display(Markdown(hc.dataset_table(DATA_ID, REPORT)))
 
 # %%
 fig = hc.plot_dataset(BASE)
-save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
+_ = save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
 
 # %% [markdown]
 # The left panel holds the episode returns of the data, the right the forward velocity of each
@@ -291,7 +291,7 @@ print(
 
 # %%
 fig = br.plot_vae_training(vae_run.metrics())
-save_figure(fig, "vae-training", profile=PROFILE)
+_ = save_figure(fig, "vae-training", profile=PROFILE)
 
 # %% [markdown]
 # **When does the VAE use its latent?** Read the loss as a negative ELBO. MSE + ½·KL, each averaged
@@ -329,7 +329,7 @@ print("std of D(s, z) − D(s, 0) per coordinate:", np.round((decoded - mode).st
 
 # %%
 fig = br.plot_decoded_actions(data_actions, decoded, mode)
-save_figure(fig, "vae-decoded-actions", profile=PROFILE)
+_ = save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
 # The data's actions pile up at ±1 in most coordinates: the SAC policy's means sit deep in tanh's

@@ -140,7 +140,7 @@ fig = hc.plot_training_curves(
     groups, "eval_cvar", "CVaR$_{0.1}$ of 5 evaluation returns", BUDGET.total_updates,
     hlines=hc.training_reference_lines("eval_cvar", REPORT, BUDGET.episode_steps),
 )  # fmt: skip
-save_figure(fig, "halfcheetah-training-cvar", profile=PROFILE)
+_ = save_figure(fig, "halfcheetah-training-cvar", profile=PROFILE)
 
 # %% [markdown]
 # The CVaR agent's tail separates from the rest within 2000 updates: at profile quick (seeds 0–2)
@@ -154,7 +154,7 @@ fig = hc.plot_training_curves(
     groups, "eval_mean", "mean of 5 evaluation returns", BUDGET.total_updates,
     hlines=hc.training_reference_lines("eval_mean", REPORT, BUDGET.episode_steps),
 )  # fmt: skip
-save_figure(fig, "halfcheetah-training-return", profile=PROFILE)
+_ = save_figure(fig, "halfcheetah-training-return", profile=PROFILE)
 
 # %% [markdown]
 # The mean returns tell the same story: the CVaR agent runs at about 400 to 430 for most of
@@ -167,7 +167,7 @@ fig = hc.plot_training_curves(
     groups, "eval_speeding", "steps above 4 m/s per episode", BUDGET.total_updates,
     hlines=hc.training_reference_lines("eval_speeding", REPORT, BUDGET.episode_steps), floor=0.0,
 )  # fmt: skip
-save_figure(fig, "halfcheetah-training-speeding", profile=PROFILE)
+_ = save_figure(fig, "halfcheetah-training-speeding", profile=PROFILE)
 
 # %% [markdown]
 # Behaviour cloning speeds like the data: about 155 of 200 steps against the dataset's 168, and
@@ -193,7 +193,7 @@ display(Markdown(hc.results_table(RESULTS)))
 # %%
 RETURNS = hc.final_returns(RUNS)
 fig = hc.plot_final_histogram(RETURNS)
-save_figure(fig, "halfcheetah-return-histogram", profile=PROFILE)
+_ = save_figure(fig, "halfcheetah-return-histogram", profile=PROFILE)
 
 # %% [markdown]
 # The histogram pools the 500 episodes of every seed, so its legend gives the mean and the CVaR of
@@ -238,7 +238,7 @@ show_table(
 )
 T = hc.soft_target_time_constant(hc.AGENT_CONFIG)
 fig = hc.plot_critic_estimates(groups, hc.true_values(RUNS), T)
-save_figure(fig, "offline-critic-estimates", profile=PROFILE)
+_ = save_figure(fig, "offline-critic-estimates", profile=PROFILE)
 
 # %% [markdown]
 # At profile quick the Mean agent's critics end at 38 on average (27 to 48 over seeds 0–2)

@@ -70,6 +70,8 @@ def test_each_chapter_page_shows_its_figures_and_maths(site, nb):
         assert (path.parent / src).is_file(), f"{nb.stem}: image {src} is missing"
     assert "math" in page.classes, f"{nb.stem} has no rendered maths"
     assert "Traceback (most recent call last)" not in text
+    assert "PosixPath(" not in text, f"{nb.stem}: a cell shows the paths save_figure returned"
+    assert "|---" not in text, f"{nb.stem}: a markdown table is shown as raw text"
     assert "traceback" not in page.classes and "stderr" not in page.classes
     assert "injected-parameters" not in text and "PROFILE = os.environ.get" not in text
 

@@ -17,6 +17,9 @@ exclude_patterns = ["_build", "**.ipynb_checkpoints"]
 nb_execution_mode = "off"  # the batch executed the chapters; a missing output is not re-run
 nb_output_stderr = "remove"  # progress bars and warnings of the training runs
 nb_merge_streams = True
+nb_render_markdown_format = (
+    "myst"  # the chapters' tables are markdown outputs (commonmark has none)
+)
 myst_enable_extensions = ["dollarmath", "amsmath"]
 myst_heading_anchors = 3
 autodoc_member_order = "bysource"
