@@ -122,14 +122,7 @@ def pytest_runtest_setup(item: pytest.Item):
     if not _is_nbval_cell(item):
         return (yield)
     cache = item.config.stash[_CACHE]
-    env = smoke_root(cache, cache / "nbval-root")
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
+    from thesis_rl.figures import environment
+
+    with environment(smoke_root(cache, cache / "nbval-root")):
         return (yield)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v

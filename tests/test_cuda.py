@@ -12,6 +12,7 @@ default for float32 matrix products), so rounding stays at float32's scale.
 import numpy as np
 import pytest
 import torch
+from test_offline_loop import make_cheetah_data
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaRConfig
@@ -82,37 +83,13 @@ def test_a_short_car_run_on_the_gpu_follows_the_cpu(tmp_path):
     )
 
 
-def _cheetah_data():
-    import gymnasium as gym
-
-    from thesis_rl.offline.datasets import OfflineDataset
-
-    env = gym.make("HalfCheetah-v5")
-    rng = np.random.default_rng(0)
-    cols = {k: [] for k in ("obs", "act", "rew", "next_obs", "xv", "ep")}
-    for ep in range(3):
-        obs, _ = env.reset(seed=ep)
-        for _ in range(100):
-            act = rng.uniform(-1, 1, 6).astype(np.float32)
-            nxt, rew, _, _, info = env.step(act)
-            for k, v in zip(cols, (obs, act, rew, nxt, info["x_velocity"], ep), strict=True):
-                cols[k].append(v)
-            obs = nxt
-    f32 = {k: np.asarray(v, np.float32) for k, v in cols.items()}
-    return OfflineDataset(
-        f32["obs"], f32["act"], f32["rew"], f32["next_obs"], np.zeros(300, np.float32),
-        np.asarray(cols["ep"], np.int64), extras={"x_velocity": f32["xv"]},
-        metadata={"name": "test", "env_id": "HalfCheetah-v5"},
-    )  # fmt: skip
-
-
 def test_a_short_oddacvar_run_on_the_gpu_follows_the_cpu(tmp_path):
     """The VAE is pretrained on the CPU; the GPU run fetches it from the run cache, moves it to the
     GPU and freezes it; its evaluations (batched rollouts, the critic at the start states) and its
     weights follow the CPU run's."""
     import shutil
 
-    data = _cheetah_data()
+    data = make_cheetah_data()
     agent = ODDACVaRConfig(
         vae_hidden=(32, 32), actor_hidden=(32, 32), critic_hidden=32, batch_size=32,
         vae_pretrain_updates=30, alpha=0.1,
@@ -151,7 +128,7 @@ def test_a_short_oddacvar_run_on_the_gpu_follows_the_cpu(tmp_path):
 
 
 def test_a_vae_trained_on_the_gpu_follows_the_cpu(tmp_path):
-    data = _cheetah_data()
+    data = make_cheetah_data()
     cfg = loop.VAERunConfig(
         dataset="test-data", dataset_hash=loop.dataset_fingerprint(data), updates=100,
         batch_size=32, vae_hidden=(32, 32), log_every=25,

@@ -31,8 +31,7 @@ SMALL_T = DDACVaRConfig(actor_hidden=(32, 32), critic_hidden=32, batch_size=32)
 SMALL_BC = BCConfig(actor_hidden=(32, 32), batch_size=32)
 
 
-@pytest.fixture(scope="module")
-def cheetah_data() -> OfflineDataset:
+def make_cheetah_data() -> OfflineDataset:
     """300 transitions of HalfCheetah-v5 under random actions, in 3 episodes of 100 steps."""
     env = gym.make("HalfCheetah-v5")
     rng = np.random.default_rng(0)
@@ -51,6 +50,12 @@ def cheetah_data() -> OfflineDataset:
         np.asarray(cols["ep"], np.int64), extras={"x_velocity": f32["xv"]},
         metadata={"name": "test", "env_id": "HalfCheetah-v5"},
     )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def cheetah_data() -> OfflineDataset:
+    """:func:`make_cheetah_data`, made once per module."""
+    return make_cheetah_data()
 
 
 def _config(agent="oddacvar", alpha=1.0, **kw) -> loop.OfflineRunConfig:

@@ -5,6 +5,7 @@ it saves checked against the registry (:mod:`thesis_rl.figure_registry`, re-expo
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -150,10 +151,18 @@ def run_batch(
         notebooks = [nb for nb in notebooks if nb.stem in stems]
     shared = (runs_root(profile) or runs_dir(), datasets_dir())
     env = batch_environment(executor, workers, device, shared, **options)
+    with environment(env):
+        return _run_chapters(notebooks, profile, seed, out_dir, progress, keep_going)
+
+
+@contextlib.contextmanager
+def environment(env: dict[str, str]):
+    """Inside the block the process's environment holds ``env`` (the chapters' kernels inherit
+    it); afterwards every variable is as it was, unset ones unset again."""
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
-        return _run_chapters(notebooks, profile, seed, out_dir, progress, keep_going)
+        yield
     finally:
         for k, v in saved.items():
             if v is None:
