@@ -43,7 +43,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 
 from thesis_rl import speed
 from thesis_rl._io import atomic_write_text
@@ -326,49 +325,153 @@ def measure(c: Case, repeats: int, quick: bool, gflops: float) -> dict:
     }
 
 
-def measure_compile(steps: int = 200) -> dict:
-    """torch.compile of the Car critic's loss step against the eager optimised one, with its
-    compile time: worth it only if the saving over a run outweighs the compile."""
-    from thesis_rl.agents.ddacvar import iqn_critic_loss, uniform_taus
-    from thesis_rl.nets import IQNCritic
+def measure_compile(repeats: int = 10, steps: int = 200) -> dict:
+    """The Car's DDACVaR update compiled (:mod:`thesis_rl.compiled`) against eager (the optimised
+    kernels): steady-state updates/s, interleaved in this process after both warmed up, the
+    speed-up as the median of the per-repeat ratios; and the compile time of a worker process,
+    in two fresh processes sharing one new inductor cache (cold: nothing cached; warm: the
+    second process finds the first one's code)."""
+    import tempfile
 
-    torch.manual_seed(0)
-    critic = IQNCritic(2, 1)
-    buffer, gen = _random_buffer(2, 1), torch.Generator().manual_seed(0)
-    batch, taus = buffer.sample(128), uniform_taus(128, 32, gen)
-    target = torch.randn(128, 32, generator=gen)
+    from thesis_rl import compiled
 
-    def loss_fn(obs, act, taus, target):
-        pred = critic(obs, act, taus)  # (B, N)
-        u = target.unsqueeze(1) - pred.unsqueeze(2)  # (B, N, N')
-        weight = (taus.unsqueeze(2) - (u < 0).float()).abs()
-        huber = nn.functional.huber_loss(u, torch.zeros_like(u), reduction="none")
-        return (weight * huber).mean(dim=2).sum(dim=1).mean()
-
-    def eager():
-        iqn_critic_loss(critic, batch, taus, target).backward()
-
-    start = time.perf_counter()
-    compiled_fn = torch.compile(loss_fn, fullgraph=True)
-    compiled_fn(batch.obs, batch.act, taus, target).backward()
-    compile_s = time.perf_counter() - start
-
-    def compiled():
-        compiled_fn(batch.obs, batch.act, taus, target).backward()
-
-    rates = {"eager": [], "compiled": []}
-    for _ in range(3):
-        for name, fn in (("eager", eager), ("compiled", compiled)):
-            rates[name].append(_rate(fn, steps, False))
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        first = []
+        for _ in range(2):
+            out = subprocess.run(
+                [sys.executable, __file__, "--child-compile", "1"], env=env,
+                capture_output=True, text=True, check=True,
+            )  # fmt: skip
+            first.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    buffer = _random_buffer(2, 1)
+    eager = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu")
+    agent = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu")
+    fns = {"eager": lambda: eager.update(buffer.sample(128))}
+    update = compiled.compiled_update(agent)
+    fns["compiled"] = lambda: update(buffer.sample(128))
+    rates, ratios = {"eager": [], "compiled": []}, []
+    for name in ("eager", "compiled"):
+        _rate(fns[name], 50, False)  # warm-up (and this process's compile)
+    for r in range(repeats):
+        order = ("eager", "compiled") if r % 2 == 0 else ("compiled", "eager")
+        got = {name: _rate(fns[name], steps, False) for name in order}
+        for name, rate in got.items():
+            rates[name].append(rate)
+        ratios.append(got["compiled"] / got["eager"])
     eager_rate, compiled_rate = (float(np.median(rates[k])) for k in ("eager", "compiled"))
-    saving = 1.0 / eager_rate - 1.0 / compiled_rate  # seconds per step
+    cold, warm = first[0]["compile_seconds"], first[1]["compile_seconds"]
+    saving = 1.0 / eager_rate - 1.0 / compiled_rate  # seconds per update
     return {
-        "note": "critic loss + backward of the Car critic: eager optimised vs torch.compile",
-        "compile_seconds": compile_s,
-        "eager_steps_per_s": eager_rate,
-        "compiled_steps_per_s": compiled_rate,
-        "break_even_steps": compile_s / saving if saving > 0 else None,
+        "note": "DDACVaR Car update (batch 128, N = N' = 32, K = 8), eager optimised vs "
+        "thesis_rl.compiled, one thread, alternating repeats",
+        "eager_updates_per_s": eager_rate,
+        "compiled_updates_per_s": compiled_rate,
+        "eager_spread": [float(min(rates["eager"])), float(max(rates["eager"]))],
+        "compiled_spread": [float(min(rates["compiled"])), float(max(rates["compiled"]))],
+        "speedup": float(np.median(ratios)),
+        "speedup_spread": [float(min(ratios)), float(max(ratios))],
+        "compile_seconds_cold": cold,
+        "compile_seconds_warm": warm,
+        "break_even_updates_cold": cold / saving if saving > 0 else None,
+        "load_average": list(os.getloadavg()),
     }
+
+
+def _child_compile(_: str) -> None:
+    """One fresh process: the seconds its first compiled updates spend compiling."""
+    from thesis_rl import compiled
+
+    torch.set_num_threads(1)
+    speed_setup()
+    agent, buffer = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu"), _random_buffer(2, 1)
+    update = compiled.compiled_update(agent)
+    start = time.perf_counter()
+    for _ in range(2):  # a critic step, then a critic and an actor step
+        update(buffer.sample(128))
+    print(json.dumps({"compile_seconds": compiled.compile_seconds(),
+                      "first_updates_seconds": time.perf_counter() - start}))  # fmt: skip
+
+
+def measure_compile_grid(seeds: str = "0-4") -> dict:
+    """End to end: ``thesis-rl car --profile quick --case draft:0.2 --seeds 0-4 --workers 2``
+    (both agents: ten runs on two workers), eager and with ``--compile``, each in a fresh process,
+    a fresh runs folder and a fresh inductor cache (each worker compiles cold); wall times, and
+    each run's final policy side by side."""
+    import tempfile
+
+    out: dict = {
+        "note": "ten quick Car runs (draft, P = 0.2, Mean and CVaR, seeds " + seeds + ") on two "
+        "local workers, eager then compiled, fresh runs folders",
+        "load_average_start": list(os.getloadavg()),
+    }
+    finals = {}
+    for mode in ("eager", "compiled"):
+        with tempfile.TemporaryDirectory() as root:  # its own inductor cache: compiled cold
+            env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(Path(root) / "inductor")}
+            results = Path(root) / "results.json"
+            cmd = [
+                sys.executable, "-c", "import sys; from thesis_rl.cli import main; sys.exit(main())",
+                "car", "--profile", "quick", "--case", "draft:0.2", "--seeds", seeds,
+                "--workers", "2", "--runs", str(Path(root) / "runs"), "--out", str(results),
+                "--selection", "final",
+            ] + (["--compile"] if mode == "compiled" else [])  # fmt: skip
+            start = time.perf_counter()
+            done = subprocess.run(cmd, capture_output=True, text=True, env=env)
+            out[f"{mode}_seconds"] = time.perf_counter() - start
+            if done.returncode != 0:
+                raise RuntimeError(f"the {mode} grid failed:\n{done.stderr[-2000:]}")
+            out[f"{mode}_report"] = done.stdout.strip().splitlines()[-4:]
+            records = json.loads(results.read_text())["records"]
+            finals[mode] = {
+                f"{r['agent']} seed {r['seed']}": {
+                    k: r[k] for k in ("mean", "cvar_0.1", "speeding_steps", "reached")
+                }
+                for r in records
+                if r["selection"] == "final"
+            }
+    out["finals"] = finals
+    out["speedup"] = out["eager_seconds"] / out["compiled_seconds"]
+    out["load_average_end"] = list(os.getloadavg())
+    return out
+
+
+def measure_device(device: str = "cuda", repeats: int = 5) -> dict:
+    """The updates of the thesis's agents on ``device`` (a GPU where one exists; the CPU makes
+    the same measurement for comparison), optimised kernels, median updates/s over ``repeats``
+    (the device is synchronised before each clock read). On a GPU each update is a few dozen
+    small kernels, so the rates are bound by launch latency rather than arithmetic."""
+    dev = torch.device(device)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    td3 = DDPGConfig(td3=True, batch_size=256, critic_hidden=(256, 256), actor_hidden=(256, 256))
+    agents = {
+        "car-ddacvar": (DDACVaR(2, 1, replace(CAR_AGENT_CONFIG, alpha=0.1), 0, dev), (2, 1), 200),
+        "td3-halfcheetah": (DDPG(17, 6, td3, 0, dev), (17, 6), 100),
+        "oddacvar-halfcheetah": (ODDACVaR(17, 6, ODDACVaRConfig(alpha=0.1), 0, dev), (17, 6), 40),
+    }
+    frozen = ODDACVaR(17, 6, ODDACVaRConfig(alpha=0.1), 0, dev)
+    frozen.freeze_vae()
+    agents["oddacvar-halfcheetah-frozen-vae"] = (frozen, (17, 6), 100)
+    out: dict = {"device": str(dev)}
+    if dev.type == "cuda":
+        out["name"] = torch.cuda.get_device_name(dev)
+    for name, (agent, dims, steps) in agents.items():
+        step = _updates(agent, _random_buffer(*dims))
+        for _ in range(10):  # warm-up: kernels loaded, allocator filled
+            step()
+        rates = []
+        for _ in range(repeats):
+            sync()
+            start = time.perf_counter()
+            for _ in range(steps):
+                step()
+            sync()
+            rates.append(steps / (time.perf_counter() - start))
+        out[name] = {
+            "updates_per_s": float(np.median(rates)),
+            "spread": [float(min(rates)), float(max(rates))],
+        }
+    return out
 
 
 def measure_allocator(repeats: int = 4) -> dict:
@@ -479,7 +582,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     parser.add_argument("--repeats", type=int, default=None, help="alternating repeats per case")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--compile", action="store_true", help="also time torch.compile")
+    parser.add_argument(
+        "--compile", action="store_true",
+        help="also time the compiled Car update against eager, and its compile time",
+    )  # fmt: skip
+    parser.add_argument(
+        "--compile-grid", action="store_true",
+        help="also time ten quick Car runs on two workers, eager and compiled (about 25 minutes)",
+    )  # fmt: skip
     parser.add_argument("--allocator", action="store_true", help="also time the allocator setting")
     parser.add_argument(
         "--car-run", type=int, default=0, metavar="N",
@@ -488,12 +598,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="where to write the results")
     parser.add_argument("--child-allocator", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--child-car-run", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--child-compile", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child_allocator:
         return _child_allocator(args.child_allocator)
     if args.child_car_run:
         return _child_car_run(args.child_car_run, str(args.out))
-    names = list(CASES) if args.cases is None else args.cases.split(",")
+    if args.child_compile:
+        return _child_compile(args.child_compile)
+    names = list(CASES) if args.cases is None else [n for n in args.cases.split(",") if n]
     unknown = sorted(set(names) - set(CASES))
     if unknown:
         parser.error(f"unknown case(s) {unknown}; the cases are {sorted(CASES)}")
@@ -527,6 +640,12 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{name}: done ({time.time() - started:.0f} s)", file=sys.stderr)
     if args.compile:
         results["compile"] = measure_compile()
+    if args.compile_grid:
+        results["compile_grid"] = measure_compile_grid()
+    if torch.cuda.is_available():  # every run reports the GPU's numbers where there is one
+        results["cuda"] = measure_device("cuda", 3 if args.quick else 5)
+    else:
+        results["cuda"] = {"available": False, "note": "torch sees no GPU on this machine"}
     if args.allocator:
         results["allocator"] = measure_allocator()
     if args.car_run:
@@ -534,10 +653,18 @@ def main(argv: list[str] | None = None) -> None:
     results["load_average_end"] = list(os.getloadavg())
     results["seconds"] = time.time() - started
     print(_table(results))
-    for key in ("compile", "allocator", "car_run"):
+    extras = ("compile", "compile_grid", "cuda", "allocator", "car_run")
+    for key in extras:
         if key in results:
+            results[key]["measured"] = time.strftime("%Y-%m-%d %H:%M")
             print(key, json.dumps(results[key], indent=1))
     print(f"load average {results['load_average_start']} → {results['load_average_end']}")
+    if args.out.exists():
+        previous = json.loads(args.out.read_text())
+        if not names:  # only extra studies ran: keep the cases and the machine they were timed on
+            results = {**previous, **{k: results[k] for k in extras if k in results}}
+        else:  # extra studies not repeated this time keep their earlier numbers
+            results.update({k: previous[k] for k in extras if k in previous and k not in results})
     atomic_write_text(args.out, json.dumps(results, indent=2) + "\n")
 
 

@@ -120,6 +120,9 @@ def test_car_command_rejects_bad_settings_before_training(tmp_path, capsys):
     assert "kappa='abc'" in capsys.readouterr().err
     assert main(["car", "--workers", "0", "--runs", str(runs)]) == 2
     assert "--workers" in capsys.readouterr().err
+    # compiled updates exist for the thesis's agent only: an option's update is refused
+    assert main(["car", "--set", "search_candidates=16", "--compile", "--runs", str(runs)]) == 2
+    assert "DDACVaR update only" in capsys.readouterr().err
     assert not runs.exists()
 
 

@@ -34,6 +34,7 @@ def _figures(args: argparse.Namespace) -> int:
             executor=args.executor,
             workers=args.workers,
             device=args.device,
+            compile=args.compile,
             **_executor_options(args),
         )
     except (KeyError, ValueError, ExecutorError) as exc:
@@ -52,6 +53,8 @@ def _car(args: argparse.Namespace) -> int:
         seeds = None if args.seeds is None else cv.parse_seeds(args.seeds)
         agent_over = cv.parse_overrides(args.set, DDACVaRConfig)
         run_over = cv.parse_overrides(args.run_set, CarRunConfig)
+        if args.compile:
+            run_over["compile"] = True
         agents = args.agent
         if agents is None:  # the static objective is the CVaR agent's
             agents = ["CVaR"] if args.objective == "static" else ["Mean", "CVaR"]
@@ -205,6 +208,11 @@ def _add_executor_arguments(parser: argparse.ArgumentParser, device: bool = True
         group.add_argument(
             "--device", choices=("cpu", "cuda"), default=None,
             help="train the runs on this device (default cpu; $THESIS_RL_DEVICE)",
+        )  # fmt: skip
+        group.add_argument(
+            "--compile", action="store_true",
+            help="compile the Car runs' DDACVaR updates once per worker (runs of their own, not "
+            "the eager ones; docs/throughput.md; $THESIS_RL_COMPILE)",
         )  # fmt: skip
 
 

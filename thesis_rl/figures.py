@@ -129,12 +129,15 @@ def run_batch(
     executor: str | None = None,
     workers: int | None = None,
     device: str | None = None,
+    compile: bool = False,
     **options,
 ) -> int:
     """Execute every chapter (or those producing ``only``) and regenerate the figures; 0 on success.
     ``progress``: see :func:`run_notebook` (the command line turns it on). ``executor`` (and its
     ``options``), ``workers`` and ``device`` reach every grid of the chapters through their
-    variables (:func:`thesis_rl.executors.batch_environment`, checked before the first chapter)."""
+    variables (:func:`thesis_rl.executors.batch_environment`, checked before the first chapter).
+    ``compile``: the Car grids train compiled runs (``$THESIS_RL_COMPILE``,
+    :func:`thesis_rl.car.grid.car_grid`)."""
     from .executors import batch_environment
     from .paths import datasets_dir, runs_dir, runs_root
 
@@ -151,6 +154,8 @@ def run_batch(
         notebooks = [nb for nb in notebooks if nb.stem in stems]
     shared = (runs_root(profile) or runs_dir(), datasets_dir())
     env = batch_environment(executor, workers, device, shared, **options)
+    if compile:
+        env["THESIS_RL_COMPILE"] = "1"
     with environment(env):
         return _run_chapters(notebooks, profile, seed, out_dir, progress, keep_going)
 

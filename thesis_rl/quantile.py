@@ -17,6 +17,8 @@ equally weighted samples. Losses accept torch tensors and numpy arrays alike.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -35,7 +37,10 @@ Array = np.ndarray | torch.Tensor
 
 
 def _check_levels(taus: Array, name: str = "taus") -> None:
-    """Raise ``ValueError`` unless every level lies in [0, 1]."""
+    """Raise ``ValueError`` unless every level lies in [0, 1]. Skipped while ``torch.compile``
+    traces (a data-dependent branch; the compiled updates draw their levels themselves)."""
+    if torch.compiler.is_compiling():
+        return
     if isinstance(taus, torch.Tensor):
         bad = bool(((taus < 0) | (taus > 1) | torch.isnan(taus)).any())
     else:
@@ -49,7 +54,7 @@ def _check_levels(taus: Array, name: str = "taus") -> None:
 
 def _check_kappa(kappa: float) -> float:
     kappa = float(kappa)
-    if not np.isfinite(kappa) or kappa < 0:
+    if not math.isfinite(kappa) or kappa < 0:
         raise ValueError(
             f"kappa must be a finite number >= 0 (0 means the pure pinball loss), got {kappa}"
         )

@@ -12,6 +12,7 @@ budget (:func:`thesis_rl.budgets.car_budget`), never these settings.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -86,6 +87,17 @@ def thesis_selection(prob: float) -> dict[str, Any]:
     return {"select_metric": "eval_mean", "select_window": 1, "select_patience": 100}
 
 
+def compile_requested() -> bool:
+    """True when ``$THESIS_RL_COMPILE`` asks for compiled updates (1, true, yes; 0, false, no or
+    unset: eager); anything else is an error that says what the variable takes."""
+    value = os.environ.get("THESIS_RL_COMPILE", "").strip().lower()
+    if value in ("", "0", "false", "no"):
+        return False
+    if value in ("1", "true", "yes"):
+        return True
+    raise ValueError(f"THESIS_RL_COMPILE must be 1/true/yes or 0/false/no, got {value!r}")
+
+
 def car_grid(
     profile: str,
     seed: int = 0,
@@ -95,6 +107,7 @@ def car_grid(
     run_recipe: Mapping[str, Any] | None = None,
     seeds: Sequence[int] | None = None,
     selection: bool = True,
+    compile: bool | None = None,
 ) -> list:
     """Every run of the chapter: cases × agents × seeds ``seed, seed + 1, ...`` at ``profile``.
 
@@ -102,15 +115,25 @@ def car_grid(
     :data:`CAR_AGENT_CONFIG`; ``run_recipe`` (default :data:`RUN_RECIPE`) sets further
     CarRunConfig fields shared by every run. ``seeds``, when given, replaces the profile's
     ``n_seeds`` seeds counted up from ``seed``. ``selection``: each run also keeps the thesis's
-    selected checkpoint (:func:`thesis_selection`; training is the same either way).
+    selected checkpoint (:func:`thesis_selection`; training is the same either way). ``compile``:
+    the runs' updates compiled (``CarRunConfig.compile``); None reads ``$THESIS_RL_COMPILE``
+    (``thesis-rl figures --compile`` sets it) and applies it to the thesis's agent only (this
+    project's options stay eager), so eager unless asked.
     """
     from .loop import CarRunConfig
+
+    if compile is None:
+        compile = compile_requested() and (
+            agent_config is None or type(agent_config) is DDACVaRConfig
+        )
 
     b = budget(profile)
     base = CAR_AGENT_CONFIG if agent_config is None else agent_config
     if not isinstance(base, DDACVaRConfig):
         raise ValueError(f"agent_config must be a DDACVaRConfig, got {type(base).__name__}")
     run_recipe = dict(RUN_RECIPE if run_recipe is None else run_recipe)
+    if compile:
+        run_recipe["compile"] = True
     clash = sorted(set(run_recipe) & GRID_FIELDS)
     if clash:
         raise ValueError(f"the recipe may not set {clash}: the grid sets cases, agents and seeds")

@@ -124,6 +124,10 @@ class CarRunConfig:
     """Environment steps at the start of the run during which every speeding transition is fined
     (P = 1) before the run's penalty_prob applies; evaluations always use penalty_prob (0 = thesis;
     this project)."""
+    compile: bool = False
+    """Run the update's losses through ``torch.compile`` (:mod:`thesis_rl.compiled`), compiled once
+    per worker process: the same draws, floats that differ in the last bits, so a run of its own
+    (False = eager, the bit-for-bit reference; this project). The thesis's DDACVaR agent only."""
 
     def __post_init__(self):
         if self.agent not in AGENTS:
@@ -176,6 +180,11 @@ class CarRunConfig:
                 f"got {type(cfg).__name__}"
             )
         object.__setattr__(self, "agent_config", cfg)
+        if self.compile and type(cfg) is not DDACVaRConfig:
+            raise ValueError(
+                "compile=True compiles the thesis's DDACVaR update only, not the update of "
+                f"{type(cfg).__name__} (agent {self.agent!r}); train it with compile=False"
+            )
 
     @property
     def kind(self) -> str:
@@ -199,12 +208,27 @@ def _run_risk_fields(data: dict) -> dict:
     }
 
 
+@register_hash_layout
+def _eager_runs(data: dict) -> dict:
+    """``compile`` came after the run hashes: an eager run (compile False) hashes without it, so
+    eager runs keep their folders and a compiled run gets a folder of its own."""
+    if "compile" in data and data["compile"] is False and {"preset", "agent_config"} <= data.keys():
+        return {k: v for k, v in data.items() if k != "compile"}
+    return data
+
+
 # --- the pieces of a run -------------------------------------------------------------------------
 
 
 def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=None):
-    """The run's agent, its networks initialised from the run's seed."""
-    return build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
+    """The run's agent, its networks initialised from the run's seed; with ``config.compile`` its
+    update runs compiled (:func:`thesis_rl.compiled.compiled_update`)."""
+    agent = build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
+    if config.compile:
+        from ..compiled import compiled_update
+
+        agent.update = compiled_update(agent)
+    return agent
 
 
 def _eval_seed(config: CarRunConfig, index: int) -> int:
@@ -439,7 +463,9 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
         run.write_metrics([])
     from tqdm import tqdm
 
-    start, episodes_here = time.perf_counter(), 0
+    from ..compiled import compile_seconds
+
+    start, episodes_here, compiled_before = time.perf_counter(), 0, compile_seconds()
     with tqdm(
         total=config.total_steps, initial=loop.step, disable=not progress, desc=run.path.name,
         unit="step", mininterval=1.0,
@@ -476,6 +502,7 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
             "updates": loop.agent.n_updates,
             "train_seconds": seconds,
             "updates_per_second": updates_here / seconds if seconds > 0 else float("nan"),
+            **({"compile_seconds": compile_seconds() - compiled_before} if config.compile else {}),
         }
     )
     run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
