@@ -422,6 +422,14 @@ def measure_compile_grid(seeds: str = "0-4") -> dict:
             if done.returncode != 0:
                 raise RuntimeError(f"the {mode} grid failed:\n{done.stderr[-2000:]}")
             out[f"{mode}_report"] = done.stdout.strip().splitlines()[-4:]
+            summaries = [json.loads(f.read_text()) for f in Path(root).glob("runs/*/summary.json")]
+            out[f"{mode}_runs"] = {
+                "median_train_seconds": float(np.median([x["train_seconds"] for x in summaries])),
+                "median_updates_per_s": float(
+                    np.median([x["updates_per_second"] for x in summaries])
+                ),
+                "compile_seconds": sorted(x.get("compile_seconds", 0.0) for x in summaries),
+            }
             records = json.loads(results.read_text())["records"]
             finals[mode] = {
                 f"{r['agent']} seed {r['seed']}": {
