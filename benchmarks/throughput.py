@@ -393,20 +393,23 @@ def _child_compile(_: str) -> None:
                       "first_updates_seconds": time.perf_counter() - start}))  # fmt: skip
 
 
-def measure_compile_grid(seeds: str = "0-4") -> dict:
+def measure_compile_grid(seeds: str = "0-4", compiled_first: bool = False) -> dict:
     """End to end: ``thesis-rl car --profile quick --case draft:0.2 --seeds 0-4 --workers 2``
-    (both agents: ten runs on two workers), eager and with ``--compile``, each in a fresh process,
-    a fresh runs folder and a fresh inductor cache (each worker compiles cold); wall times, and
-    each run's final policy side by side."""
+    (both agents: ten runs on two workers), eager and with ``--compile``, one after the other
+    (``compiled_first``: in that order), each in a fresh process, a fresh runs folder and a fresh
+    inductor cache (each worker compiles cold); wall times, the runs' median time and updates/s,
+    and each run's final policy side by side."""
     import tempfile
 
+    modes = ("compiled", "eager") if compiled_first else ("eager", "compiled")
     out: dict = {
         "note": "ten quick Car runs (draft, P = 0.2, Mean and CVaR, seeds " + seeds + ") on two "
-        "local workers, eager then compiled, fresh runs folders",
+        f"local workers, {modes[0]} then {modes[1]}, fresh runs folders",
+        "order": list(modes),
         "load_average_start": list(os.getloadavg()),
     }
     finals = {}
-    for mode in ("eager", "compiled"):
+    for mode in modes:
         with tempfile.TemporaryDirectory() as root:  # its own inductor cache: compiled cold
             env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(Path(root) / "inductor")}
             results = Path(root) / "results.json"
@@ -595,8 +598,9 @@ def main(argv: list[str] | None = None) -> None:
         help="also time the compiled Car update against eager, and its compile time",
     )  # fmt: skip
     parser.add_argument(
-        "--compile-grid", action="store_true",
-        help="also time ten quick Car runs on two workers, eager and compiled (about 25 minutes)",
+        "--compile-grid", type=int, default=0, metavar="N",
+        help="also time N pairs of ten quick Car runs on two workers, eager and compiled, the order "
+        "alternating from pair to pair (about 12 minutes a pair); the pairs add to those recorded",
     )  # fmt: skip
     parser.add_argument("--allocator", action="store_true", help="also time the allocator setting")
     parser.add_argument(
@@ -649,7 +653,20 @@ def main(argv: list[str] | None = None) -> None:
     if args.compile:
         results["compile"] = measure_compile()
     if args.compile_grid:
-        results["compile_grid"] = measure_compile_grid()
+        recorded = (
+            json.loads(args.out.read_text()).get("compile_grid", {}) if args.out.exists() else {}
+        )
+        pairs = list(recorded.get("pairs", []))
+        for _ in range(args.compile_grid):
+            pairs.append(measure_compile_grid(compiled_first=len(pairs) % 2 == 1))
+            pairs[-1]["measured"] = time.strftime("%Y-%m-%d %H:%M")
+        ratios = [p["eager_seconds"] / p["compiled_seconds"] for p in pairs]
+        results["compile_grid"] = {
+            "note": "pairs of ten-run grids, eager and compiled; speedup = eager / compiled seconds",
+            "pairs": pairs,
+            "speedups": ratios,
+            "median_speedup": float(np.median(ratios)),
+        }
     if torch.cuda.is_available():  # every run reports the GPU's numbers where there is one
         results["cuda"] = measure_device("cuda", 3 if args.quick else 5)
     else:
