@@ -131,3 +131,21 @@ def test_a_compiled_run_resumes_to_the_same_metrics(tmp_path, twins):
     assert json.loads(whole.file("config.json").read_text())["compile"] is True
     eager = dataclasses.replace(config, compile=False)
     assert whole.path.name != f"{eager.kind}-{config_hash(eager)}"
+
+
+def test_figures_compile_reaches_the_chapters_and_no_further(monkeypatch):
+    import os
+
+    from thesis_rl import figures
+
+    monkeypatch.delenv("THESIS_RL_COMPILE", raising=False)
+    seen = []
+
+    def run_chapters(*args, **kwargs):
+        seen.append(os.environ.get("THESIS_RL_COMPILE"))
+        return 0
+
+    monkeypatch.setattr(figures, "_run_chapters", run_chapters)
+    assert figures.run_batch("smoke", compile=True) == 0
+    assert figures.run_batch("smoke") == 0
+    assert seen == ["1", None] and "THESIS_RL_COMPILE" not in os.environ
