@@ -1,9 +1,9 @@
 """Compiled updates: the DDACVaR update's two losses through ``torch.compile``, compiled once per process.
 
 ``torch.compile`` traces a function into one graph and generates fused code for its forward and
-backward passes. For the Car's small networks most of an eager update's time is operator overhead
-and elementwise passes over (B·N, ·) tensors, which the compiler fuses; but compiling costs tens of
-seconds per process. A grid's worker process trains many runs of the same shapes, so this module
+backward passes. For the Car's small networks over half of an eager update's time is operator
+overhead and elementwise passes over (B·N, ·) tensors, which the compiler fuses; but compiling costs
+20–25 s per process on a cold cache. A grid's worker process trains many runs of the same shapes, so this module
 keeps the compiled functions at module level: the first run of a worker pays the compile, every later
 run of that worker reuses it (the networks are the functions' arguments, not constants of the graph).
 
@@ -20,6 +20,9 @@ each). A compiled run therefore draws the same numbers as its eager twin; its ar
 reordered, so its floats differ in the last bits and the trajectories drift apart over a run. That is
 why a compiled run is a run of its own (``CarRunConfig.compile`` is part of its hash) and eager stays
 the bit-for-bit reference.
+
+It is opt-in: on the 2-core machine this project was measured on, the update alone ran 1.4× faster
+compiled, but whole runs only 1.04–1.09× and a ten-run grid not faster (``docs/throughput.md``).
 """
 
 from __future__ import annotations
