@@ -32,6 +32,7 @@ from collections.abc import Callable
 
 import torch
 
+from .agents.common import smoothed_target_action
 from .draws import normal
 from .nets import IQNCritic, IQNHead
 from .quantile import quantile_td_loss
@@ -59,10 +60,8 @@ def critic_loss(
     target of :func:`~thesis_rl.agents.ddacvar.iqn_td_target`, with the smoothing noise ``eps``
     (B, act_dim) of N(0, 1) drawn by the caller (None: no smoothing)."""
     with torch.no_grad():
-        next_act = actor_targ(next_obs)  # (B, act_dim)
-        if eps is not None:
-            noise = (eps * noise_std).clamp(-noise_clip, noise_clip)
-            next_act = (next_act + noise).clamp(-1.0, 1.0)
+        std = noise_std if eps is not None else 0.0
+        next_act = smoothed_target_action(actor_targ, next_obs, std, noise_clip, unit_noise=eps)
         next_z = critic_z(critic_targ, next_obs, next_act, tau_primes)  # (B, N')
         target = (reward_scale * rew).unsqueeze(-1) + gamma * (1.0 - done).unsqueeze(-1) * next_z
     pred = critic_z(critic, obs, act, taus)  # (B, N)

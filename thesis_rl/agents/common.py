@@ -147,14 +147,17 @@ def smoothed_target_action(
     noise_clip: float,
     generator: torch.Generator | None = None,
     max_action: float = 1.0,
+    unit_noise: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """a' = clip(μ'(x') + clip(ε, −c, c), −1, 1), ε ~ N(0, σ²): TD3 target smoothing (Fujimoto et al.
-    2018, eq. 14). ``noise_std = 0`` gives the plain target action μ'(x')."""
+    2018, eq. 14). ``noise_std = 0`` gives the plain target action μ'(x'). ``unit_noise``: N(0, 1)
+    draws (B, act_dim) made by the caller, used instead of drawing them from ``generator``."""
     next_act = actor_targ(next_obs)  # (B, act_dim)
     if noise_std <= 0.0:
         return next_act
-    eps = normal(next_act.shape, generator, next_act.device) * noise_std  # (B, act_dim)
-    eps = eps.clamp(-noise_clip, noise_clip)  # (B, act_dim)
+    if unit_noise is None:
+        unit_noise = normal(next_act.shape, generator, next_act.device)  # (B, act_dim)
+    eps = (unit_noise * noise_std).clamp(-noise_clip, noise_clip)  # (B, act_dim)
     return (next_act + eps).clamp(-max_action, max_action)
 
 
