@@ -1,7 +1,13 @@
-"""What the chapters display: a package function's source and markdown tables.
+"""What the chapters display: a package function's source, markdown tables and the numbers of
+their prose.
 
 Every chapter shows the code it explains with :func:`show_source` and prints its tables with
-:func:`markdown_table`, so no notebook defines either.
+:func:`markdown_table`, so no notebook defines either. A results chapter never types a number about
+its own runs into its markdown: a code cell computes it and :func:`glue` stores it in the cell's
+output under a name, and the markdown cell cites it as ``{glue:text}`name```, which the book
+(myst-nb) replaces by the value of the profile that executed the chapter. In JupyterLab the
+role reads as a placeholder and the value is in the output of the code cell above it.
+:func:`glue_claim` does the same for a :class:`thesis_rl.claims.Claim`: its verdict and values.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from IPython.display import Code
+from myst_nb import glue as _myst_glue
 
 
 def source_location(obj: Callable | type) -> tuple[str, str, int]:
@@ -94,3 +101,43 @@ def show_table(rows: Sequence[Sequence[Any]], header: Sequence[str], align: str 
     from IPython.display import Markdown
 
     return Markdown(markdown_table(rows, header, align))
+
+
+def number_text(value: Any, digits: int = 1) -> str:
+    """``value`` as the chapters print it: ``digits`` decimals, a true minus sign, "–" for None or
+    NaN; integers and strings as they are."""
+    if value is None or (isinstance(value, float) and value != value):
+        return "–"
+    if isinstance(value, bool) or isinstance(value, str):
+        return str(value)
+    if isinstance(value, int):
+        return str(value).replace("-", "−")
+    return f"{float(value):.{digits}f}".replace("-", "−")
+
+
+def glue(name: str, value: Any, digits: int = 1) -> str:
+    """Store ``value`` as text (:func:`number_text`) under ``name`` in the running cell's output,
+    hidden, for a markdown cell's ``{glue:text}`name``` to cite; returns the text. Names are
+    unique within a chapter: lowercase words, digits, ``-`` and ``.``."""
+    if not name or any(not (c.islower() or c.isdigit() or c in "-._") for c in name):
+        raise ValueError(
+            f"a glue name is lowercase words and digits joined by '-', '.' or '_', got {name!r}"
+        )
+    text = number_text(value, digits)
+    _myst_glue(name, text, display=False)
+    return text
+
+
+def glue_many(prefix: str, values: dict[str, Any], digits: int = 1) -> dict[str, str]:
+    """:func:`glue` each of ``values`` under ``prefix.key``; returns the texts by key."""
+    return {k: glue(f"{prefix}.{k}", v, digits) for k, v in values.items()}
+
+
+def glue_claim(claim: Any, digits: int = 1) -> str:
+    """Glue a :class:`thesis_rl.claims.Claim`: its verdict (``holds``, ``does not hold``, ``is not
+    resolved at this profile``) under its key (``chapter-name``) and each of its values under
+    ``key.value-name``; returns the verdict."""
+    glue(claim.key, claim.verdict)
+    for k, v in claim.values.items():
+        glue(f"{claim.key}.{k}", v, digits)
+    return claim.verdict
