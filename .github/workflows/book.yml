@@ -13,9 +13,10 @@ permissions:
   pages: write
   id-token: write
 
+# A build in progress finishes (a cold one trains for over an hour); a newer push queues behind it.
 concurrency:
   group: pages
-  cancel-in-progress: true
+  cancel-in-progress: false
 
 jobs:
   build:
@@ -29,17 +30,31 @@ jobs:
       - name: Install
         run: |
           python -m venv .venv
-          .venv/bin/pip install --extra-index-url https://download.pytorch.org/whl/cpu -e .
-      - name: Cache the runs and the dataset
-        uses: actions/cache@v4
+          .venv/bin/pip install -e .
+      # Runs are cached by their config's hash, which does not see a change of the code that trains
+      # them: the cache is keyed on the code and the pinned dependencies, and a key that differs
+      # starts cold (no fallback to runs made by other code).
+      - name: Restore the runs and the dataset
+        id: restore
+        uses: actions/cache/restore@v4
         with:
           path: |
             runs
             datasets
-          key: runs-${{ hashFiles('thesis_rl/**/*.py') }}
-          restore-keys: runs-
+          key: runs-${{ hashFiles('thesis_rl/**/*.py', 'pyproject.toml') }}
       - name: Regenerate every figure (profile quick)
-        run: .venv/bin/thesis-rl figures --profile quick --quiet
+        timeout-minutes: 150  # below the job's limit, so that the runs are saved on a time-out too
+        run: .venv/bin/thesis-rl figures --profile quick --quiet --workers "$(nproc)"
+      # Saved whether or not the build succeeded, so that a cold build that fails or times out
+      # keeps the runs it finished (they resume or are reused next time).
+      - name: Save the runs and the dataset
+        if: always() && steps.restore.outputs.cache-hit != 'true'
+        uses: actions/cache/save@v4
+        with:
+          path: |
+            runs
+            datasets
+          key: ${{ steps.restore.outputs.cache-primary-key }}
       - name: Build the book
         run: .venv/bin/thesis-rl book --profile quick --out site
       - uses: actions/upload-pages-artifact@v3
