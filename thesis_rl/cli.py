@@ -160,6 +160,59 @@ def _book(args: argparse.Namespace) -> int:
     return 0
 
 
+def _runs_selection(args: argparse.Namespace) -> tuple[Path, list]:
+    from . import run_cache
+
+    root = Path(args.root) if args.root else run_cache.cache_root(args.profile)
+    return root, run_cache.list_runs(root, kind=args.kind)
+
+
+def _runs_list(args: argparse.Namespace) -> int:
+    from . import run_cache
+
+    root, runs = _runs_selection(args)
+    if not runs:
+        what = f" of kind {args.kind!r}" if args.kind else ""
+        print(f"no runs{what} under {root}", file=sys.stderr)
+        return 1
+    print(run_cache.runs_table(runs))
+    counts = {s: sum(r.status == s for r in runs) for s in ("finished", "partial", "locked")}
+    print(f"\n{len(runs)} runs under {root}: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    return 0
+
+
+def _runs_show(args: argparse.Namespace) -> int:
+    from . import run_cache
+
+    root = Path(args.root) if args.root else run_cache.cache_root(args.profile)
+    try:
+        print(run_cache.show_run(run_cache.find_cached_run(args.run, root)))
+    except run_cache.RunNotFound as exc:
+        print(f"thesis-rl runs show: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _runs_export(args: argparse.Namespace) -> int:
+    from . import run_cache
+
+    root, runs = _runs_selection(args)
+    try:
+        if args.run:
+            runs = [run_cache.find_cached_run(name, root) for name in args.run]
+    except run_cache.RunNotFound as exc:
+        print(f"thesis-rl runs export: {exc}", file=sys.stderr)
+        return 2
+    if not runs:
+        print(f"no runs to export under {root}", file=sys.stderr)
+        return 1
+    paths = run_cache.export_runs(runs, args.format)
+    print(f"exported {len(paths)} runs as {args.format} under {root}")
+    if args.format == "tensorboard":
+        print(f"open them with: tensorboard --logdir {root}")
+    return 0
+
+
 def _readme(args: argparse.Namespace) -> int:
     from . import report
 
@@ -338,6 +391,35 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed-limit", type=float, default=4.0, help="forward velocity counted as speeding"
     )
     info.set_defaults(func=_dataset_info)
+    runs = sub.add_parser("runs", help="the run cache: list, show and export the training runs")
+    runs_sub = runs.add_subparsers(dest="runs_command", required=True)
+    where = argparse.ArgumentParser(add_help=False)
+    where.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default=None,
+        help="smoke: build/runs; quick and full share runs/ (the default, or $THESIS_RL_RUNS)",
+    )
+    where.add_argument("--root", default=None, help="another run folder to read")
+    listing = runs_sub.add_parser(
+        "list", parents=[where], help="every cached run: kind, hash, status, train seconds"
+    )
+    listing.add_argument("--kind", default=None, help="only this kind (car, offline-bc, ...)")
+    listing.set_defaults(func=_runs_list)
+    show = runs_sub.add_parser(
+        "show", parents=[where], help="one run's config, summary and last record"
+    )
+    show.add_argument("run", help="the run's folder name, hash, or a unique prefix of either")
+    show.set_defaults(func=_runs_show)
+    export = runs_sub.add_parser(
+        "export",
+        parents=[where],
+        help="write runs' curves as TensorBoard event files (<run>/tensorboard/) or metrics.csv",
+    )
+    export.add_argument("run", nargs="*", help="runs to export (default: all, or all of --kind)")
+    export.add_argument("--kind", default=None, help="only runs of this kind")
+    export.add_argument("--format", choices=("tensorboard", "csv"), default="tensorboard")
+    export.set_defaults(func=_runs_export)
     readme = sub.add_parser(
         "readme",
         help="rewrite the README's results table from results/car.json and results/halfcheetah.json",
