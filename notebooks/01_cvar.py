@@ -180,7 +180,7 @@ _ = save_figure(fig, "cvar-why", profile=PROFILE)
 # %% [markdown]
 # ## 3. Three forms of the same number
 #
-# Rockafellar and Uryasev (2000) showed that CVaR is also the value of a one-dimensional concave
+# {cite:t}`rockafellar2000cvar` showed that CVaR is also the value of a one-dimensional concave
 # maximisation, with $(x)^- = \min(x, 0)$:
 #
 # $$\mathrm{CVaR}_\alpha(Z) = \max_{\nu \in \mathbb{R}}
@@ -236,7 +236,7 @@ _ = save_figure(fig, "cvar-rockafellar-uryasev", profile=PROFILE)
 # ## 4. The dual form: a worst case over reweightings
 #
 # CVaR is also the smallest mean that $Z$ can have under a reweighted probability $\xi P$, where the
-# density $\xi$ may multiply any probability by at most $1/\alpha$ (Artzner et al. 1999):
+# density $\xi$ may multiply any probability by at most $1/\alpha$ ({cite:t}`artzner1999coherent`):
 #
 # $$\mathrm{CVaR}_\alpha(Z) = \min_{\xi \in \mathcal{U}_{\mathrm{CVaR}}(\alpha, P)}
 #   \mathbb{E}_\xi[Z], \tag{2.4}$$
@@ -268,7 +268,7 @@ _ = save_figure(fig, "cvar-dual-envelope", profile=PROFILE)
 # %% [markdown]
 # ## 5. Coherence
 #
-# A risk measure $\rho$ of rewards is *coherent* (Artzner et al. 1999, stated here for rewards, where
+# A risk measure $\rho$ of rewards is *coherent* ({cite:t}`artzner1999coherent`, stated here for rewards, where
 # larger is better) if it is monotone ($Z \le W$ almost surely gives $\rho(Z) \le \rho(W)$),
 # translation equivariant ($\rho(Z + c) = \rho(Z) + c$), positively homogeneous
 # ($\rho(\lambda Z) = \lambda\rho(Z)$ for $\lambda \ge 0$) and superadditive,
@@ -308,7 +308,7 @@ print(f"3 CVaR(Z) + 2 = {3 * risk.cvar(samples, 0.1) + 2:.6f}")
 # ## 6. Distortion risk measures
 #
 # Eq. 2.2 weighs the quantile function uniformly on $[0, \alpha]$ and ignores it above. Other weightings
-# give other risk measures. The actor of the thesis (§3.2, following IQN, Dabney et al. 2018a) writes
+# give other risk measures. The actor of the thesis (§3.2, following IQN, {cite:t}`dabney2018iqn`) writes
 # them through a **level map** $\beta : [0, 1] \to [0, 1]$: draw $\tilde\tau \sim U[0, 1]$ and
 # evaluate the critic at the level $\beta(\tilde\tau)$,
 #

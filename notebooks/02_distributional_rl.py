@@ -113,7 +113,7 @@ show_table(
 # %% [markdown]
 # ## The Wasserstein-1 metric
 #
-# Bellemare et al. (2017) showed that $\mathcal T^\pi$ is a $\gamma$-contraction in the maximal
+# {cite:t}`bellemare2017distributional` showed that $\mathcal T^\pi$ is a $\gamma$-contraction in the maximal
 # Wasserstein metric $\bar d_p(Z_1, Z_2) = \sup_{x,a} W_p(Z_1(x,a), Z_2(x,a))$ (eqs. 4.12–4.13), so
 # iterating it converges to $Z^\pi$. For distributions on the real line,
 #
@@ -151,7 +151,7 @@ _ = save_figure(fig, "wasserstein-area", profile=PROFILE)
 # \tag{4.16}$$
 #
 # and each term is smallest at the median of its bin: $\theta_i = F_Y^{-1}(\hat\tau_i)$ with
-# $\hat\tau_i = (\tau_{i-1} + \tau_i)/2 = (2i-1)/(2N)$ (Dabney et al. 2018b, Lemma 2).
+# $\hat\tau_i = (\tau_{i-1} + \tau_i)/2 = (2i-1)/(2N)$ ({cite:t}`dabney2018qr`, Lemma 2).
 
 # %%
 display(show_source(q.quantile_midpoints))
@@ -219,7 +219,7 @@ show_source(q.quantile_td_loss)
 # %% [markdown]
 # ## Quantile-regression TD learning
 #
-# Proposition 2 of Dabney et al. (2018b): the projected operator $\Pi_{W_1}\mathcal T^\pi$ is a
+# Proposition 2 of {cite:t}`dabney2018qr`: the projected operator $\Pi_{W_1}\mathcal T^\pi$ is a
 # contraction with a unique fixed point $\hat Z^\pi$, and applying it repeatedly, or its stochastic
 # approximation, converges there. The stochastic version is quantile-regression TD (QRTD): at a state
 # $x$, draw $r \sim R(x, a)$, $x' \sim P(\cdot\mid x, a)$ and one target $z' \sim Z_\theta(x')$, then
@@ -290,7 +290,7 @@ _ = save_figure(fig, "qrtd-w1", profile=PROFILE)
 # %% [markdown]
 # ## An implicit quantile network
 #
-# The IQN (Dabney et al. 2018a) does not keep $N$ fixed atoms: it is a function of the level,
+# The IQN ({cite:t}`dabney2018iqn`) does not keep $N$ fixed atoms: it is a function of the level,
 # $Z(x, a; \tau) = f\big(\psi(x,a) \odot \phi(\tau)\big)$, with the cosine embedding
 # $\phi(\tau) = \mathrm{ReLU}\big(W[\cos(\pi i \tau)]_{i=0}^{n-1} + b\big)$, trained with the quantile
 # loss at randomly drawn levels $\tau \sim U[0,1]$. To see it learn a distribution in isolation we

@@ -121,7 +121,7 @@ for name, fn in POLICIES.items():
 # With a deterministic policy $a = \mu_\theta(x)$ the performance of the target policy, averaged over
 # the states a behaviour policy $\beta$ visits, is
 # $J_\beta(\mu_\theta) = \int \rho^\beta(x)\, Q^\mu(x, \mu_\theta(x))\, dx$, and its gradient
-# (Silver et al. 2014, dropping the term in $\nabla_\theta Q^{\mu_\theta}$ as Degris et al. 2012
+# ({cite:t}`silver2014dpg`, dropping the term in $\nabla_\theta Q^{\mu_\theta}$ as Degris et al. 2012
 # justify) is
 #
 # $$\nabla_\theta J_\beta(\mu_\theta) \approx \mathbb E_{x\sim\rho^\beta}\Big[\nabla_\theta
@@ -187,7 +187,7 @@ _ = save_figure(fig, "dpg-quadratic-critic", profile=PROFILE)
 # %% [markdown]
 # ## DDPG: a learned critic, replay and target networks
 #
-# In DDPG (Lillicrap et al. 2016) the critic is learned too, by regression on a bootstrapped target
+# In DDPG ({cite:t}`lillicrap2016ddpg`) the critic is learned too, by regression on a bootstrapped target
 # $y = r + \gamma (1 - d)\, Q'(x', \mu'(x'))$ built with slowly moving copies $Q'$, $\mu'$ of the two
 # networks. The copies follow the online networks by Polyak averaging,
 # $\theta' \leftarrow \text{polyak}\cdot\theta + (1 - \text{polyak})\,\theta'$, so the target changes
@@ -584,7 +584,7 @@ _ = save_figure(fig, "risk-estimate-samples", profile=PROFILE)
 # %% [markdown]
 # ## 3.3 The TD3 ingredients
 #
-# The thesis takes two of TD3's three tricks (Fujimoto et al. 2018) on top of DDPG's soft target
+# The thesis takes two of TD3's three tricks ({cite:t}`fujimoto2018td3`) on top of DDPG's soft target
 # updates, all visible in the DDACVaR update below: the critic is updated every step, but the actor
 # and both target networks only every `policy_delay = 2` critic steps, so that the actor climbs a
 # critic that has had time to settle; the targets follow by soft updates with polyak $= 0.005$; and

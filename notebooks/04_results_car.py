@@ -202,7 +202,7 @@ OPTIMA = {
 # **The static CVaR over all policies.** The plans above are open-loop: a deterministic Markov
 # policy drives one trajectory whatever the fines. A policy may instead react to the fines it has
 # drawn, say speed until the first fine and then cruise; its return is no longer binomial, and the
-# best such policy might beat every plan. Bäuerle and Ott (2011) reduce the static CVaR to
+# best such policy might beat every plan. {cite:t}`bauerle2011avar` reduce the static CVaR to
 # ordinary MDPs through the Rockafellar–Uryasev form (thesis eq. 2.3)
 #
 # $$\mathrm{CVaR}_\alpha(G) = \max_b \Big\{ b - \frac1\alpha\,

@@ -101,8 +101,8 @@ _ = save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 # Where the dataset has no actions, the critic's value is whatever its network extrapolates. An
 # actor that maximises the critic seeks out exactly those actions, because that is where an
 # optimistic error can sit uncorrected. The TD target then copies that error into the values of the
-# actions the data do contain, and the error compounds through the discount (Fujimoto et al.
-# 2019 call it extrapolation error; Kumar et al. 2019, bootstrapping error).
+# actions the data do contain, and the error compounds through the discount ({cite:t}`fujimoto2019bcq`
+# call it extrapolation error; Kumar et al. 2019, bootstrapping error).
 #
 # A task small enough to check by hand shows it. There is one state, which always returns to
 # itself, and an action $a \in [-1, 1]$ with reward $r(a) = 1 - 2a^2 + \varepsilon$. A policy that
@@ -173,8 +173,8 @@ _ = save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 #
 # ## 3. The dataset: a medium SAC policy's sampled actions
 #
-# The thesis trains on D4RL's `halfcheetah-medium` (Fu et al. 2020): a million transitions logged by
-# a SAC agent (Haarnoja et al. 2018a) that was stopped at about a third of expert level, with
+# The thesis trains on D4RL's `halfcheetah-medium` ({cite:t}`fu2020d4rl`): a million transitions logged by
+# a SAC agent ({cite:t}`haarnoja2018sac`) that was stopped at about a third of expert level, with
 # actions *sampled* from its stochastic policy. Its mean return is about 4770, a D4RL-normalised
 # score of about 40, where the score is $100\,(R - R_{\text{random}})/(R_{\text{expert}} -
 # R_{\text{random}})$ with $R_{\text{random}} = -280.2$ and $R_{\text{expert}} = 12135$. Nothing is
@@ -236,7 +236,7 @@ print(
 #
 # To stay near the data the agent needs a model of $\pi_\beta(a \mid s)$, the behaviour policy that
 # logged it. The thesis follows BCQ (Fujimoto et al. 2019) and uses a conditional variational
-# auto-encoder (Kingma & Welling 2014). An encoder maps a pair $(s, a)$ to a Gaussian over a latent
+# auto-encoder ({cite:t}`kingma2014vae`). An encoder maps a pair $(s, a)$ to a Gaussian over a latent
 # $z$, $q_\phi(z \mid s, a) = \mathcal N(\mu_\phi(s, a), \sigma_\phi(s, a)^2)$, and a decoder maps
 # $(s, z)$ back to an action $D_\theta(s, z)$. Training maximises the evidence lower bound
 #

@@ -83,7 +83,7 @@ show_source(RiskyVelocity.step)
 # %% [markdown]
 # The dataset is chapter 05's: 1000-step episodes of a medium SAC policy's sampled actions, with
 # the plain rewards and each step's forward velocity. The fines are drawn onto its rewards from the
-# stored velocities with the env's own law (O-RAAC re-simulated each step in MuJoCo;
+# stored velocities with the env's own law (O-RAAC, {cite:t}`urpi2021oraac`, re-simulated each step in MuJoCo;
 # `relabel_rewards` does so when a dataset stores no velocity). Each seed of the grid draws its own
 # fines (`relabel_seed = seed`), so the spread over seeds includes the luck of the draw.
 

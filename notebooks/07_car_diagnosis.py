@@ -80,8 +80,7 @@ print(", ".join(f"{len(runs)} runs '{name}'" for name, runs in RUNS.items()))
 #   and more cautious objective. With $\alpha = 0.1 < P = 0.2$ the CVaR of a single fine is the
 #   whole fine, so it values every plan as if each fast transition were fined for sure, and its
 #   best plan is the one that is best at $P = 1$: the cruise.
-# - **The static agent** (`StaticCVaRConfig` in `thesis_rl.agents.static`, this project, after Bäuerle and Ott 2011; Lim and
-#   Malik 2022) optimises the CVaR of the whole return from $x_0$, the quantity the thesis
+# - **The static agent** (`StaticCVaRConfig` in `thesis_rl.agents.static`, this project, after {cite:t}`bauerle2011avar`; {cite:t}`lim2022risk`) optimises the CVaR of the whole return from $x_0$, the quantity the thesis
 #   reports. Actor and critic see the state augmented with the remaining threshold $c$, which
 #   starts at $b$ and becomes $c' = (c - r)/\gamma$ after each reward. The critic learns the
 #   return-to-go law of the augmented state, and the actor minimises the expected shortfall of
@@ -243,7 +242,7 @@ print(f"the grid's runs: {BUDGET.total_steps - BUDGET.warmup_steps} updates each
 # 0.005 applied every second update a target network needs about 400 updates to follow the
 # critic, so a 20-step horizon needs thousands of updates to reach the start state. And with
 # $\kappa = 1$ every scaled TD error lies inside the Huber threshold, where the quantile-Huber loss
-# (Dabney et al. 2018) is the asymmetric square $|\tau - \mathbb{1}\{u < 0\}|\,u^2/2\kappa$, whose
+# ({cite:t}`dabney2018qr`) is the asymmetric square $|\tau - \mathbb{1}\{u < 0\}|\,u^2/2\kappa$, whose
 # minimiser is an *expectile*, not a quantile; expectiles sit closer to the mean, and since the
 # next state's outputs are then used as if they were quantiles, the spread shrinks with every
 # backup.

@@ -47,7 +47,12 @@ def site(smoke_batch, smoke_cache) -> Path:
     with pytest.MonkeyPatch.context() as mp:
         for key, value in smoke_root(smoke_cache, smoke_batch).items():
             mp.setenv(key, value)
+        mp.setenv("THESIS_RL_REPOSITORY_URL", REPOSITORY)
         return book.build_book("smoke").parent
+
+
+#: A repository for the launch buttons' links (the tests open none of them).
+REPOSITORY = "https://github.com/example-org/thesis_rl"
 
 
 def test_the_book_builds_and_its_index_links_every_chapter(site):
@@ -109,3 +114,52 @@ def test_missing_chapters_name_the_command_that_makes_them(tmp_path, monkeypatch
     shutil.copy2(Path(__file__).parents[1] / "notebooks" / "01_cvar.ipynb", tmp_path / "notebooks")
     with pytest.raises(book.BookError, match=r"thesis-rl figures --profile smoke"):
         book.build_book("smoke")
+
+
+def _bib_keys() -> list[str]:
+    text = (Path(book.__file__).parent / "references.bib").read_text()
+    return re.findall(r"^@\w+\{([\w-]+),", text, flags=re.M)
+
+
+def test_the_bibliography_page_lists_every_reference(site):
+    keys = _bib_keys()
+    assert {"armengol2020thesis", "dabney2018iqn", "agarwal2021precipice"} <= set(keys)
+    page = (site / "references.html").read_text()
+    entries = re.findall(r'<div class="citation" id="id\d+" role="doc-biblioentry">', page)
+    assert len(entries) == len(keys), "every entry of references.bib is on the references page"
+    assert "references.html" in _parse(site / "index.html").links
+
+
+@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+def test_each_chapter_cites_from_the_bibliography(site, nb):
+    html = (site / f"{nb.stem}.html").read_text()
+    assert "{cite" not in html, "an unresolved citation role"
+    cites = [h for h in _parse(site / f"{nb.stem}.html").links if h.startswith("references.html#")]
+    assert cites, f"{nb.stem} cites nothing from the bibliography"
+
+
+@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+def test_each_chapter_page_has_launch_download_and_copy_buttons(site, nb):
+    page = _parse(site / f"{nb.stem}.html")
+    path = f"notebooks/{nb.name}"
+    assert any(h.startswith("https://mybinder.org/v2/gh/example-org/thesis_rl/") and
+               h.endswith(f"tree/{path}") for h in page.links), "no Binder button"  # fmt: skip
+    assert f"https://colab.research.google.com/github/example-org/thesis_rl/blob/main/{path}" in (
+        page.links
+    ), "no Colab button"
+    assert f"_sources/{nb.name}" in page.links, "no download of the chapter's notebook"
+    assert (site / "_sources" / nb.name).exists()
+    assert any("clipboard" in s or "copybutton" in s for s in page.scripts), "no copy buttons"
+
+
+def test_shown_source_wraps_instead_of_scrolling(site):
+    css = (site / "_static" / "book.css").read_text()
+    assert re.search(r"div\.highlight pre[^{]*\{[^}]*white-space:\s*pre-wrap", css)
+
+
+def test_without_a_repository_the_pages_have_no_launch_buttons(monkeypatch, tmp_path):
+    monkeypatch.setenv("THESIS_RL_REPOSITORY_URL", "")
+    assert book.repository_url() == ""
+    monkeypatch.delenv("THESIS_RL_REPOSITORY_URL")
+    monkeypatch.setenv("THESIS_RL_ROOT", str(tmp_path))  # not a git checkout: no remote
+    assert book.repository_url() == ""

@@ -56,6 +56,9 @@ jobs:
             datasets
           key: ${{ steps.restore.outputs.cache-primary-key }}
       - name: Build the book
+        env:
+          THESIS_RL_REPOSITORY_URL: ${{ github.server_url }}/${{ github.repository }}  # launch buttons
+          THESIS_RL_REPOSITORY_BRANCH: ${{ github.ref_name }}
         run: .venv/bin/thesis-rl book --profile quick --out site
       - uses: actions/upload-pages-artifact@v3
         with:

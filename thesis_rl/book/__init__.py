@@ -9,9 +9,11 @@ myst-nb into ``build/book/<profile>/html`` without executing anything: the outpu
 from __future__ import annotations
 
 import json
+import os
 import pkgutil
 import re
 import shutil
+import subprocess
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -143,7 +145,7 @@ def landing_page(chapters: Iterable[Path], profile: str) -> str:
         f"## Results\n\n{_readme_section('Results (profile quick)')}\n\n"
         f"```{{toctree}}\n:caption: Chapters\n:maxdepth: 1\n\n{toc}\n```\n\n"
         "```{toctree}\n:caption: Results and reference\n:maxdepth: 1\n\n"
-        "results/index\napi/index\n```\n"
+        "results/index\nreferences\napi/index\n```\n"
     )
 
 
@@ -224,6 +226,36 @@ def api_pages() -> dict[str, str]:
 # --- the build -----------------------------------------------------------------------------------
 
 
+#: The bibliography page: every work the chapters and the API reference cite.
+REFERENCES_PAGE = """# References
+
+The thesis, the papers its method builds on and those this companion cites besides.
+
+```{bibliography}
+:all:
+```
+"""
+
+
+def repository_url() -> str:
+    """Where the book's launch buttons open the chapters: ``$THESIS_RL_REPOSITORY_URL``, else the
+    checkout's ``origin`` remote when it is a GitHub URL, else "" (no launch buttons)."""
+    env = os.environ.get("THESIS_RL_REPOSITORY_URL")
+    if env is not None:
+        return env.rstrip("/")
+    try:
+        remote = subprocess.run(
+            ["git", "-C", str(project_root()), "remote", "get-url", "origin"],
+            capture_output=True, text=True, timeout=10, check=False,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    m = re.fullmatch(
+        r"(?:https://github\.com/|git@github\.com:)([\w.-]+/[\w.-]+?)(?:\.git)?", remote
+    )
+    return f"https://github.com/{m.group(1)}" if m else ""
+
+
 def stage(profile: str, source: Path) -> Path:
     """Write the book's Sphinx source for ``profile`` into ``source`` (emptied first)."""
     chapters = executed_chapters(profile)
@@ -232,7 +264,13 @@ def stage(profile: str, source: Path) -> Path:
     (source / "_static").mkdir(parents=True)
     shutil.copy2(HERE / "conf.py", source / "conf.py")
     shutil.copy2(HERE / "book.css", source / "_static" / "book.css")
-    pages = {"index.md": landing_page(chapters, profile), **results_pages(source), **api_pages()}
+    shutil.copy2(HERE / "references.bib", source / "references.bib")
+    pages = {
+        "index.md": landing_page(chapters, profile),
+        "references.md": REFERENCES_PAGE,
+        **results_pages(source),
+        **api_pages(),
+    }
     for name, text in pages.items():
         (source / name).parent.mkdir(parents=True, exist_ok=True)
         (source / name).write_text(text)
@@ -262,7 +300,11 @@ def build_book(profile: str = "quick", out: str | Path | None = None, quiet: boo
     ]
     if quiet:
         args.insert(0, "-q")
-    if build_main(args) != 0:
+    from ..figures import environment
+
+    with environment({"THESIS_RL_REPOSITORY_URL": repository_url()}):  # read by the staged conf.py
+        status = build_main(args)
+    if status != 0:
         raise BookError(f"Sphinx could not build the book from {source} (see its messages above)")
     index = html / "index.html"
     atomic_write_text(html / ".nojekyll", "")  # static hosts serve the _static folder as is
