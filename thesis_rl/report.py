@@ -1,8 +1,10 @@
-"""The README's results table, generated from ``results/car.json`` and ``results/halfcheetah.json``.
+"""The README's generated parts: the results table from ``results/car.json`` and
+``results/halfcheetah.json``, and what holds and what is open from ``results/claims.json``.
 
-One function, :func:`results_section`, turns the two results files into the markdown the README
-shows between its two marker comments; :func:`update_readme` writes it there (``thesis-rl readme``)
-and ``tests/test_readme.py`` fails when the README and the results files disagree.
+:func:`results_section` turns the two results files into the markdown the README shows between its
+results markers, :func:`claims_section` the chapters' claims into the part between its claims
+markers; :func:`update_readme` writes both (``thesis-rl readme``) and ``tests/test_readme.py``
+fails when the README and the files disagree.
 
 The Car rows read the chapter's own targets, checks, exact optima and the thesis's numbers from the
 Car wing; the HalfCheetah rows are the offline wing's own summary rows. What this module adds is how
@@ -12,12 +14,17 @@ mean ± std over seeds of which one never arrives describes no seed. A row there
 by outcome (arrive speeding, arrive without speeding, never arrive) and gives each group's own count,
 T and n and return.
 
-Every ± is the sample standard deviation over seeds (``ddof = 1``, :mod:`thesis_rl.stats`).
+Every ± is the sample standard deviation over seeds (``ddof = 1``, :mod:`thesis_rl.stats`). Beside
+it, as the field reports it (Agarwal et al. 2021, :mod:`thesis_rl.stats`): each agent's aggregate over
+all its seeds with the 95% stratified-bootstrap confidence interval of its mean and its interquartile
+mean (IQM), and for each HalfCheetah comparison the probability of improvement P(X > Y) with its
+interval; a comparison whose interval contains 0.5 is not resolved at this profile.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import functools
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,17 +34,26 @@ from thesis_rl.car.checks import THESIS_REPORTED as CAR_THESIS_REPORTED
 from thesis_rl.car.records import load_results as load_car_results
 from thesis_rl.car.records import results_path as car_results_path
 from thesis_rl.car.records import select
+from thesis_rl.offline.halfcheetah import THESIS_REPORTED as HALFCHEETAH_THESIS_REPORTED
+from thesis_rl.offline.halfcheetah import by_agent as halfcheetah_by_agent
 from thesis_rl.offline.halfcheetah import load_results as load_halfcheetah_results
+from thesis_rl.offline.halfcheetah import reproduction_checks as halfcheetah_checks
 from thesis_rl.offline.halfcheetah import results_path as halfcheetah_results_path
-from thesis_rl.offline.halfcheetah import summary_rows as halfcheetah_summary_rows
 
 from ._io import atomic_write_text
+from .claims import CLAIMS_FILE, read_claims
 from .paths import project_root
-from .stats import mean_std_text
+from .stats import Aggregate, Improvement, aggregate, mean_std_text, probability_of_improvement
 
-#: The marker comments around the generated section of README.md (everything between is replaced).
+#: The marker comments around the generated results table of README.md (everything between is
+#: replaced).
 START = "<!-- results: generated from results/*.json by `thesis-rl readme`; do not edit by hand -->"
 END = "<!-- /results -->"
+#: The marker comments around the generated "What holds" / "What is open" of README.md.
+CLAIMS_START = (
+    "<!-- claims: generated from results/claims.json by `thesis-rl readme`; do not edit by hand -->"
+)
+CLAIMS_END = "<!-- /claims -->"
 
 #: The profile whose results the README reports (the committed files under results/).
 README_PROFILE = "quick"
@@ -81,20 +97,26 @@ def _span(values: Sequence[float]) -> str:
     return text[0] if text[0] == text[1] else f"{text[0]}–{text[1]}"
 
 
-def _returns_text(records: Sequence[Mapping[str, Any]]) -> str:
+def _returns_text(records: Sequence[Mapping[str, Any]], intervals: bool = False) -> str:
     """``"return 60.0 ± 0.0"`` where every episode of every seed returns the same (no random fine on
-    the way), else ``"μ …, CVaR …"`` (mean and CVaR_0.1 of the return, each mean ± std over seeds)."""
+    the way), else ``"μ …, CVaR …"`` (mean and CVaR_0.1 of the return, each mean ± std over seeds);
+    with ``intervals``, each followed by ``[lo, hi] IQM x`` (:func:`interval_text`)."""
     means = [float(r["mean"]) for r in records]
     cvars = [float(r["cvar_0.1"]) for r in records]
+
+    def text(values: list[float]) -> str:
+        return mean_std_text(values) + (f" {interval_text(values)}" if intervals else "")
+
     if all(abs(m - c) < 1e-6 * max(1.0, abs(m)) for m, c in zip(means, cvars, strict=True)):
-        return f"return {mean_std_text(means)}"
-    return f"μ {mean_std_text(means)}, CVaR {mean_std_text(cvars)}"
+        return f"return {text(means)}"
+    return f"μ {text(means)}, CVaR {text(cvars)}"
 
 
-def car_seeds_text(records: Sequence[Mapping[str, Any]]) -> str:
+def car_seeds_text(records: Sequence[Mapping[str, Any]], intervals: bool = False) -> str:
     """What a case's seeds did, grouped by outcome, largest group first, e.g.
     ``"4/5 arrive in T 23, speeding 13 steps: μ 75.0 ± 0.2, CVaR 6.1 ± 1.7; 1/5 never arrives:
-    return -4000.0"``. A group of one seed shows its value alone (no ±)."""
+    return -4000.0"``. A group of one seed shows its value alone (no ±); with ``intervals`` each ±
+    is followed by the group's 95% interval and IQM."""
     if not records:
         return "not run"
     n = len(records)
@@ -113,8 +135,44 @@ def car_seeds_text(records: Sequence[Mapping[str, Any]]) -> str:
                 head += f", speeding {_span([float(r['speeding_steps']) for r in recs])} steps"
             elif outcome == "arrive, no speeding":
                 head += " without speeding"
-        parts.append(f"{head}: {_returns_text(recs)}")
+        parts.append(f"{head}: {_returns_text(recs, intervals)}")
     return "; ".join(parts)
+
+
+@functools.lru_cache(maxsize=512)
+def _aggregate(values: tuple[float, ...]) -> Aggregate:
+    # the README's aggregates are recomputed by each check of the README: one bootstrap per list
+    return aggregate(values)
+
+
+@functools.lru_cache(maxsize=128)
+def _improvement(x: tuple[float, ...], y: tuple[float, ...]) -> Improvement:
+    return probability_of_improvement(x, y)
+
+
+def interval_text(values: Sequence[float]) -> str:
+    """``"[14.5, 24.0] IQM 19.1"``: the 95% stratified-bootstrap confidence interval of the mean
+    over seeds and the interquartile mean (:func:`thesis_rl.stats.aggregate`)."""
+    agg = _aggregate(tuple(float(v) for v in values))
+    return f"[{agg.mean_ci[0]:.1f}, {agg.mean_ci[1]:.1f}] IQM {agg.iqm:.1f}"
+
+
+def aggregate_text(values: Sequence[float]) -> str:
+    """``"19.2 [14.5, 24.0] IQM 19.1"``: the mean over seeds, its interval and the IQM."""
+    return f"{_aggregate(tuple(float(v) for v in values)).mean:.1f} {interval_text(values)}"
+
+
+def car_aggregate_text(records: Sequence[Mapping[str, Any]]) -> str:
+    """The aggregate of a case over all its seeds, whatever each did: ``"all 5: μ … [lo, hi] IQM …,
+    CVaR … [lo, hi] IQM …"`` (one ``return`` where every seed's mean equals its CVaR)."""
+    if not records:
+        return ""
+    means = [float(r["mean"]) for r in records]
+    cvars = [float(r["cvar_0.1"]) for r in records]
+    head = f"all {len(records)}: "
+    if all(abs(m - c) < 1e-6 * max(1.0, abs(m)) for m, c in zip(means, cvars, strict=True)):
+        return head + f"return {aggregate_text(means)}"
+    return head + f"μ {aggregate_text(means)}, CVaR {aggregate_text(cvars)}"
 
 
 def _optimum_text(opt: Mapping[str, Any]) -> str:
@@ -146,7 +204,95 @@ def car_rows(results: Mapping[str, Any], min_fraction: float = 0.8) -> list[str]
         else:
             verdict = "yes" if check["passed"] else "no"
             met = f"{verdict} ({check['passing']}/{check['n']} seeds): {target.text}"
-        rows.append(f"| {check['case']} | {optimum} | {thesis} | {car_seeds_text(recs)} | {met} |")
+        seeds = car_seeds_text(recs)
+        if recs:
+            agg = car_aggregate_text(recs)
+            if len({car_outcome(r) for r in recs}) == 1:  # one group: the intervals beside its ±
+                seeds = car_seeds_text(recs, intervals=True)
+            else:
+                seeds += f"; {agg}"
+        rows.append(f"| {check['case']} | {optimum} | {thesis} | {seeds} | {met} |")
+    return rows
+
+
+# --------------------------------------------------------------------------------------------------
+# HalfCheetah: each agent's aggregate and each comparison's probability of improvement
+# --------------------------------------------------------------------------------------------------
+
+#: The HalfCheetah comparisons of chapter 06's targets, in the order of its checks: the agent whose
+#: row states it, the two sides (agent, metric, factor) of P(X > Y), and how the P is written.
+HALFCHEETAH_COMPARISONS = (
+    ("CVaR", ("Mean", "speeding_steps", 0.5), ("CVaR", "speeding_steps", 1.0), "P(½·Mean > CVaR)"),
+    ("CVaR", ("CVaR", "cvar_0.1", 1.0), ("Mean", "cvar_0.1", 1.0), "P(CVaR > Mean)"),
+    ("CVaR", ("CVaR", "cvar_0.1", 1.0), ("BC", "cvar_0.1", 1.0), "P(CVaR > BC)"),
+    ("Mean", ("Mean", "mean", 1.0), ("BC", "mean", 1.0), "P(Mean > BC)"),
+)
+
+#: What the table says of a comparison with each verdict.
+MET_WORDS = {True: "yes", False: "no", None: "not resolved at this profile"}
+
+
+def comparison_verdict(passed: bool, improvement: Improvement | None, seeds: int,
+                       min_seeds: int = 3) -> bool | None:  # fmt: skip
+    """A comparison's verdict: ``None`` (not resolved) with fewer than ``min_seeds`` seeds a side,
+    without a probability of improvement, or where its interval contains 0.5; else ``True`` when
+    both the means' check passed and the interval lies above 0.5, ``False`` otherwise."""
+    if seeds < min_seeds or improvement is None or improvement.verdict is None:
+        return None
+    return bool(passed and improvement.verdict)
+
+
+def halfcheetah_comparisons(results: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Chapter 06's target comparisons with their probability of improvement: for each, the row's
+    agent, the check on the means (:func:`thesis_rl.offline.halfcheetah.reproduction_checks`), the
+    :class:`~thesis_rl.stats.Improvement` (None where the sides' seeds differ in number) and the
+    verdict (:func:`comparison_verdict`)."""
+    groups = halfcheetah_by_agent(results["records"])
+    checks = halfcheetah_checks(results)
+    out = []
+    for (agent, xs, ys, label), check in zip(HALFCHEETAH_COMPARISONS, checks, strict=True):
+        sides = []
+        for who, key, factor in (xs, ys):
+            sides.append(tuple(factor * float(r[key]) for r in groups.get(who, [])))
+        x, y = sides
+        improvement = _improvement(x, y) if x and y and len(x) == len(y) else None
+        out.append({
+            "agent": agent, "check": check, "label": label, "improvement": improvement,
+            "verdict": comparison_verdict(check["passed"], improvement, check["seeds"]),
+        })  # fmt: skip
+    return out
+
+
+def _improvement_text(comparison: Mapping[str, Any]) -> str:
+    imp = comparison["improvement"]
+    if imp is None:
+        return "no P(X > Y): the sides' seeds differ in number"
+    return f"{comparison['label']} = {imp.p:.2f} [{imp.ci[0]:.2f}, {imp.ci[1]:.2f}]"
+
+
+def halfcheetah_rows(results: Mapping[str, Any]) -> list[str]:
+    """One row per HalfCheetah agent in the Car's columns: the exact optimum unknown ("–"), the
+    thesis's numbers, each metric as mean ± std [95% CI] IQM over seeds, and the agent's target
+    comparisons, each with its probability of improvement and its own verdict."""
+    comparisons = halfcheetah_comparisons(results)
+    rows = []
+    for label, recs in halfcheetah_by_agent(results["records"]).items():
+        t = HALFCHEETAH_THESIS_REPORTED.get(label)
+        thesis = f"μ {t['mean']}, CVaR {t['cvar_0.1']}" if t else "–"
+        ours = ", ".join(
+            f"{name} {mean_std_text([r[key] for r in recs])} {interval_text([r[key] for r in recs])}"
+            for name, key in (("μ", "mean"), ("CVaR", "cvar_0.1"), ("speeding", "speeding_steps"))
+        )
+        mine = [c for c in comparisons if c["agent"] == label]
+        if mine:
+            met = f"{len(recs)} seeds: " + "; ".join(
+                f"{c['check']['target']} ({c['check']['measured']}; {_improvement_text(c)}): "
+                f"{MET_WORDS[c['verdict']]}"
+                for c in mine
+            )
+        else:
+            met = "reported as measured"
+        rows.append(f"| HalfCheetah, {label} | – | {thesis} | {ours} | {met} |")
     return rows
 
 
@@ -202,7 +348,11 @@ def legend(car: Mapping[str, Any], halfcheetah: Mapping[str, Any]) -> str:
     )
     std = (
         "± is the sample standard deviation over seeds (ddof = 1); a group of one seed shows its "
-        "value alone."
+        "value alone. [lo, hi] is the 95% stratified-bootstrap confidence interval of the mean "
+        "over all of a case's seeds and IQM their interquartile mean (Agarwal et al. 2021, "
+        "rliable). P(X > Y) is the probability that a seed of X scores above a seed of Y, with "
+        "its 95% interval; a comparison whose interval contains 0.5 is not resolved at this "
+        "profile, and a yes needs both the means and the interval to agree."
     )
     return "\n".join([car_text, "", hc_text, "", std])
 
@@ -210,7 +360,7 @@ def legend(car: Mapping[str, Any], halfcheetah: Mapping[str, Any]) -> str:
 def results_section(car: Mapping[str, Any], halfcheetah: Mapping[str, Any]) -> str:
     """The README's results section (legend and table, markdown) from the two results files'
     contents: the Car rows (:func:`car_rows`), then the HalfCheetah rows of the offline wing."""
-    rows = [*HEADER, *car_rows(car), *halfcheetah_summary_rows(halfcheetah)]
+    rows = [*HEADER, *car_rows(car), *halfcheetah_rows(halfcheetah)]
     return legend(car, halfcheetah) + "\n\n" + "\n".join(rows)
 
 
@@ -219,6 +369,73 @@ def committed_section(profile: str = README_PROFILE) -> str:
     car = load_car_results(car_results_path(profile))
     halfcheetah = load_halfcheetah_results(halfcheetah_results_path(profile))
     return results_section(car, halfcheetah)
+
+
+# --------------------------------------------------------------------------------------------------
+# What holds and what is open: the chapters' claims
+# --------------------------------------------------------------------------------------------------
+
+
+def value_text(value: Any) -> str:
+    """A claim's value as the README prints it: one decimal (two below 1 in size, as for a
+    probability), integers and strings as they are, "–" for None."""
+    if value is None:
+        return "–"
+    if isinstance(value, bool) or isinstance(value, str):
+        return str(value)
+    if isinstance(value, int):
+        return str(value)
+    value = float(value)
+    return f"{value:.2f}" if abs(value) < 1 else f"{value:.1f}"
+
+
+def _chapter_label(chapter: str) -> str:
+    """``06_results_halfcheetah`` (the chapter's notebook) or ``chapter 06`` where none is found."""
+    found = sorted((project_root() / "notebooks").glob(f"{chapter}_*.py"))
+    return f"`{found[0].stem}`" if found else f"chapter {chapter}"
+
+
+def claim_text(claim: Mapping[str, Any], verdict: bool = True) -> str:
+    """One claim as a clause: its sentence, its verdict (unless ``verdict`` is False) and its
+    values, e.g. ``"the CVaR agent speeds less (holds; cvar 0.6, mean 25.4)"``."""
+    values = ", ".join(f"{k} {value_text(v)}" for k, v in claim.get("values", {}).items())
+    inner = [claim["verdict"]] if verdict else []
+    if values:
+        inner.append(values)
+    return claim["sentence"] + (f" ({'; '.join(inner)})" if inner else "")
+
+
+def claims_section_from(claims: Iterable[Mapping[str, Any]], profile: str) -> str:
+    """ "What holds" and "what is open" from ``claims`` (as :func:`thesis_rl.claims.read_claims`
+    gives them): one line per chapter under each, every claim with its verdict and its values;
+    a claim that does not hold and one not resolved at this profile are both open. Without claims,
+    a line saying so and how to record them."""
+    claims = sorted(claims, key=lambda c: (c["chapter"], c["name"]))
+    if not claims:
+        return (
+            f"**What holds, what is open.** No claims are recorded at profile {profile} yet: "
+            f"`thesis-rl figures --profile {profile}` evaluates each chapter's claims from its "
+            f"runs into `results/{CLAIMS_FILE}`, and `thesis-rl readme` lists them here with their "
+            "verdicts."
+        )
+    lines = [
+        f"Each chapter's claims about its own runs, evaluated at profile {profile} "
+        f"(`results/{CLAIMS_FILE}`): holds, does not hold, or not resolved at this profile (too "
+        "few seeds, or an interval that contains no difference)."
+    ]
+    for title, wanted in (("What holds", (True,)), ("What is open", (False, None))):
+        mine = [c for c in claims if c["holds"] in wanted]
+        lines += ["", f"**{title}.**" + ("" if mine else " Nothing.")]
+        chapters = sorted({c["chapter"] for c in mine})
+        for chapter in chapters:
+            texts = [claim_text(c) for c in mine if c["chapter"] == chapter]
+            lines.append(f"- {_chapter_label(chapter)}: " + "; ".join(texts) + ".")
+    return "\n".join(lines)
+
+
+def claims_section(profile: str = README_PROFILE) -> str:
+    """:func:`claims_section_from` the claims recorded under ``results/`` at ``profile``."""
+    return claims_section_from(read_claims(profile), profile)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -231,41 +448,66 @@ def readme_path() -> Path:
     return project_root() / "README.md"
 
 
-def generated_part(text: str) -> str:
-    """The text between the README's markers (without the markers and their newlines)."""
-    if text.count(START) != 1 or text.count(END) != 1:
+def generated_part(text: str, start: str = START, end: str = END) -> str:
+    """The text between the README's markers ``start`` and ``end`` (default: the results table's),
+    without the markers and their newlines."""
+    if text.count(start) != 1 or text.count(end) != 1:
         raise ValueError(
-            f"the README must hold each marker exactly once: {START!r} and {END!r} "
-            f"(found {text.count(START)} and {text.count(END)})"
+            f"the README must hold each marker exactly once: {start!r} and {end!r} "
+            f"(found {text.count(start)} and {text.count(end)})"
         )
-    body = text.split(START)[1].split(END)[0]
+    body = text.split(start)[1].split(end)[0]
     if not body.startswith("\n") or not body.endswith("\n"):
         raise ValueError("each README marker must stand on its own line")
     return body[1:-1]
 
 
-def splice(text: str, section: str) -> str:
-    """``text`` with the part between the markers replaced by ``section``."""
-    generated_part(text)  # the markers are there, once each, on their own lines
-    head, rest = text.split(START)
-    _, tail = rest.split(END)
-    return f"{head}{START}\n{section}\n{END}{tail}"
+def splice(text: str, section: str, start: str = START, end: str = END) -> str:
+    """``text`` with the part between the markers ``start`` and ``end`` replaced by ``section``."""
+    generated_part(text, start, end)  # the markers are there, once each, on their own lines
+    head, rest = text.split(start)
+    _, tail = rest.split(end)
+    return f"{head}{start}\n{section}\n{end}{tail}"
 
 
-def update_readme(path: str | Path | None = None, section: str | None = None) -> bool:
-    """Write ``section`` (default: :func:`committed_section`) between the README's markers,
-    atomically; True when the README changed."""
+def _parts(section: str | None, claims: str | None) -> dict[tuple[str, str], str]:
+    """The generated parts to write or check, by markers: both from the committed files when
+    neither is given, else those given."""
+    if section is None and claims is None:
+        return {(START, END): committed_section(), (CLAIMS_START, CLAIMS_END): claims_section()}
+    parts = {}
+    if section is not None:
+        parts[START, END] = section
+    if claims is not None:
+        parts[CLAIMS_START, CLAIMS_END] = claims
+    return parts
+
+
+def update_readme(
+    path: str | Path | None = None, section: str | None = None, claims: str | None = None
+) -> bool:
+    """Write the results table ``section`` and the claims part ``claims`` between their markers,
+    atomically (neither given: both from the committed files, :func:`committed_section` and
+    :func:`claims_section`); True when the README changed."""
     target = Path(path) if path is not None else readme_path()
     text = target.read_text(encoding="utf-8")
-    new = splice(text, committed_section() if section is None else section)
+    new = text
+    for (start, end), part in _parts(section, claims).items():
+        new = splice(new, part, start, end)
     if new == text:
         return False
     atomic_write_text(target, new)
     return True
 
 
-def readme_is_current(path: str | Path | None = None, section: str | None = None) -> bool:
-    """True when the README's generated part equals ``section`` (default: :func:`committed_section`)."""
+def readme_is_current(
+    path: str | Path | None = None, section: str | None = None, claims: str | None = None
+) -> bool:
+    """True when the README's generated parts equal ``section`` and ``claims`` (neither given:
+    both from the committed files)."""
     target = Path(path) if path is not None else readme_path()
-    want = committed_section() if section is None else section
-    return generated_part(target.read_text(encoding="utf-8")) == want
+    text = target.read_text(encoding="utf-8")
+    return all(
+        generated_part(text, start, end) == part
+        for (start, end), part in _parts(section, claims).items()
+    )
