@@ -1,7 +1,8 @@
 """The book: built from the smoke-executed chapters with warnings as errors, then read as HTML.
 
 The chapters are executed once per test session by the smoke figure batch (``smoke_batch`` in
-conftest.py); the book itself executes nothing."""
+conftest.py); the book itself executes nothing. The numbers of the chapters' prose are glued
+(myst-nb): the book shows each as text, and a key that no cell glued fails the build."""
 
 from __future__ import annotations
 
@@ -109,3 +110,68 @@ def test_missing_chapters_name_the_command_that_makes_them(tmp_path, monkeypatch
     shutil.copy2(Path(__file__).parents[1] / "notebooks" / "01_cvar.ipynb", tmp_path / "notebooks")
     with pytest.raises(book.BookError, match=r"thesis-rl figures --profile smoke"):
         book.build_book("smoke")
+
+
+GLUE = re.compile(r"\{glue(?::\w+)?\}`")
+
+
+def test_glued_numbers_render_as_text_and_no_role_is_left(site):
+    """Every ``{glue:text}`KEY``` a chapter cites became the glued text in the page (a missing
+    key fails the build, see below), so no page shows the role itself."""
+    for nb in figures.chapter_notebooks():
+        cited = sum(
+            len(GLUE.findall("".join(c["source"])))
+            for c in json.loads(nb.read_text())["cells"]
+            if c["cell_type"] == "markdown"
+        )
+        text = (site / f"{nb.stem}.html").read_text()
+        assert "glue:" not in text, f"{nb.stem}: a glue role is shown as raw text"
+        assert text.count('class="pasted-text"') >= cited, f"{nb.stem}: a glued value is missing"
+
+
+def _glue_output(name: str, value: str) -> dict:
+    """A code cell's output as :func:`thesis_rl.display.glue` leaves it (myst-nb's hidden glue)."""
+    from IPython.core.formatters import format_display_data
+
+    bundle, meta = format_display_data(value)
+    prefix = "application/papermill.record/"
+    meta["scrapbook"] = {"name": name, "mime_prefix": prefix}
+    data = {prefix + k: v for k, v in bundle.items()}
+    return {"output_type": "display_data", "data": data, "metadata": meta}
+
+
+def _tiny_book(root: Path, cited: str) -> tuple[int, Path]:
+    """A one-page book with the book's own Sphinx configuration, built with warnings as errors
+    as :func:`thesis_rl.book.build_book` builds it: a chapter gluing ``demo-value`` and citing
+    ``cited``. Returns Sphinx's exit status and the page."""
+    from sphinx.cmd.build import build_main
+
+    source = root / "source"
+    (source / "_static").mkdir(parents=True)
+    shutil.copy2(book.HERE / "conf.py", source / "conf.py")
+    shutil.copy2(book.HERE / "book.css", source / "_static" / "book.css")
+    (source / "index.md").write_text("# Tiny\n\n```{toctree}\nchapter\n```\n")
+    cells = [
+        {"cell_type": "markdown", "id": "a", "metadata": {}, "source": ["# Chapter"]},
+        {"cell_type": "code", "id": "b", "metadata": {}, "execution_count": 1,
+         "source": ["glue('demo-value', -12.3)"], "outputs": [_glue_output("demo-value", "−12.3")]},
+        {"cell_type": "markdown", "id": "c", "metadata": {},
+         "source": [f"The value is {{glue:text}}`{cited}` at this profile."]},
+    ]  # fmt: skip
+    nb = {"cells": cells, "nbformat": 4, "nbformat_minor": 5,
+          "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3",
+                                      "language": "python"}}}  # fmt: skip
+    (source / "chapter.ipynb").write_text(json.dumps(nb))
+    html = root / "html"
+    status = build_main(["-q", "-b", "html", "-W", "--keep-going", "-d", str(root / "doctrees"),
+                         str(source), str(html)])  # fmt: skip
+    return status, html / "chapter.html"
+
+
+def test_the_books_configuration_renders_a_glued_value_and_fails_on_a_missing_key(tmp_path, capsys):
+    status, page = _tiny_book(tmp_path / "ok", "demo-value")
+    assert status == 0
+    assert '<span class="pasted-text">−12.3</span> at this profile' in page.read_text()
+    status, _ = _tiny_book(tmp_path / "missing", "demo-missing")
+    assert status != 0, "a glue key no cell glued must fail the book's build"
+    assert "No key 'demo-missing' found in glue data" in capsys.readouterr().err
