@@ -9,7 +9,10 @@
 - :func:`seed_outcomes`: what the seeds' policies do, counted, so that a table never averages a
   seed that never arrives with seeds that do;
 - :func:`summary_table`, :func:`results_table`, :func:`selection_table`, :func:`cruise_table`:
-  the chapters' result tables, each a :func:`thesis_rl.display.markdown_table`.
+  the chapters' result tables, each a :func:`thesis_rl.display.markdown_table`;
+- :func:`target_claims`, :func:`comparison_claim`, :func:`car_claims` (chapter 04) and
+  :func:`diagnosis_claims` (chapter 07): the chapters' statements about their runs as
+  :class:`thesis_rl.claims.Claim`, evaluated from the same checks and records as the tables.
 """
 
 from __future__ import annotations
@@ -23,9 +26,10 @@ from typing import Any
 
 import numpy as np
 
+from ..claims import Claim
 from ..display import markdown_table
 from ..envs.car import optimal_plan
-from ..stats import mean_std_text
+from ..stats import aggregate, mean_std_text, probability_of_improvement
 from .grid import ALPHA, CASES, case_params
 from .records import SELECTIONS, as_results, select
 
@@ -151,6 +155,8 @@ class Target:
     recipe: str = "thesis"
     """The records' recipe (:func:`thesis_rl.car.records.run_recipe`): the thesis's, or the
     cruise option."""
+    measured: str = ""
+    """For a target reported as measured: what its predicate asks, for the chapter's claim."""
 
     @property
     def thesis(self) -> bool:
@@ -216,6 +222,7 @@ TARGETS: tuple[Target, ...] = (
     Target(
         0.2, "CVaR", "reported as measured (thesis: μ 0, CVaR_0.1 0)", _safe(10.0),
         "CVaR_0.1 = 20 (the optimum)", lambda r: r["cvar_0.1"] >= 20 - _EPS, scored=False,
+        measured="cautious as the thesis reports (speeds < 0.5 steps/episode, CVaR_0.1 ≥ 10)",
     ),
     Target(
         0.2, "CVaR", "speeds < 0.5 steps/episode, CVaR_0.1 ≥ 0", _safe(0.0),
@@ -230,6 +237,7 @@ TARGETS: tuple[Target, ...] = (
         0.2, "CVaR", "reported as measured (thesis: μ 60, CVaR_0.1 60)", _safe(50.0),
         "CVaR_0.1 = 70 (the optimum)", lambda r: r["cvar_0.1"] >= 70 - _EPS, preset="final",
         scored=False,
+        measured="cautious as the thesis reports (speeds < 0.5 steps/episode, CVaR_0.1 ≥ 50)",
     ),
     Target(
         0.2, "CVaR", "no speeding, CVaR_0.1 ≥ 50", _safe(50.0),
@@ -249,6 +257,16 @@ def target_case(t: Target) -> str:
     tags += ["selected checkpoint"] if t.selection == "best" else []
     suffix = f" ({', '.join(tags)})" if tags else ""
     return f"{t.preset}, P = {t.P:g}, {t.agent}{suffix}"
+
+
+def target_name(t: Target) -> str:
+    """A target's claim name, e.g. ``target-draft-p02-cvar-static`` or
+    ``target-draft-p1-mean-cruise-selected``."""
+    parts = ["target", t.preset, "p" + f"{t.P:g}".replace(".", ""), t.agent.lower()]
+    parts += [t.objective] if t.objective != "thesis" else []
+    parts += ["cruise"] if t.recipe == "cruise" else []
+    parts += ["selected"] if t.selection == "best" else []
+    return "-".join(parts)
 
 
 def reproduction_checks(
@@ -280,6 +298,10 @@ def reproduction_checks(
                 "n": n,
                 "passed": (n > 0 and k >= need) if t.scored else None,
                 "extra": f"{extra}/{n}: {t.extra_text}",
+                "need": need,
+                "name": target_name(t),
+                "claim": t.measured or t.text,
+                "met": n > 0 and k >= need,
             }
         )
     return out
@@ -406,3 +428,213 @@ def cruise_table(results: Mapping[str, Any] | str | Path, preset: str = "draft")
     header = ("agent", "seed", "recipe, final", "recipe, selected", "cruise, final",
               "cruise, selected")  # fmt: skip
     return markdown_table(rows, header, "lrllll")
+
+
+# --------------------------------------------------------------------------------------------------
+# The chapters' claims
+# --------------------------------------------------------------------------------------------------
+
+#: Seeds per side that a comparison over seeds needs before it can be resolved (the thesis's five).
+MIN_COMPARISON_SEEDS = 5
+
+
+def target_claims(checks: Sequence[Mapping[str, Any]], chapter: str, profile: str) -> list[Claim]:
+    """One claim per reproduction check (:func:`reproduction_checks`): "case: target in at least
+    k of n seeds". It holds when enough seeds meet the target, also for a target the tables report
+    as measured (there the claim is the thesis's report); without records it is not resolved."""
+    out = []
+    for c in checks:
+        n = c["n"]
+        out.append(
+            Claim(
+                chapter=chapter,
+                name=c["name"],
+                sentence=f"{c['case']}: {c['claim']}, in at least {c['need']} of {n} seeds",
+                values={"passing": c["passing"], "seeds": n, "need": c["need"]},
+                holds=c["met"] if n > 0 else None,
+                profile=profile,
+                detail=f"{c['seeds']} meet it; {c['extra']}",
+                seeds=n,
+            )
+        )
+    return out
+
+
+def count_claim(
+    records: Sequence[Mapping[str, Any]],
+    passes: Callable[[Mapping[str, Any]], bool],
+    chapter: str,
+    name: str,
+    sentence: str,
+    profile: str,
+    min_fraction: float = 0.8,
+) -> Claim:
+    """A claim on each seed's record: it holds when at least ⌈min_fraction·n⌉ of the n seeds pass
+    (four of five, as for the targets); without records it is not resolved."""
+    n = len(records)
+    k = sum(bool(passes(r)) for r in records)
+    need = math.ceil(min_fraction * n - 1e-9)
+    return Claim(
+        chapter=chapter, name=name, sentence=sentence,
+        values={"passing": k, "seeds": n, "need": need},
+        holds=(k >= need) if n > 0 else None, profile=profile,
+        detail=f"{k}/{n} seeds pass, {need} needed", seeds=n,
+    )  # fmt: skip
+
+
+def comparison_claim(
+    x: Sequence[float],
+    y: Sequence[float],
+    chapter: str,
+    name: str,
+    sentence: str,
+    profile: str,
+    min_seeds: int = MIN_COMPARISON_SEEDS,
+) -> Claim:
+    """ "X scores above Y" over seeds: each side's mean and IQM with their 95% stratified-bootstrap
+    intervals (:func:`thesis_rl.stats.aggregate`) and the probability of improvement P(X > Y) with
+    its interval (:func:`thesis_rl.stats.probability_of_improvement`). It holds when the interval
+    lies above 0.5, does not when it lies below, and is not resolved when it contains 0.5, when a
+    side has fewer than ``min_seeds`` seeds or when the sides' seeds differ in number."""
+    values: dict[str, Any] = {}
+    for side, vals in (("x", x), ("y", y)):
+        if len(vals):
+            agg = aggregate(vals)
+            values |= {f"{side}-mean": agg.mean, f"{side}-mean-lo": agg.mean_ci[0],
+                       f"{side}-mean-hi": agg.mean_ci[1], f"{side}-iqm": agg.iqm,
+                       f"{side}-iqm-lo": agg.iqm_ci[0], f"{side}-iqm-hi": agg.iqm_ci[1]}  # fmt: skip
+    n = min(len(x), len(y))
+    holds, detail = None, f"{len(x)} against {len(y)} seeds, fewer than {min_seeds} a side"
+    if n >= 1 and len(x) == len(y):
+        imp = probability_of_improvement(x, y)
+        values |= {"p": imp.p, "p-lo": imp.ci[0], "p-hi": imp.ci[1]}
+        detail = f"{imp.text()} over {n} seeds a side"
+        if n >= min_seeds:
+            holds = imp.verdict
+        else:
+            detail += f"; fewer than {min_seeds} seeds a side"
+    return Claim(
+        chapter=chapter, name=name, sentence=sentence, values=values, holds=holds,
+        profile=profile, detail=detail, seeds=n,
+    )  # fmt: skip
+
+
+def _arrives(r: Mapping[str, Any]) -> bool:
+    return r["reached"] >= 1.0 - _EPS
+
+
+def _full_throttle(r: Mapping[str, Any]) -> bool:
+    return r["speeding_steps"] >= 8 - _EPS
+
+
+def _cautious(r: Mapping[str, Any]) -> bool:
+    """No speeding and arriving with a CVaR_0.1 of at least 0 (the static agent's target)."""
+    return _safe(0.0)(r) and _arrives(r)
+
+
+def _values(records: Sequence[Mapping[str, Any]], key: str) -> list[float]:
+    return [float(r[key]) for r in records]
+
+
+def car_claims(
+    results: Mapping[str, Any] | str | Path,
+    checks: Sequence[Mapping[str, Any]],
+    profile: str,
+) -> list[Claim]:
+    """Chapter 04's claims: the thesis's targets (from ``checks``, the chapter's
+    :func:`reproduction_checks` of :data:`THESIS_TARGETS`) and, in the draft Car's risk case, what
+    the thesis's two agents do and how they compare over seeds, and what its model selection
+    keeps."""
+    results = as_results(results)
+    recs = results["records"]
+    risk = dict(preset="draft", P=0.2, objective="thesis", recipe="thesis")
+    mean = select(recs, agent="Mean", selection="final", **risk)
+    cvar = select(recs, agent="CVaR", selection="final", **risk)
+    picked = select(recs, agent="CVaR", selection="best", **risk)
+    out = target_claims(checks, "04", profile)
+    out.append(count_claim(
+        mean + cvar, _arrives, "04", "risk-every-seed-arrives",
+        "In the draft Car's risk case (P = 0.2) the final policies of both agents arrive in every "
+        "evaluation episode, in every seed", profile, min_fraction=1.0,
+    ))  # fmt: skip
+    out.append(count_claim(
+        cvar, _full_throttle, "04", "cvar-not-risk-averse",
+        "The thesis's CVaR agent is not risk-averse at P = 0.2: its final policy stays at full "
+        "throttle (at least 8 speeding transitions per episode) in at least four of five seeds",
+        profile,
+    ))  # fmt: skip
+    out.append(comparison_claim(
+        _values(mean, "speeding_steps"), _values(cvar, "speeding_steps"), "04", "cvar-speeds-less",
+        "At P = 0.2 the thesis's CVaR agent speeds less often than its Mean agent (probability of "
+        "improvement of the speeding transitions per episode, final policies)", profile,
+    ))  # fmt: skip
+    out.append(comparison_claim(
+        _values(cvar, "cvar_0.1"), _values(mean, "cvar_0.1"), "04", "cvar-higher-tail",
+        "At P = 0.2 the thesis's CVaR agent has a higher evaluation CVaR_0.1 than its Mean agent "
+        "(probability of improvement, final policies)", profile,
+    ))  # fmt: skip
+    out.append(count_claim(
+        picked, _safe(10.0), "04", "selection-cautious",
+        "The thesis's model selection keeps a cautious checkpoint of the CVaR agent at P = 0.2 (no "
+        "speeding, CVaR_0.1 at least 10, the thesis's report) in at least four of five of the seeds "
+        "that kept one", profile,
+    ))  # fmt: skip
+    return out
+
+
+def diagnosis_claims(
+    results: Mapping[str, Any] | str | Path,
+    checks: Sequence[Mapping[str, Any]],
+    thresholds: Sequence[float],
+    best_threshold: float,
+    profile: str,
+) -> list[Claim]:
+    """Chapter 07's claims on the runs: this project's targets (from ``checks``, the chapter's
+    :func:`reproduction_checks` of :data:`PROJECT_TARGETS`), whether the two other CVaR readings
+    leave full throttle, whether the static agent's last thresholds (``thresholds``) lie below the
+    best one, and what the cruise option does at P = 1 against the thesis's recipe."""
+    results = as_results(results)
+    recs = results["records"]
+    risk = dict(preset="draft", P=0.2, agent="CVaR", selection="final")
+    nested = select(recs, objective="nested", **risk)
+    static = select(recs, objective="static", **risk)
+    out = target_claims(checks, "07", profile)
+    out.append(count_claim(
+        nested, _cautious, "07", "nested-cautious",
+        "The iterated-CVaR target's final policy is cautious at P = 0.2 (arrives without speeding, "
+        "CVaR_0.1 at least 0) in at least four of five seeds", profile,
+    ))  # fmt: skip
+    either = nested + static
+    out.append(count_claim(
+        either, lambda r: not _cautious(r), "07", "no-objective-escapes",
+        "Neither the iterated target nor the static agent reaches a cautious policy at P = 0.2 in "
+        "any seed (draft Car, final policies)", profile, min_fraction=1.0,
+    ))  # fmt: skip
+    below = sum(b < best_threshold for b in thresholds)
+    n = len(thresholds)
+    out.append(Claim(
+        chapter="07", name="static-threshold-low",
+        sentence="Every static agent's last threshold b lies below the best threshold (the "
+        "cruise's discounted return)",
+        values={"below": below, "seeds": n, "best": best_threshold,
+                "lowest": min(thresholds) if n else None, "highest": max(thresholds) if n else None},
+        holds=(below == n) if n else None, profile=profile,
+        detail=f"{below}/{n} thresholds below {best_threshold:.2f}", seeds=n,
+    ))  # fmt: skip
+    cruise = select(recs, preset="draft", P=1.0, recipe="cruise")
+    out.append(count_claim(
+        cruise, lambda r: _arrives(r) and r["speeding_steps"] <= _EPS, "07", "cruise-no-fines",
+        "At P = 1 every policy of the cruise option (both agents, final and selected) arrives "
+        "without speeding", profile, min_fraction=1.0,
+    ))  # fmt: skip
+    for agent in ("Mean", "CVaR"):
+        pick = dict(preset="draft", P=1.0, agent=agent, selection="best")
+        option = select(recs, recipe="cruise", objective="thesis", **pick)
+        recipe = select(recs, recipe="thesis", objective="thesis", **pick)
+        out.append(comparison_claim(
+            _values(option, "mean"), _values(recipe, "mean"), "07",
+            f"cruise-beats-recipe-{agent.lower()}",
+            f"At P = 1 the cruise option's selected checkpoints of the {agent} agent return more "
+            "than the thesis's recipe's (probability of improvement)", profile,
+        ))  # fmt: skip
+    return out
