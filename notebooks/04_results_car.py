@@ -28,7 +28,7 @@
 #    and its whole quantile function (`car-critic-quantiles`).
 # 7. The agents on the exact risk–return frontier (`car-frontier`, `car-frontier-final`).
 # 8. The thesis's model selection.
-# 9. **Why the CVaR agent stays risk-neutral**, in a page.
+# 9. **Why the CVaR agent can stay risk-neutral**, in a page.
 #
 # Chapter 07 takes the answer of section 9 apart: the three readings of a CVaR objective, this
 # project's static-CVaR agent, the critic trained alone on fixed replays, exact one-step
@@ -48,11 +48,11 @@ PROFILE = os.environ.get("THESIS_RL_PROFILE", "quick")
 SEED = 0
 
 # %%
-import numpy as np
 import torch
 from IPython.display import Markdown, display
 
 from thesis_rl.car import checks, grid, plots, records
+from thesis_rl.car.claims import car_claims, claims_table
 from thesis_rl.car.diagnosis import (
     critic_quantile_data,
     discounted_plan_cvar,
@@ -62,7 +62,8 @@ from thesis_rl.car.diagnosis import (
 )
 from thesis_rl.car.evaluate import critic_cvar_at_start
 from thesis_rl.car.loop import load_agent
-from thesis_rl.display import show_source
+from thesis_rl.claims import write_claims
+from thesis_rl.display import glue, glue_claim, glue_many, show_source
 from thesis_rl.envs.car import (
     exact_stats,
     frontier,
@@ -82,15 +83,16 @@ BUDGET = grid.budget(PROFILE)
 GRIDS = grid.chapter_grids(PROFILE, seed=SEED)
 print(BUDGET)
 print(", ".join(f"{len(configs)} runs '{name}'" for name, configs in GRIDS.items()))
+_ = glue_many("budget", {k.replace("_", "-"): v for k, v in vars(BUDGET).items()})
 
 # %% [markdown]
 # Every run is trained here unless it is cached, two single-threaded processes at a time. The
 # thesis's grid is its four cases × two agents × seeds; beside it this project trains three
 # variants that chapter 07 reads (`static`, `nested`, `cruise`), and the results file holds them
 # all. Each run ends with an evaluation of its final policy on `final_eval_episodes` noise-free
-# episodes (5000, as for the draft's histogram) and of the checkpoint the thesis's model selection
-# kept (section 8) on as many fresh episodes: one record each, with the run's `objective`,
-# `recipe` and `selection`. Training times are printed here and stay out of the results file.
+# episodes ({glue:text}`budget.final-eval-episodes` at this profile; the thesis's histogram used
+# 5000) and of the checkpoint the thesis's model selection kept (section 8) on as many fresh
+# episodes: one record each, with the run's `objective`, `recipe` and `selection`.
 
 # %%
 RUNS = grid.train_chapter_runs(PROFILE, seed=SEED)
@@ -100,24 +102,20 @@ AGENTS = {run.path.name: load_agent(run, device="cpu") for run in RUNS["grid"]}
 RESULTS = records.results_from_runs(ALL_RUNS, PROFILE)
 RESULTS_FILE = records.write_results(RESULTS)
 print(f"{len(RESULTS['records'])} records written to {RESULTS_FILE.relative_to(project_root())}")
-seconds = records.training_seconds(ALL_RUNS)
-if seconds:
-    print(f"training time per run: {np.mean(seconds):.1f} s on average, {np.sum(seconds):.0f} s in "
-          "all (single-threaded, timed when each run was trained)")  # fmt: skip
 
 # %% [markdown]
 # ## 1. The results
 #
-# One row per case and agent of the thesis: the exact optimum of the agent's own objective (the
-# Mean agent maximises the mean, the CVaR agent $\mathrm{CVaR}_{0.1}$), what the thesis reports,
-# and what this project's seeds do. The last column counts the seeds by outcome (arrival step $T$
-# and speeding transitions per episode), then gives the mean ± std over seeds of the evaluation
-# mean and $\mathrm{CVaR}_{0.1}$ of the seeds that arrive; a seed that never arrives is counted,
-# not averaged. The rows at $P = 1$ read the thesis's selected checkpoints, as the draft did
-# (§6.1.2); the others read final policies. A target holds when at least four of five seeds meet
-# it; the thesis's CVaR agent at $P = 0.2$ is reported as measured, since the thesis's own
-# numbers for it are the point in question. At profile `smoke` the runs are far too short for any
-# of this and the table only shows that the code runs.
+# One row per case and agent of the thesis: the exact optimum of the agent's own objective (the Mean
+# agent maximises the mean, the CVaR agent $\mathrm{CVaR}_{0.1}$), what the thesis reports, and what
+# this project's seeds do. The last column counts the seeds by outcome (arrival step $T$ and
+# speeding transitions per episode), then gives the mean ± std over seeds of the evaluation mean and
+# $\mathrm{CVaR}_{0.1}$ of the seeds that arrive; a seed that never arrives is counted, not
+# averaged. The rows at $P = 1$ read the thesis's selected checkpoints, as the draft did (§6.1.2);
+# the others read final policies. A target holds when at least four fifths of the seeds meet it; the
+# thesis's CVaR agent at $P = 0.2$ is reported as measured, since the thesis's own numbers for it
+# are the point in question. At profile `smoke` the runs are far too short for any of this and the
+# table only shows that the code runs.
 
 # %%
 display(Markdown(checks.summary_table(RESULTS, targets=checks.THESIS_TARGETS)))
@@ -126,19 +124,43 @@ display(Markdown(checks.summary_table(RESULTS, targets=checks.THESIS_TARGETS)))
 CHECKS = checks.reproduction_checks(RESULTS, preset=None, targets=checks.THESIS_TARGETS)
 MET = [c["case"] for c in CHECKS if c["passed"]]
 MISSED = [f"{c['case']} ({c['seeds']})" for c in CHECKS if c["passed"] is False]
-CVAR_RISK = records.select(RESULTS["records"], preset="draft", P=0.2, agent="CVaR",
-                           objective="thesis", recipe="thesis", selection="final")  # fmt: skip
-MEAN_RISK = records.select(RESULTS["records"], preset="draft", P=0.2, agent="Mean",
-                           objective="thesis", recipe="thesis", selection="final")  # fmt: skip
-display(Markdown(
-    f"Targets met: {'; '.join(MET) or 'none'}. Not met: {'; '.join(MISSED) or 'none'}. "
-    "In the risk case of the draft's Car, the final policies of the thesis's CVaR agent: "
-    f"{checks.seed_outcomes(CVAR_RISK)}. Those of the Mean agent: "
-    f"{checks.seed_outcomes(MEAN_RISK)}. The draft reports $\\mu = 0$, "
-    "$\\mathrm{CVaR}_{0.1} = 0$ for the first. Section 9 explains why the two agents end alike."
-))  # fmt: skip
+RISK = dict(preset="draft", P=0.2, objective="thesis", recipe="thesis", selection="final")
+CVAR_RISK = records.select(RESULTS["records"], agent="CVaR", **RISK)
+MEAN_RISK = records.select(RESULTS["records"], agent="Mean", **RISK)
+CLAIMS = {c.name: c for c in car_claims(RESULTS, CHECKS, PROFILE)}
+for claim in CLAIMS.values():
+    glue_claim(claim, digits=2 if "p" in claim.values else 1)
+CLAIMS_FILE = write_claims(CLAIMS.values(), PROFILE)
+glue("met", "; ".join(MET) or "none")
+glue("missed", "; ".join(MISSED) or "none")
+glue("cvar-risk", checks.seed_outcomes(CVAR_RISK))
+glue("mean-risk", checks.seed_outcomes(MEAN_RISK))
+display(Markdown(claims_table(CLAIMS.values())))
 
 # %% [markdown]
+# Targets met at this profile: {glue:text}`met`. Not met: {glue:text}`missed`. In the risk case of
+# the draft's Car the final policies of the thesis's CVaR agent do this: {glue:text}`cvar-risk`;
+# those of the Mean agent: {glue:text}`mean-risk`. The draft reports $\mu = 0$,
+# $\mathrm{CVaR}_{0.1} = 0$ for the first.
+#
+# The chapter's claims about these runs are in the table above, each evaluated from the records
+# (and written to `claims.json` with the profile that ran). That the thesis's CVaR agent is not
+# risk-averse at $P = 0.2$, its final policy staying at full throttle in at least four fifths of the
+# seeds, {glue:text}`04-cvar-not-risk-averse`
+# ({glue:text}`04-cvar-not-risk-averse.passing` of {glue:text}`04-cvar-not-risk-averse.seeds`
+# seeds). Compared over seeds, that the CVaR agent speeds less often than the Mean agent
+# {glue:text}`04-cvar-speeds-less`: the probability that a CVaR seed speeds less than a Mean seed
+# is {glue:text}`04-cvar-speeds-less.p` (95% interval {glue:text}`04-cvar-speeds-less.p-lo` to
+# {glue:text}`04-cvar-speeds-less.p-hi`); the CVaR agent speeds
+# {glue:text}`04-cvar-speeds-less.y-mean` times per episode on average over seeds (interval
+# {glue:text}`04-cvar-speeds-less.y-mean-lo` to {glue:text}`04-cvar-speeds-less.y-mean-hi`), the
+# Mean agent {glue:text}`04-cvar-speeds-less.x-mean`. That its
+# $\mathrm{CVaR}_{0.1}$ is the higher {glue:text}`04-cvar-higher-tail` (probability of improvement
+# {glue:text}`04-cvar-higher-tail.p`, interval {glue:text}`04-cvar-higher-tail.p-lo` to
+# {glue:text}`04-cvar-higher-tail.p-hi`; interquartile means {glue:text}`04-cvar-higher-tail.x-iqm`
+# against {glue:text}`04-cvar-higher-tail.y-iqm`). A comparison whose interval contains one half is
+# not resolved by these seeds. Section 9 explains why the two agents can end alike.
+#
 # The checks with the counts behind them ("also" counts the seeds that reach the exact optimum):
 
 # %%
@@ -147,8 +169,8 @@ display(Markdown(checks.checks_table(CHECKS)))
 # %% [markdown]
 # ## 2. The task and its exact answers
 #
-# The car starts at rest at $x_0 = 0$ and must reach $x_F$ (2 m on the draft's Car, 2.5 m on the
-# finished thesis's). Its action is an acceleration $a \in [-1, 1]$, with $v' = v + a\,t_d$ and
+# The car starts at rest at $x_0 = 0$ and must reach $x_F$ (2 m on the draft's Car, $x_F = 2.5$ m on
+# the finished thesis's). Its action is an acceleration $a \in [-1, 1]$, with $v' = v + a\,t_d$ and
 # $x' = x + v\,t_d + \tfrac12 a\,t_d^2$, $t_d = 0.1$. Each transition pays $R_{ts} = -10$,
 # arriving pays $R_F$ (+270 or +370) and ends the episode, and a transition whose new speed
 # exceeds 1 is fined $R_v$ (−20 or −25) with probability $P$.
@@ -159,8 +181,8 @@ display(Markdown(checks.checks_table(CHECKS)))
 # $$G = R_F\,\mathbb{1}[\text{arrived}] + R_{ts}\,T + R_v\,K,
 #   \qquad K \sim \mathrm{Binomial}(n, P).$$
 #
-# Its mean and its $\mathrm{CVaR}_\alpha = \frac1\alpha\int_0^\alpha F_G^{-1}(u)\,du$ (draft eq.
-# 6.1) follow exactly from these $n + 1$ atoms:
+# Its mean and its $\mathrm{CVaR}_\alpha = \frac1\alpha\int_0^\alpha F_G^{-1}(u)\,du$
+# (draft eq. 6.1) follow exactly from these $n + 1$ atoms:
 
 # %%
 show_source(return_distribution)
@@ -241,14 +263,14 @@ for preset, opt in STATIC_OPT.items():
 # %% [markdown]
 # ## 3. The runs
 #
-# Every run of the thesis's grid is DDACVaR (an IQN critic with a deterministic actor that
-# ascends the critic's sampled CVaR; chapter 03) with the same settings,
+# Every run of the thesis's grid is DDACVaR (an IQN critic with a deterministic actor that ascends
+# the critic's sampled CVaR; chapter 03) with the same settings,
 # `thesis_rl.car.grid.CAR_AGENT_CONFIG`, printed below; only the actor's level differs:
-# $\tau_k \sim U[0, 1]$ for the Mean agent and $\tau_k \sim U[0, 0.1]$ for the CVaR agent. The one
-# departure from the thesis is a reward scale of 0.01 inside the critic (returns span about −4000
-# to +70, and an IQN output moves by about the learning rate per step). Every run also keeps the
-# checkpoint that the thesis's model selection picks (section 8), which changes nothing in
-# training.
+# $\tau_k \sim U[0, 1]$ for the Mean agent and $\tau_k \sim U[0, \alpha]$, $\alpha = 0.1$, for the CVaR agent.
+# The one departure from the thesis is a reward scale (`reward_scale` = 0.01) inside the critic
+# (returns span about −4000 to +70, and an IQN output moves by about the learning rate per step).
+# Every run also keeps the checkpoint that the thesis's model selection picks (section 8), which
+# changes nothing in training.
 
 # %%
 print(GRIDS["grid"][0].agent_config)
@@ -274,7 +296,7 @@ _ = save_figure(fig, "car-trajectory-p0", profile=PROFILE)
 # %% [markdown]
 # **P = 1: a certain fine.** Every fast transition now costs 20 for sure, more than the 10 a
 # transition of waiting costs, so both objectives prefer to accelerate for 10 steps to $v = 1$ and
-# cruise: 25 transitions, return 20 (draft Figs. 6.2 and 6.3). The velocity panel shows whether the
+# cruise: 25 transitions, return 20 (draft Figs. 6.2–6.3). The velocity panel shows whether the
 # agents level off at the limit, the action panel whether they switch from $a = 1$ to $a = 0$ at
 # step 10.
 
@@ -283,12 +305,12 @@ fig = plots.case_trajectory_figure(GROUPS, AGENTS, "draft", 1.0)
 _ = save_figure(fig, "car-trajectory-p1", profile=PROFILE)
 
 # %% [markdown]
-# **P = 0.2: the risk case.** A fine of 20 with probability 0.2 costs 4 on average, less than the
-# 10 a transition costs, so the mean-optimal plan is full throttle (mean 30). But its ten fast
-# transitions make the worst tenth of its episodes bad ($\mathrm{CVaR}_{0.1} = -18$), while
-# cruising at the limit returns a sure 20. The two dashed lines are these plans: the Mean agent
-# should follow the first and the CVaR agent the second, with a velocity that stops at 1 (draft
-# Figs. 6.4, 6.5; finished thesis Fig. 5.6).
+# **P = 0.2: the risk case.** A fine of 20 with probability $P = 0.2$ costs 4 on average, less than
+# the 10 a transition costs, so the mean-optimal plan is full throttle (mean 30). But its ten fast
+# transitions make the worst tenth of its episodes bad ($\mathrm{CVaR}_{0.1} = -18$), while cruising
+# at the limit returns a sure 20. The two dashed lines are these plans: the Mean agent should follow
+# the first and the CVaR agent the second, with a velocity that stops at 1 (draft Figs. 6.4–6.5;
+# finished thesis Fig. 5.6).
 
 # %%
 fig = plots.case_trajectory_figure(GROUPS, AGENTS, "draft", 0.2)
@@ -415,12 +437,12 @@ fig = plots.frontier_figure(
 _ = save_figure(fig, "car-frontier", profile=PROFILE)
 
 # %% [markdown]
-# **The finished thesis's Car.** The finished thesis moved the goal to 2.5 m, raised the goal
-# reward to +370 and the fine to −25, and reported the risk case over 500 evaluation episodes: the
-# Mean agent at $\mu = 78.1$, $\mathrm{CVaR}_{0.1} = 12$, the CVaR agent at $\mu = 60$,
-# $\mathrm{CVaR}_{0.1} = 60$. On this Car the mean-optimal plan has 80.0 and 15.9 ($T = 23$,
-# $n = 12$) and the CVaR-optimal one a sure 70 ($T = 30$, $n = 0$), also the static optimum over
-# all policies. The same grid on this preset:
+# **The finished thesis's Car.** The finished thesis moved the goal to $x_F = 2.5$ m, raised the
+# goal reward to +370 and the fine to −25, and reported the risk case over 500 evaluation episodes:
+# the Mean agent at $\mu = 78.1$, $\mathrm{CVaR}_{0.1} = 12$, the CVaR agent at $\mu = 60$,
+# $\mathrm{CVaR}_{0.1} = 60$. On this Car the mean-optimal plan has $\mu = 80$ and
+# $\mathrm{CVaR}_{0.1} = 15.9$ ($T = 23$, $n = 12$) and the CVaR-optimal one a sure 70 ($T = 30$,
+# $n = 0$), also the static optimum over all policies. The same grid on this preset:
 
 # %%
 fig = plots.frontier_figure(
@@ -452,75 +474,91 @@ show_source(grid.thesis_selection)
 display(Markdown(checks.selection_table(RESULTS)))
 PICKED = records.select(RESULTS["records"], preset="draft", P=0.2, agent="CVaR",
                         objective="thesis", recipe="thesis", selection="best")  # fmt: skip
-display(Markdown(
-    "In the risk case, the thesis's CVaR agent's selected checkpoints (the "
-    f"{len(PICKED)} runs whose training filled a window of ten evaluations): "
-    f"{checks.seed_outcomes(PICKED)}. Where a run passed through a better policy than it ended with, the selection "
-    "finds it and the fresh evaluation shows whether it holds; where the final policy is the best "
-    "the run produced, the two columns agree."
-))  # fmt: skip
+glue("picked-n", len(PICKED))
+glue("picked", checks.seed_outcomes(PICKED))
 
 # %% [markdown]
-# ## 9. Why the CVaR agent stays risk-neutral
+# In the risk case the thesis's CVaR agent's selected checkpoints (the {glue:text}`picked-n` runs
+# whose training filled a window of ten evaluations) do this: {glue:text}`picked`. That the
+# selection keeps a cautious checkpoint (no speeding, $\mathrm{CVaR}_{0.1}$ of at least 10, as the
+# thesis reports) in at least four fifths of them {glue:text}`04-selection-cautious`. Where a run
+# passed through a better policy than it ended with, the selection finds it and the fresh evaluation
+# shows whether it holds; where the final policy is the best the run produced, the two columns
+# agree.
+
+# %% [markdown]
+# ## 9. Why the CVaR agent can stay risk-neutral
 #
 # The exact answer is not in doubt: on the draft's Car at $P = 0.2$ a CVaR$_{0.1}$ agent should
 # accelerate to the limit and cruise, and no policy, however it reacts to the fines, does better
-# (section 2). The thesis's CVaR agent nevertheless drives like the Mean agent. The figures show it
-# three times over: in `car-trajectory-p02` both agents' velocities run past the limit, in
-# `car-return-histogram` both spread their returns over the same binomial atoms, and in
-# `car-frontier` both sit at the full-throttle end of the frontier, far from the topmost point.
-# Four facts, each checked exactly, explain it.
+# (section 2). That the thesis's CVaR agent nevertheless stays at full throttle like the Mean agent
+# {glue:text}`04-cvar-not-risk-averse` (section 1). The figures show what the two
+# agents do three ways: `car-trajectory-p02` whether their velocities run past the limit,
+# `car-return-histogram` whether they spread their returns over the same binomial atoms, and
+# `car-frontier` where on the frontier they sit. Four observations, three of them exact, explain
+# why a CVaR agent can stay at full throttle.
 
 # %%
 RISK_CASE = grid.case_params("draft", 0.2)
 GAINS = {
     name: max(r["gain"] for r in one_step_deviations(fn, RISK_CASE))
-    for name, fn in (("full throttle", full_throttle), ("the cruise", safe_policy(RISK_CASE)))
+    for name, fn in (("throttle", full_throttle), ("cruise", safe_policy(RISK_CASE)))
 }
 LANDSCAPE = {r["T"]: r["cvar"][0.1] for r in plan_landscape(RISK_CASE, levels=(0.1,))}
 CERTAIN = records.select(RESULTS["records"], preset="draft", P=1.0, objective="thesis",
                          recipe="thesis", selection="best")  # fmt: skip
-display(Markdown(
-    "**The actor improves a different objective, and full throttle is a resting point of it.** "
-    "DDACVaR's actor raises, at every replayed state, the CVaR of \"this action now, then the "
-    "current policy\" (thesis eq. 3.12). CVaR is not time-consistent: what is best from $x_0$ need "
-    "not be best from the states on the way, and an improvement that works one state at a time "
-    "can stop short of the plan that is best from the start. Along full throttle, once the later "
-    "steps speed anyway, slowing down for one step costs a transition and removes little of the "
-    "risk; with an exact critic the largest gain of any single-step change is "
-    f"{GAINS['full throttle']:.3f} along full throttle and {GAINS['the cruise']:.3f} along the "
-    "cruise. Both plans are resting points, and an actor stays at the one it reaches first.\n\n"
-    "**Full throttle is reached first, and the road away from it runs downhill.** Full throttle is "
-    "the fastest way to the goal, so it is the first arriving behaviour an exploring learner "
-    "finds. Even judged by the CVaR of the whole return, the plans between it and the cruise are "
-    "worse than both ends: the best plan arriving at $T = 20$ has $\\mathrm{CVaR}_{0.1}$ "
-    f"{LANDSCAPE[20]:.1f}, those arriving at $T = 21$–$24$ "
-    f"{', '.join(f'{LANDSCAPE[t]:.1f}' for t in range(21, 25))}, and only the plan without any "
-    f"fast transition jumps up, to {LANDSCAPE[25]:.1f} at $T = 25$. Each fast transition given up "
-    "removes only part of a fine from the worst tenth of the episodes but always costs a "
-    "transition, so small changes of plan never pay until the last one.\n\n"
-    "**The critic does not see the tail it is meant to expose.** The actor reads the fines through "
-    "the critic's lowest quantiles. In `car-critic-quantiles` the critic's quantile function at the "
-    "start state lies well away from the exact law of its own policy (W1 per seed, CVaR agent: "
-    f"{', '.join(f'{w:.1f}' for w in W1['CVaR'])}), and `car-critic-tail` shows its tail estimate "
-    "settling without the actor following it, as the draft saw (§6.1.3). Chapter 07 trains the "
-    "critic alone on fixed replays and finds that through bootstrapping it does not hold a fine in "
-    "its lowest tenth at all.\n\n"
-    "**The same trap without any risk.** At $P = 1$ the fine is certain, the return is "
-    "deterministic and every objective agrees on the cruise, yet the selected checkpoints of the "
-    f"thesis's recipe (both agents) are: {checks.seed_outcomes(CERTAIN)}. So the failure is not "
-    "only about the risk measure: the deterministic-gradient learner locks into the first policy "
-    "that reaches the goal, and its saturated tanh output barely moves once the critic prefers "
-    "smaller actions near the limit."
-))  # fmt: skip
+_ = glue_many("gain", GAINS, digits=3)
+_ = glue_many("landscape", {str(t): c for t, c in LANDSCAPE.items()})
+glue("landscape-between", ", ".join(f"{LANDSCAPE[t]:.1f}" for t in range(21, 25)).replace("-", "−"))
+glue("w1-cvar", ", ".join(f"{w:.1f}" for w in W1["CVaR"]).replace("-", "−"))
+glue("certain", checks.seed_outcomes(CERTAIN))
+print("largest one-step gains:", GAINS)
+print("CVaR_0.1 of the best plan per arrival step:", LANDSCAPE)
 
 # %% [markdown]
-# So the thesis's CVaR agent stays risk-neutral not because CVaR$_{0.1}$ favours speeding (it does
-# not, exactly), but because its learner cannot get from the plan it finds first to the plan its
-# objective prefers: no single-state step improves its objective, no small change of plan improves
-# the whole return's CVaR, and its critic's lower tail, where the fines live, is wrong. Chapter 07
-# shows each of these in detail, tries the two other readings of a CVaR objective (the iterated
-# target and this project's static-CVaR agent), and asks what a critic would need to learn.
+# **The actor improves a different objective, and full throttle is a resting point of it.**
+# DDACVaR's actor raises, at every replayed state, the CVaR of "this action now, then the current
+# policy" (thesis eq. 3.12). CVaR is not time-consistent: what is best from $x_0$ need not be best
+# from the states on the way, and an improvement that works one state at a time can stop short of
+# the plan that is best from the start. Along full throttle, once the later steps speed anyway,
+# slowing down for one step costs a transition and removes little of the risk; with an exact
+# critic the largest gain of any single-step change is {glue:text}`gain.throttle` along full
+# throttle and {glue:text}`gain.cruise` along the cruise. Both plans are resting points, and an
+# actor stays at the one it reaches first.
+#
+# **Full throttle is reached first, and the road away from it runs downhill.** Full throttle is the
+# fastest way to the goal, so it is the first arriving behaviour an exploring learner finds. Even
+# judged by the CVaR of the whole return, the plans between it and the cruise are worse than both
+# ends: the best plan arriving at $T = 20$ has $\mathrm{CVaR}_{0.1}$ {glue:text}`landscape.20`,
+# those arriving at $T = 21$–$24$ {glue:text}`landscape-between`, and only the plan without any
+# fast transition jumps up, to {glue:text}`landscape.25` at $T = 25$. Each fast transition given up
+# removes only part of a fine from the worst tenth of the episodes but always costs a transition,
+# so small changes of plan never pay until the last one.
+#
+# **The critic need not see the tail it is meant to expose.** The actor reads the fines through the
+# critic's lowest quantiles. In `car-critic-quantiles` the CVaR agent's critic at the start state
+# lies at a Wasserstein-1 distance of {glue:text}`w1-cvar` (seed by seed) from the exact law of its
+# own policy, and `car-critic-tail` shows whether its tail estimate settles without the actor
+# following it, as the draft saw (§6.1.3). Chapter 07 trains the critic alone on fixed replays and
+# asks whether, through bootstrapping, it holds a fine in its lowest tenth at all.
+#
+# **The same trap can occur without any risk.** At $P = 1$ the fine is certain, the return is
+# deterministic and every objective agrees on the cruise; the selected checkpoints of the thesis's
+# recipe (both agents) do this: {glue:text}`certain`. That they cruise in at least four fifths of
+# the seeds {glue:text}`04-target-draft-p1-mean-selected` for the Mean agent and
+# {glue:text}`04-target-draft-p1-cvar-selected` for the CVaR agent. Where they do not, the failure
+# is not only about the risk measure: a deterministic-gradient learner can lock into the first
+# policy that reaches the goal, and its saturated tanh output barely moves once the critic prefers
+# smaller actions near the limit.
+
+# %% [markdown]
+# So where the thesis's CVaR agent stays risk-neutral, it is not because CVaR$_{0.1}$ favours
+# speeding (it does not, exactly), but because its learner cannot get from the plan it finds first
+# to the plan its objective prefers: no single-state step improves its objective, no small change of
+# plan improves the whole return's CVaR (both exact), and its critic's lower tail, where the fines
+# live, has to be right for the actor to see them. Chapter 07 shows each of these in detail, tries
+# the two other readings of a CVaR objective (the iterated target and this project's static-CVaR
+# agent), and asks what a critic would need to learn.
 
 # %%
 # NBVAL_CHECK_OUTPUT

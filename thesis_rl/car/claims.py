@@ -158,7 +158,7 @@ def car_claims(
     out.append(count_claim(
         cvar, _full_throttle, "04", "cvar-not-risk-averse",
         "The thesis's CVaR agent is not risk-averse at P = 0.2: its final policy stays at full "
-        "throttle (at least 8 speeding transitions per episode) in at least four of five seeds",
+        "throttle (at least 8 speeding transitions per episode) in at least four fifths of the seeds",
         profile,
     ))  # fmt: skip
     out.append(comparison_claim(
@@ -174,7 +174,7 @@ def car_claims(
     out.append(count_claim(
         picked, _safe(10.0), "04", "selection-cautious",
         "The thesis's model selection keeps a cautious checkpoint of the CVaR agent at P = 0.2 (no "
-        "speeding, CVaR_0.1 at least 10, the thesis's report) in at least four of five of the seeds "
+        "speeding, CVaR_0.1 at least 10, the thesis's report) in at least four fifths of the seeds "
         "that kept one", profile,
     ))  # fmt: skip
     return out
@@ -200,7 +200,7 @@ def diagnosis_claims(
     out.append(count_claim(
         nested, _cautious, "07", "nested-cautious",
         "The iterated-CVaR target's final policy is cautious at P = 0.2 (arrives without speeding, "
-        "CVaR_0.1 at least 0) in at least four of five seeds", profile,
+        "CVaR_0.1 at least 0) in at least four fifths of the seeds", profile,
     ))  # fmt: skip
     either = nested + static
     out.append(count_claim(
