@@ -9,12 +9,12 @@
 # ---
 
 # %% [markdown]
-# # Diagnosis: why the CVaR agent stays risk-neutral on the Car
+# # Diagnosis: why the CVaR agent can stay risk-neutral on the Car
 #
-# Chapter 04 found the thesis's CVaR agent driving like the Mean agent in the Car's risk case and
-# gave the short answer in a page. This chapter is this project's own work beyond the thesis: it
-# takes that answer apart on the same runs, with every claim checked against an exact
-# computation wherever the Car allows one.
+# Chapter 04 asks whether the thesis's CVaR agent drives like the Mean agent in the Car's risk case
+# (its claim `04-cvar-not-risk-averse`) and gives the short answer to why it can, in a page. This
+# chapter is this project's own work beyond the thesis: it takes that answer apart on the same runs,
+# with every claim checked against an exact computation wherever the Car allows one.
 #
 # 1. Time consistency: three readings of "maximise the CVaR of the return", and what each makes of
 #    full throttle and of the cruise.
@@ -30,8 +30,9 @@
 # The runs are those of chapter 04 (the thesis's grid and this project's `static`, `nested` and
 # `cruise` runs), fetched from the run cache; run this chapter after chapter 04, or it trains them
 # itself. The exact checks live in `thesis_rl.car.diagnosis`, the critic studies in
-# `thesis_rl.car.critic_study`; the exploratory runs that led here are listed in
-# `docs/car-runs.md`.
+# `thesis_rl.car.critic_study`, the chapter's claims in `thesis_rl.car.claims`. The exploratory runs
+# that led here are listed in `docs/car-runs.md`, each marked with the command that reruns it or as
+# a one-off; the chapter's conclusions rest only on its own runs and exact checks.
 
 # %% tags=["parameters"]
 import os
@@ -48,8 +49,10 @@ from thesis_rl.agents import static
 from thesis_rl.car import checks, grid, plots, records
 from thesis_rl.car import critic_study as cs
 from thesis_rl.car import diagnosis as dg
+from thesis_rl.car.claims import claims_table, critic_study_claims, diagnosis_claims
 from thesis_rl.car.loop import load_agent
-from thesis_rl.display import show_source
+from thesis_rl.claims import write_claims
+from thesis_rl.display import glue, glue_claim, show_source
 from thesis_rl.envs.car import full_throttle, safe_policy
 from thesis_rl.plots import save_figure, use_style
 
@@ -74,22 +77,22 @@ print(", ".join(f"{len(runs)} runs '{name}'" for name, runs in RUNS.items()))
 #   action now, then the current policy" (thesis eq. 3.12). CVaR is not time-consistent: the plan
 #   that is best from $x_0$ need not be best from the states it passes through, so a policy can be
 #   a best response to itself at every state it visits without being best from the start.
-# - **The iterated target** (`target="nested"`, in `thesis_rl.agents.options`) makes the objective time-consistent by
-#   definition, $V(x) = \mathrm{CVaR}_\alpha[r + \gamma V(x')]$ (Ruszczyński 2010): the critic's
-#   target takes the CVaR of the next state's law before adding the reward. It is a different
-#   and more cautious objective. With $\alpha = 0.1 < P = 0.2$ the CVaR of a single fine is the
-#   whole fine, so it values every plan as if each fast transition were fined for sure, and its
-#   best plan is the one that is best at $P = 1$: the cruise.
-# - **The static agent** (`StaticCVaRConfig` in `thesis_rl.agents.static`, this project, after Bäuerle and Ott 2011; Lim and
-#   Malik 2022) optimises the CVaR of the whole return from $x_0$, the quantity the thesis
-#   reports. Actor and critic see the state augmented with the remaining threshold $c$, which
-#   starts at $b$ and becomes $c' = (c - r)/\gamma$ after each reward. The critic learns the
-#   return-to-go law of the augmented state, and the actor minimises the expected shortfall of
-#   that law below $c$, read from the critic's quantiles. Since $c$ moves deterministically, a
-#   stored transition is a transition of the augmented state for every $c$, so each replayed
-#   transition gets a fresh threshold drawn from a range (`threshold_low`, `threshold_high`).
-#   Before each evaluation $b$ is set to the critic's $\mathrm{VaR}_\alpha$ at the start state,
-#   the outer step of Bäuerle and Ott's alternating maximisation.
+# - **The iterated target** (`target="nested"`, in `thesis_rl.agents.options`) makes the objective
+#   time-consistent by definition, $V(x) = \mathrm{CVaR}_\alpha[r + \gamma V(x')]$ (Ruszczyński
+#   2010): the critic's target takes the CVaR of the next state's law before adding the reward. It
+#   is a different and more cautious objective. With $\alpha = 0.1 < P = 0.2$ the CVaR of a single
+#   fine is the whole fine, so it values every plan as if each fast transition were fined for sure,
+#   and its best plan is the one that is best at $P = 1$: the cruise.
+# - **The static agent** (`StaticCVaRConfig` in `thesis_rl.agents.static`, this project, after
+#   Bäuerle and Ott 2011; Lim and Malik 2022) optimises the CVaR of the whole return from $x_0$, the
+#   quantity the thesis reports. Actor and critic see the state augmented with the remaining
+#   threshold $c$, which starts at $b$ and becomes $c' = (c - r)/\gamma$ after each reward. The
+#   critic learns the return-to-go law of the augmented state, and the actor minimises the expected
+#   shortfall of that law below $c$, read from the critic's quantiles. Since $c$ moves
+#   deterministically, a stored transition is a transition of the augmented state for every $c$, so
+#   each replayed transition gets a fresh threshold drawn from a range (`threshold_low`,
+#   `threshold_high`). Before each evaluation $b$ is set to the critic's $\mathrm{VaR}_\alpha$ at
+#   the start state, the outer step of Bäuerle and Ott's alternating maximisation.
 
 # %%
 show_source(static.shortfall_actor_loss, static.StaticCVaR.update)
@@ -119,15 +122,18 @@ SAFE_VALUE = float(
     dg.discounted_return_distribution(safe_policy(RISK_CASE), RISK_CASE, GAMMA)[0][0]
 )
 AT_BEST = min(MARGINS, key=lambda m: abs(m["b"] - SAFE_VALUE))
-display(Markdown(
-    f"The cruise's discounted return, {SAFE_VALUE:.2f}, is the best threshold. The cruise has the "
-    "smaller shortfall only for thresholds up to about that value, and there by little: "
-    f"{AT_BEST['margin']:.2f} units of return per episode at b = {AT_BEST['b']:.0f} "
-    f"({AT_BEST['margin'] * grid.CAR_AGENT_CONFIG.reward_scale:.3f} in the critic's scaled "
-    "units). Above it full throttle has the smaller shortfall; far below it both are near zero. "
-    "A static agent has to get the lower part of a speeding plan's law right to within a few "
-    "units at every state of the cruise."
-))  # fmt: skip
+glue("safe-value", SAFE_VALUE, digits=2)
+glue("margin", AT_BEST["margin"], digits=2)
+glue("margin-b", AT_BEST["b"], digits=0)
+glue("margin-scaled", AT_BEST["margin"] * grid.CAR_AGENT_CONFIG.reward_scale, digits=3)
+
+# %% [markdown]
+# The cruise's discounted return, {glue:text}`safe-value`, is the best threshold. The cruise has the
+# smaller shortfall only for thresholds up to about that value, and there by little:
+# {glue:text}`margin` units of return per episode at $b$ = {glue:text}`margin-b`
+# ({glue:text}`margin-scaled` in the critic's scaled units). Above it full throttle has the smaller
+# shortfall; far below it both are near zero. A static agent has to get the lower part of a
+# speeding plan's law right to within a few units at every state of the cruise (all exact).
 
 # %% [markdown]
 # ## 2. The other two readings, trained
@@ -145,26 +151,37 @@ display(Markdown(dg.objective_runs_table({"nested": RUNS["nested"], "static": RU
 NESTED = records.select(RESULTS["records"], objective="nested", selection="final")
 STATIC = records.select(RESULTS["records"], objective="static", selection="final")
 B_FINAL = dg.final_thresholds(RUNS["static"])
-display(Markdown(
-    f"The iterated target ends as {checks.seed_outcomes(NESTED)}. The static agent ends as "
-    f"{checks.seed_outcomes(STATIC)} (both presets). Its final thresholds are "
-    f"{', '.join(f'{b:.1f}' for b in B_FINAL) or 'none'}, against the best threshold "
-    f"{SAFE_VALUE:.1f} (the range of relabelled thresholds ends at "
-    f"{RUNS['static'][0].config['agent_config']['threshold_low']:g})."
-))  # fmt: skip
+CHECKS = checks.reproduction_checks(RESULTS, preset=None, targets=checks.PROJECT_TARGETS)
+CLAIMS = {c.name: c for c in diagnosis_claims(RESULTS, CHECKS, B_FINAL, SAFE_VALUE, PROFILE)}
+glue("nested", checks.seed_outcomes(NESTED))
+glue("static", checks.seed_outcomes(STATIC))
+glue("thresholds", ", ".join(f"{b:.1f}" for b in B_FINAL).replace("-", "−") or "none")
+glue("threshold-low", RUNS["static"][0].config["agent_config"]["threshold_low"])
+for claim in CLAIMS.values():
+    glue_claim(claim, digits=2 if "p" in claim.values else 1)
+display(Markdown(claims_table(CLAIMS.values())))
+
+# %% [markdown]
+# The iterated target ends as {glue:text}`nested`. The static agent ends as {glue:text}`static`
+# (both presets). Its final thresholds are {glue:text}`thresholds`, against the best threshold
+# {glue:text}`safe-value` (the range of relabelled thresholds ends at {glue:text}`threshold-low`).
+# That every static agent's last threshold lies below the best one
+# {glue:text}`07-static-threshold-low`; that neither the iterated target nor the
+# static agent reaches a cautious policy in any seed {glue:text}`07-no-objective-escapes`.
 
 # %% [markdown]
 # How to read this. The iterated target's exact optimum is the cruise, but it values every fine
 # as certain, so it learns as the recipe does at $P = 1$ (section 6), where a learner that meets
-# the fines before the goal tends to drive backwards, the one direction that is never fined
+# the fines before the goal can drive backwards, the one direction that is never fined
 # (section 5); and to prefer the cruise it must see each fine in the lowest tenth of a
-# bootstrapped law, which is what the critic fails to do (section 4). The static agent reads its
-# threshold from the critic's $\mathrm{VaR}_{0.1}$ at $x_0$, and the critic's law there lies far
-# below the true one (chapter 04, `car-critic-quantiles`): each estimate of $b$ comes out lower
-# than the last, and at a threshold far below every plan's return the shortfall of any plan is
-# about zero, so nothing pulls the actor off full throttle. Holding $b$ at the best threshold
-# does not help either (`docs/car-runs.md`): the actor then faces the margin of the table above,
-# a few units of return, which the critic does not resolve.
+# bootstrapped law, which section 4 tests. The static agent reads its threshold from the critic's
+# $\mathrm{VaR}_{0.1}$ at $x_0$; where the critic's law there lies below the true one (chapter 04,
+# `car-critic-quantiles`), so does $b$, and at a threshold far below every plan's return the
+# shortfall of any plan is about zero, so nothing pulls the actor off full throttle. With $b$ held
+# at the best threshold the actor would face the margin of the table above, a few units of return.
+# One exploratory run tried that (seed 0, `thesis-rl car --objective static --seeds 0 --set
+# threshold_update=False threshold_init=-10.05`, listed in `docs/car-runs.md`); one seed is a
+# pointer, not a claim of this chapter.
 
 # %% [markdown]
 # ## 3. Resting points
@@ -202,22 +219,26 @@ display(Markdown(dg.resting_points_table(RESTING)))
 LANDSCAPE = dg.plan_landscape(RISK_CASE)
 display(Markdown(dg.landscape_table(LANDSCAPE)))
 CV = {r["T"]: r["cvar"][0.1] for r in LANDSCAPE}
-display(Markdown(
-    f"From full throttle ($T = 20$, CVaR$_{{0.1}}$ {CV[20]:.1f}) every plan that arrives a little "
-    f"later with a little less speeding has a lower CVaR$_{{0.1}}$ "
-    f"({', '.join(f'{CV[t]:.1f} at T = {t}' for t in range(21, 25))}); only the plan without "
-    f"speeding jumps up, to {CV[25]:.1f} at $T = 25$."
-))  # fmt: skip
+glue("cv-throttle", CV[20])
+glue("cv-between", "; ".join(f"{CV[t]:.1f} at T = {t}" for t in range(21, 25)).replace("-", "−"))
+glue("cv-cruise", CV[25])
+
+# %% [markdown]
+# From full throttle ($T = 20$, $\mathrm{CVaR}_{0.1}$ {glue:text}`cv-throttle`) every plan that
+# arrives a little later with a little less speeding has a lower $\mathrm{CVaR}_{0.1}$
+# ({glue:text}`cv-between`); only the plan without speeding jumps up, to {glue:text}`cv-cruise` at
+# $T = 25$ (all exact).
 
 # %% [markdown]
 # Written as $270 - 10T - 20\,\mathbb{E}[K \mid \text{tail}]$, with $K$ the number of fines, the
 # reason shows: each fast transition given up removes only part of a fine from the worst tenth of
-# the episodes, while the extra transition always costs 10, and the tail empties only when the
-# last fast transition goes. The dip is there at every level from 0.2 to 0.01. Full throttle is a
-# local optimum among plans as well as a resting point of the state-wise actor. At $P = 1$ each
-# fast transition given up saves a whole fine and the same list rises steadily to the cruise. (The
-# static agent is not bound to small changes of plan, since for a fixed threshold it solves an
-# ordinary MDP; what it needs instead is the margin of section 1.)
+# the episodes, while the extra transition always costs 10, and the tail empties only when the last
+# fast transition goes. The dip is there at every level of the table, from $\alpha = 0.2$ down to
+# $\alpha = 0.01$ (exact). Full throttle is a local optimum among plans as well as a resting point
+# of the state-wise actor. At $P = 1$ each fast transition given up saves a whole fine and the same
+# list rises steadily to the cruise. (The static agent is not bound to small changes of plan, since
+# for a fixed threshold it solves an ordinary MDP; what it needs instead is the margin of
+# section 1.)
 
 # %% [markdown]
 # ## 4. The critic alone
@@ -234,19 +255,19 @@ print(f"the grid's runs: {BUDGET.total_steps - BUDGET.warmup_steps} updates each
 
 # %% [markdown]
 # **Policy evaluation of full throttle.** A slightly noisy full-throttle driver (Gaussian noise of
-# std 0.1 on $a \equiv 1$) fills the replay, and the critic learns $Z^\mu$ of the fixed policy
-# $\mu \equiv 1$ with the TD target of thesis eq. 3.2, without target smoothing, so that the exact
-# answer is the discounted law of full throttle. Three settings at the same number of updates: the
-# Car recipe (soft target rate 0.005, $\kappa = 1$, rewards × 0.01), faster targets (rate 0.05),
-# and faster targets with $\kappa = 0.03$, below the scaled size of one fine (0.2). Two effects
-# are expected. Values travel back from the goal one bootstrap at a time, and with a soft rate of
-# 0.005 applied every second update a target network needs about 400 updates to follow the
-# critic, so a 20-step horizon needs thousands of updates to reach the start state. And with
-# $\kappa = 1$ every scaled TD error lies inside the Huber threshold, where the quantile-Huber loss
-# (Dabney et al. 2018) is the asymmetric square $|\tau - \mathbb{1}\{u < 0\}|\,u^2/2\kappa$, whose
-# minimiser is an *expectile*, not a quantile; expectiles sit closer to the mean, and since the
-# next state's outputs are then used as if they were quantiles, the spread shrinks with every
-# backup.
+# std $\sigma = 0.1$ on $a \equiv 1$) fills the replay, and the critic learns $Z^\mu$ of the fixed
+# policy $\mu \equiv 1$ with the TD target of thesis eq. 3.2, without target smoothing, so that the
+# exact answer is the discounted law of full throttle. Three settings at the same number of updates:
+# the Car recipe (soft target rate `polyak` = 0.005, $\kappa = 1$, `reward_scale` = 0.01), faster
+# targets (`polyak` = 0.05), and faster targets with $\kappa = 0.03$, below the scaled size of one
+# fine ($20 \times$ `reward_scale`). Two effects are expected. Values travel back from the goal one
+# bootstrap at a time, and with `polyak` = 0.005 applied every second update a target network needs
+# about 400 updates to follow the critic, so a 20-step horizon needs thousands of updates to reach
+# the start state. And with $\kappa = 1$ every scaled TD error lies inside the Huber threshold,
+# where the quantile-Huber loss (Dabney et al. 2018) is the asymmetric square
+# $|\tau - \mathbb{1}\{u < 0\}|\,u^2/2\kappa$, whose minimiser is an *expectile*, not a quantile; expectiles sit closer to
+# the mean, and since the next state's outputs are then used as if they were quantiles, the spread
+# shrinks with every backup.
 
 # %%
 show_source(cs.evaluate_throttle)
@@ -266,7 +287,7 @@ display(Markdown(cs.evaluation_table(STUDY)))
 # target, with $a = 0$ always a candidate), with the faster targets and $\kappa = 1$. Its
 # $\mathrm{CVaR}_{0.1}$ is read one cruising step before the goal ($x = x_F - 0.1$, $v = 1$) for a
 # sweep of first actions. The exact answer is a step function: every $a > 0$ is fined with
-# probability $0.2 \ge \alpha$, so its $\mathrm{CVaR}_{0.1}$ carries the whole fine; $a = 0$
+# probability $P = 0.2 \ge \alpha$, so its $\mathrm{CVaR}_{0.1}$ carries the whole fine; $a = 0$
 # arrives unfined; $a < 0$ stops short and arrives one transition later. The dotted curve repeats
 # the study with the fine certain ($P = 1$): the same exact step, but now the fine moves the whole
 # law and not only its lowest fifth.
@@ -297,9 +318,9 @@ display(Markdown(cs.immediate_table(STUDY)))
 
 # %% [markdown]
 # **A plan that is never fined.** The fourth experiment evaluates, on the same coverage replay, a
-# fixed plan: $a = 0$ now, then cruise at 0.95, 5% below the limit (at that speed the draft Car
-# still arrives within the 26 transitions of the $P = 1$ target). The plan is never fined, so its
-# exact return is one number whatever $P$ is. The critic is trained on the replay with its fines
+# fixed plan: $a = 0$ now, then cruise at $v = 0.95$, 5% below the limit (at that speed the draft
+# Car still arrives within the 26 transitions of the $P = 1$ target). The plan is never fined, so
+# its exact return is one number whatever $P$ is. The critic is trained on the replay with its fines
 # ($P = 0.2$) and on the same transitions without them ($P = 0$); the gap between the two is what
 # the fines of *other* state–action pairs do to the value of this one.
 
@@ -310,37 +331,59 @@ show_source(cs.cruise_study)
 display(Markdown(cs.cruise_table(STUDY)))
 
 # %% [markdown]
-# **What the four experiments say** (read at profile `quick`; the numbers are in the tables).
-#
-# 1. *Slow targets.* With the recipe's soft rate the critic's quantile function at $x_0$ is still
-#    far below the exact law after thousands of updates: the goal's value has not yet travelled
-#    back to the start. The grid's runs make updates of the same order (printed above) while
-#    their policies keep changing, so their critics at $x_0$ are far from their own laws as well (chapter 04,
-#    `car-critic-quantiles`), which is also why the static agent's threshold comes out too low.
-# 2. *Expectiles, not quantiles.* With faster targets and $\kappa = 1$ the level is much closer,
-#    but the spread between the 5% and 95% levels is a fraction of the exact one: inside the Huber
-#    threshold the loss's minimiser is an expectile and the lower quantiles hardly see the fines.
-#    With $\kappa = 0.03$ the spread returns.
-# 3. *No cliff in the lower tail.* With every pair covered and the best continuation in the
-#    target, the critic's $\mathrm{CVaR}_{0.1}$ at the cliff state is nearly flat in the action,
-#    without the exact step between $a = 0$ and $a > 0$. With the fine certain the same critic
-#    does learn a drop: the cliff is learnable where it moves the whole law, and it is the lower
-#    tail that is lost.
-# 4. *The step can be held, but only without bootstrapping.* With $\gamma = 0$ and a small
-#    $\kappa$ the critic keeps a step that lives only in the lower tail; with $\kappa = 1$ it
-#    slides between the two levels. What loses the step in the bootstrapped study is the target,
-#    whose spread carries the critic's own approximation errors forward.
-# 5. *Fines the plan never meets.* Trained on transitions with fines, the critic reads the value
-#    of a cruise just below the limit well under its exact value, and close to it without the
-#    fines: the fines of speeding pairs nearby leak into the value of cruises near the limit, so a
-#    slower cruise, whose leak is smaller, can look better than a faster one (section 6).
+# **What the four experiments say.** Each reading is a claim evaluated from the tables above, with
+# its verdict at this profile:
+
+# %%
+STUDY_CLAIMS = critic_study_claims(STUDY, PROFILE)
+for claim in STUDY_CLAIMS:
+    glue_claim(claim)
+display(Markdown(claims_table(STUDY_CLAIMS)))
+
+# %% [markdown]
+# 1. *Slow targets.* That with the recipe's soft rate the critic's mean at $x_0$ is below the exact
+#    law's, and further from it than with faster targets, {glue:text}`07-study-slow-targets`
+#    (critic {glue:text}`07-study-slow-targets.recipe`, exact
+#    {glue:text}`07-study-slow-targets.exact`): the goal's value has to travel back to the start.
+#    The grid's runs make updates of the same order (printed above) while their policies keep
+#    changing, so their critics at $x_0$ need not match their own laws either (chapter 04,
+#    `car-critic-quantiles`), and the static agent's threshold with them.
+# 2. *Expectiles, not quantiles.* That with faster targets and $\kappa = 1$ the spread between the
+#    5% and 95% levels is less than half the exact one, and wider with the small $\kappa$,
+#    {glue:text}`07-study-expectile-spread` (spreads {glue:text}`07-study-expectile-spread.fast`
+#    and {glue:text}`07-study-expectile-spread.small-kappa` against
+#    {glue:text}`07-study-expectile-spread.exact`): inside the Huber threshold the loss's minimiser
+#    is an expectile, and the lower quantiles hardly see the fines.
+# 3. *No cliff in the lower tail.* That with every pair covered and the best continuation in the
+#    target the critic's $\mathrm{CVaR}_{0.1}$ at the cliff state holds less than half of the exact
+#    drop from $a = 0$ to $a > 0$, while with the fine certain it holds at least half,
+#    {glue:text}`07-study-no-cliff` (drops {glue:text}`07-study-no-cliff.cliff` and
+#    {glue:text}`07-study-no-cliff.certain` against {glue:text}`07-study-no-cliff.cliff-exact`).
+#    Where it holds, the cliff is learnable where it moves the whole law, and it is the lower tail
+#    that is lost.
+# 4. *The step can be held without bootstrapping.* That with $\gamma = 0$ the critic keeps a step
+#    that lives only in the lower tail with a small $\kappa$ and loses it with $\kappa = 1$
+#    {glue:text}`07-study-step-without-bootstrap` (drops
+#    {glue:text}`07-study-step-without-bootstrap.small` and
+#    {glue:text}`07-study-step-without-bootstrap.kappa1` of
+#    {glue:text}`07-study-step-without-bootstrap.exact`). If it holds together with 3, what loses
+#    the step in the bootstrapped study is the target, whose spread carries the critic's own
+#    approximation errors forward.
+# 5. *Fines the plan never meets.* That the critic trained on transitions with fines values a
+#    cruise just below the limit under its exact value, and further under it than without the
+#    fines, {glue:text}`07-study-fines-leak` ({glue:text}`07-study-fines-leak.with-fines` and
+#    {glue:text}`07-study-fines-leak.without` against {glue:text}`07-study-fines-leak.exact`).
+#    Where it holds, the fines of speeding pairs nearby leak into the value of cruises near the
+#    limit, so a slower cruise, whose leak is smaller, can look better than a faster one
+#    (section 6).
 
 # %% [markdown]
 # ## 5. Critic or actor?
 #
 # The studies above train a critic on buffers chosen for it. The grid's own final agents can be
-# put to a sharper test. Along an agent's own trajectory, for each first action $a$ in
-# $\{-1, -0.8, \dots, 1\}$ and for the agent's own action $\mu(x_t)$, two numbers are compared: the
+# put to a sharper test. Along an agent's own trajectory, for each first action $a$ from $-1$ to 1
+# in steps of $\Delta a = 0.2$ and for the agent's own action $\mu(x_t)$, two numbers are
+# compared: the
 # critic's risk measure of "$a$ now, then $\mu$" (its $\mathrm{CVaR}_\alpha$ at the agent's own
 # $\alpha$ on 16 midpoint levels, the mean for the Mean agent) and the exact value of the same.
 # This tells three failures apart: a critic wrong about the policy it evaluates (a large error at
@@ -364,51 +407,60 @@ display(Markdown(dg.critic_deviation_table(GROUPS, AGENTS, CASES)))
 display(Markdown(dg.where_table(GROUPS[CASES[0]] + GROUPS[CASES[1]], AGENTS)))
 
 # %% [markdown]
-# **What the grid's agents show** (read at profile `quick`).
+# **How to read the two tables.** They tell the failures apart seed by seed, at this profile.
 #
-# - *At $P = 1$ a speeding agent can have a critic that is right.* Where an agent drives like
-#   full throttle, its critic can be close to the exact value of its own policy and show the gain
-#   of braking for one step at several states, while the actor keeps its action near 1: a
-#   saturated tanh output and a gradient taken where the critic is flat leave the better action
-#   unused. That is an actor problem.
-# - *An agent that never arrives has a critic that does not know what that costs.* These agents
-#   drive backwards, where no speed is fined (second table). Each of their training episodes runs
-#   the full 400 transitions, so they complete far fewer episodes than the agents that arrive.
-#   Never arriving is worth $-10 \sum_{t<400} 0.99^t \approx -982$ in discounted terms, a sum that
-#   slow soft targets assemble one bootstrap at a time; a few thousand updates build only its
-#   first terms, so driving away looks about as bad as speeding to the goal.
-# - *At $P = 0.2$ the CVaR agent's critic is blind.* Along the learned speeding plan some one-step
-#   deviations would raise the exact CVaR of the return-to-go, and the critics show few or none
-#   of these gains, with large errors at the policy's own action: the lower tail is too thin to
-#   hold the fines to come (section 4).
-#
-# So the two failing cases fail in different places: at $P = 0.2$ in the critic's lower tail; at
-# $P = 1$, where the fine moves the whole law, in an actor that does not follow a good enough
-# critic, or in a critic that has not yet learned the cost of never arriving.
+# - *A speeding agent with a critic that is right* (at $P = 1$): where an agent drives like full
+#   throttle while its critic is close to the exact value of its own policy and shows the gain of
+#   braking for one step at several states, the actor keeps its action near 1 although the critic
+#   points elsewhere: a saturated tanh output and a gradient taken where the critic is flat leave
+#   the better action unused. That is an actor problem.
+# - *An agent that never arrives* drives where no speed is fined (second table, backwards). Each of
+#   its training episodes runs the full 400 transitions, so it completes fewer episodes than the
+#   agents that arrive. Never arriving is worth $-10 \sum_{t<400} \gamma^t \approx -982$ at
+#   $\gamma = 0.99$ in discounted terms, a sum that slow soft targets assemble one bootstrap at a
+#   time; a few thousand updates build only its first terms, so driving away can look about as bad
+#   as speeding to the goal.
+# - *A blind critic* (at $P = 0.2$): where one-step deviations along the learned speeding plan would
+#   raise the exact CVaR of the return-to-go, the critic's columns show whether it sees these gains,
+#   and its error at the policy's own action whether its lower tail holds the fines to come
+#   (section 4).
 
 # %% [markdown]
 # ## 6. The cruise option at P = 1
 #
 # With the fine certain, $P = 1$ is not a risk question: the return is deterministic, and every
-# objective agrees on accelerating to the limit and cruising ($T = 25$, return 20). The thesis's
-# recipe does not find it at this budget (chapter 04, section 1). This project's cruise option
-# adds the two changes that moved this case most in the exploratory runs (`docs/car-runs.md`): the
-# action search (`search_candidates=16`: the critic's target action and the actor's pull are the
-# best of the actor's action and 16 stratified actions under the agent's own risk measure) and a
-# joint feature $\psi(x, a)$ of 64 units instead of 16. The targets on the selected checkpoints,
-# then both agents seed by seed, the recipe beside the option:
+# objective agrees on accelerating to the limit and cruising ($T = 25$, return 20). Whether the
+# thesis's recipe finds it at this budget is chapter 04's target `04-target-draft-p1-mean-selected`
+# (and its CVaR twin). This project's cruise option adds two changes, both options of the package
+# that the exploratory runs tried at $P = 1$ (`docs/car-runs.md`, rerun with `thesis-rl car --case
+# draft:1 --set search_candidates=16 critic_features=64`): the action search
+# (`search_candidates=16`: the critic's target action and the actor's pull are the best of the
+# actor's action and 16 stratified actions under the agent's own risk measure) and a joint feature
+# $\psi(x, a)$ of 64 units instead of 16. The targets on the selected checkpoints, then both agents
+# seed by seed, the recipe beside the option:
 
 # %%
 CRUISE_TARGETS = tuple(t for t in checks.PROJECT_TARGETS if t.recipe == "cruise")
+CLAIMS_FILE = write_claims([*CLAIMS.values(), *STUDY_CLAIMS], PROFILE)  # the chapter's claims
 display(Markdown(checks.summary_table(RESULTS, targets=CRUISE_TARGETS)))
 display(Markdown(checks.cruise_table(RESULTS)))
 
 # %% [markdown]
-# The option removes the fines and the retreats; what remains is the last few hundredths of speed
-# below the limit, where $T \le 26$ needs a cruise above about 0.95. Why do slow cruises stay slow,
+# That every policy of the option arrives without speeding {glue:text}`07-cruise-no-fines`. That its
+# selected checkpoints return more than the recipe's {glue:text}`07-cruise-beats-recipe-mean` for
+# the Mean agent (probability of improvement {glue:text}`07-cruise-beats-recipe-mean.p`, 95%
+# interval {glue:text}`07-cruise-beats-recipe-mean.p-lo` to
+# {glue:text}`07-cruise-beats-recipe-mean.p-hi`; mean return
+# {glue:text}`07-cruise-beats-recipe-mean.x-mean` against
+# {glue:text}`07-cruise-beats-recipe-mean.y-mean`, interquartile means
+# {glue:text}`07-cruise-beats-recipe-mean.x-iqm` against
+# {glue:text}`07-cruise-beats-recipe-mean.y-iqm`) and {glue:text}`07-cruise-beats-recipe-cvar` for
+# the CVaR agent (probability {glue:text}`07-cruise-beats-recipe-cvar.p`, interval
+# {glue:text}`07-cruise-beats-recipe-cvar.p-lo` to {glue:text}`07-cruise-beats-recipe-cvar.p-hi`).
+# Where a cruise arrives without fines but later than $T = 25$, what remains is speed below the
+# limit: $T \le 26$ needs a cruise at about $v = 0.95$ or faster. Why do slow cruises stay slow,
 # when arriving one transition earlier is worth 10? The exact check of section 3 applied to the
-# cruise rule $a = \mathrm{clip}((c - v)/t_d, -1, 1)$ at set speeds $c$ below the limit, at
-# $P = 1$:
+# cruise rule $a = \mathrm{clip}((c - v)/t_d, -1, 1)$ at set speeds $c$ below the limit, at $P = 1$:
 
 # %%
 display(Markdown(dg.cruise_resting_table(dg.cruise_resting_points(CERTAIN))))
@@ -421,21 +473,22 @@ display(Markdown(dg.cruise_resting_table(dg.cruise_resting_points(CERTAIN))))
 # a transition boundary, one faster step does save one). So at $P = 1$ a state-wise improvement
 # with an exact critic stops at a slow cruise as readily as at the limit; what can move an agent
 # on is the smoothness of its critic, which interpolates between arrival counts, and noise. That
-# fits the cruise option, which removes the fines and then creeps towards the limit for the rest
-# of its budget, and the leak of section 4, which makes slower cruises look better.
+# would explain a cruise option that removes the fines and then creeps towards the limit, and so
+# would the leak of section 4, which makes slower cruises look better.
 
 # %% [markdown]
 # ## 7. What a fix would need
 #
-# The thesis's CVaR agent fails first because its critic does not represent the risk it is meant
-# to expose, and then because its actor improves a time-inconsistent objective one state at a
-# time from the plan it finds first. A fix needs a critic whose lower quantiles stay accurate
-# through bootstrapping: a loss in the quantile rather than the expectile regime, fast enough
-# value propagation, and enough resolution near the limit that the fines of speeding pairs do not
-# leak into cruises just below it. With such a critic the static agent's inner problem is an
-# ordinary MDP and has no second resting point; without it, neither the iterated target nor the
-# static agent escapes full throttle here. A smaller discount keeps the step in the critic in some
-# exploratory runs, but it changes the objective itself, as this exact check shows (draft Car,
+# Where the thesis's CVaR agent fails, the sections above point to two causes: a critic that does
+# not represent the risk it is meant to expose (section 4's claims), and an actor that improves a
+# time-inconsistent objective one state at a time from the plan it finds first (sections 1 and 3,
+# exact). A fix needs a critic whose lower quantiles stay accurate through bootstrapping: a loss in
+# the quantile rather than the expectile regime, fast enough value propagation, and enough
+# resolution near the limit that the fines of speeding pairs do not leak into cruises just below
+# it. With such a critic the static agent's inner problem is an ordinary MDP and has no second
+# resting point; with this project's critic, that neither the iterated target nor the static
+# agent reaches a cautious policy in any seed {glue:text}`07-no-objective-escapes`. A smaller
+# discount is no way out: it changes the objective itself, as this exact check shows (draft Car,
 # $P = 0.2$, the discounted $\mathrm{CVaR}_{0.1}$ from $x_0$ of the two plans):
 
 # %%
