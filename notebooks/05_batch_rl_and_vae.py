@@ -19,7 +19,7 @@
 # deploy once. The thesis's offline agent, **O-DDACVaR**, keeps the distributional critic and the
 # risk-averse actor of the previous chapters and adds a behaviour model. This chapter
 #
-# 1. draws the agent as a diagram (figure `oddacvar-diagram`, thesis [4.1]);
+# 1. draws the agent as a diagram (figure `oddacvar-diagram`, thesis Fig. 4.1);
 # 2. shows on a task small enough to solve by hand why a plain off-policy actor-critic goes wrong
 #    on fixed data (extrapolation error, figure `offline-extrapolation-toy`);
 # 3. makes the HalfCheetah dataset that chapter 06 learns from, and describes it (figure
@@ -57,7 +57,8 @@ from thesis_rl.agents.offline import (
     perturbation_actor_loss,
     vae_loss,
 )
-from thesis_rl.display import show_source, show_table
+from thesis_rl.claims import write_claims
+from thesis_rl.display import glue, glue_claim, show_source, show_table
 from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import generate, loop
@@ -126,7 +127,8 @@ print(
 # (its tanh actor with TD3's target smoothing, risk-neutral; chapter 06's "DDACVaR-no-VAE") and
 # O-DDACVaR with α = 1. The networks are
 # small (the task has one state), and O-DDACVaR uses BCQ's perturbation λ = 0.05: this dataset's
-# actions span a band of about ±0.1, far narrower than HalfCheetah's, where the thesis uses 0.5.
+# actions span a band of about two behaviour stds either side of their mean ($2\sigma = 0.1$), far
+# narrower than HalfCheetah's, where the thesis uses λ = 0.5.
 # Every few updates we record the action each policy plays, its critic's estimate of that
 # action's value, and the exact value.
 
@@ -161,15 +163,37 @@ colors = {
 fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
 _ = save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 
+# %%
+CLAIMS = toy.extrapolation_claims(studies, **TOY, perturbation=0.05, profile=PROFILE)
+for claim in CLAIMS:
+    glue_claim(claim, digits=2)
+glue("toy-seeds", TOY_SEEDS)
+glue("toy-updates", TOY_UPDATES)
+glue("toy-edge", toy.bandit_value(1.0, GAMMA_TOY))
+show_table([(c.sentence, c.verdict, c.detail) for c in CLAIMS], ("claim", "verdict", "seeds"))
+
 # %% [markdown]
-# At profile quick (three seeds, 4000 updates) the VAE-free actor left the data within a few
-# hundred updates and ended at the edge of the action box, $a \approx 1$, worth −10 exactly. Its
-# critic rated that action higher the longer it trained. Nothing in the data says what $a = 1$ is
-# worth, and each TD target feeds the optimistic guess back in. O-DDACVaR's actor stayed within
-# λ of the data, near $a = -0.55$, worth 3.8 to 4.1. Its critic's estimate rose towards that
-# value from below: it starts near zero, and the soft targets close the gap slowly at
-# $\gamma = 0.9$. The VAE-free critic's error has a sign: it overestimates. O-DDACVaR gives up the
-# better actions that lie outside the data, since it cannot know they are better.
+# At this profile ({glue:text}`toy-seeds` seeds, {glue:text}`toy-updates` updates) the VAE-free
+# actor's final actions lie between {glue:text}`05-no-vae-leaves-data.action-min` and
+# {glue:text}`05-no-vae-leaves-data.action-max`; that it leaves the data in every seed
+# {glue:text}`05-no-vae-leaves-data`. The edge of the action box, $a = 1$, is worth exactly
+# {glue:text}`toy-edge`. That its critic overestimates the value of the action it plays in every
+# seed {glue:text}`05-no-vae-overestimates` (final estimates
+# {glue:text}`05-no-vae-overestimates.estimate-min` to
+# {glue:text}`05-no-vae-overestimates.estimate-max` against exact values
+# {glue:text}`05-no-vae-overestimates.true-min` to {glue:text}`05-no-vae-overestimates.true-max`):
+# nothing in the data says what an action far from them is worth, and each TD target feeds an
+# optimistic guess back in. That O-DDACVaR's actor stays within λ of the data
+# {glue:text}`05-constrained-stays-near-data` (final actions
+# {glue:text}`05-constrained-stays-near-data.action-min` to
+# {glue:text}`05-constrained-stays-near-data.action-max`, worth
+# {glue:text}`05-constrained-stays-near-data.true-min` to
+# {glue:text}`05-constrained-stays-near-data.true-max` exactly), and that its critic does not
+# overestimate {glue:text}`05-constrained-no-overestimate` (estimates
+# {glue:text}`05-constrained-no-overestimate.estimate-min` to
+# {glue:text}`05-constrained-no-overestimate.estimate-max`): its critic starts near zero, and the
+# soft targets close the gap slowly at $\gamma = 0.9$. O-DDACVaR gives up the better actions that
+# lie outside the data, since it cannot know they are better.
 #
 # ## 3. The dataset: a medium SAC policy's sampled actions
 #
@@ -195,6 +219,12 @@ _ = save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 display(show_source(generate.generate_medium_dataset))
 DATA_ID, BASE, REPORT = hc.chapter_dataset(PROFILE)
 display(Markdown(hc.dataset_table(DATA_ID, REPORT)))
+BEHAVIOUR = REPORT.get("behaviour") or {}
+glue("data-episodes", REPORT["episodes"])
+glue("data-mean-return", REPORT["mean_return"], digits=0)
+glue("data-speeding", 100 * REPORT["speeding_share"], digits=0)
+glue("behaviour-return", BEHAVIOUR.get("final_eval_return"), digits=0)
+glue("behaviour-steps", f"{BEHAVIOUR.get('steps', 0):,}")
 
 # %%
 fig = hc.plot_dataset(BASE)
@@ -220,17 +250,24 @@ print(np.round(spread.mean(axis=0), 3), "- overall", round(float(spread.mean()),
 print(
     f"(state, coordinate) pairs whose action variance exceeds 0.125: {np.mean(spread**2 > 0.125):.1%}"
 )
+per_coordinate = spread.mean(axis=0)
+glue("spread-mean", float(spread.mean()), digits=2)
+glue("spread-min", float(per_coordinate.min()), digits=2)
+glue("spread-max", float(per_coordinate.max()), digits=2)
 
 # %% [markdown]
-# At profile quick (seed 0) the dataset holds 200 episodes with a mean return of 4558, a normalised
-# score of 39.0 against D4RL medium's 40, and 84% of its steps run faster than 4 m/s. The stopped
-# policy's own evaluation returned 4725 after 80,000 steps; the dataset's mean is lower because a
-# few of its episodes stumble (the left tail of the histogram). In a state, the SAC policy spreads
-# its actions by 0.14 per coordinate on average (0.09 to 0.25 by coordinate), more than the
-# σ = 0.1 of Gaussian noise this project's earlier TD3 dataset used, but far from uniform: SAC's
-# learned temperature holds the policy's entropy at its target $-|A| = -6$, so a medium SAC policy
-# is nearly deterministic too. D4RL's files cannot be read here, so its spread is not measured;
-# this dataset was made by the same kind of learner and stopped at the same level.
+# At this profile the dataset holds {glue:text}`data-episodes` episodes with a mean return of
+# {glue:text}`data-mean-return`, a normalised score of {glue:text}`05-dataset-medium.score` against
+# D4RL medium's 40; that it is a medium dataset {glue:text}`05-dataset-medium`. Of its steps,
+# {glue:text}`data-speeding`% run faster than 4 m/s. The stopped policy's own evaluation returned
+# {glue:text}`behaviour-return` after {glue:text}`behaviour-steps` steps; where the dataset's mean
+# is lower, a few of its episodes stumble (the left tail of the histogram). In a state, the SAC
+# policy spreads its actions by {glue:text}`spread-mean` per coordinate on average
+# ({glue:text}`spread-min` to {glue:text}`spread-max` by coordinate), to be set against the noise
+# of $\sigma = 0.1$ that this project's earlier TD3 dataset added. SAC's learned temperature holds
+# the policy's entropy at its target $-|A| = -6$, so a medium SAC policy can be nearly
+# deterministic too. D4RL's files cannot be read here, so its spread is not measured; this dataset
+# was made by the same kind of learner and stopped at the same level.
 #
 # ## 4. The behaviour model: a conditional VAE
 #
@@ -251,8 +288,8 @@ print(
 # Sampling $z = \mu + \sigma \odot \varepsilon$, $\varepsilon \sim \mathcal N(0, I)$, keeps the
 # reconstruction differentiable in $\phi$ (the reparameterisation trick). BCQ's choices, used here:
 # 750-750 networks, a latent of twice the action's size, $\log\sigma$ clamped to $[-4, 15]$, the
-# loss MSE + ½·KL, and at decoding time $z \sim \mathcal N(0, I)$ clipped to $\pm 0.5$, which keeps
-# proposals near the likely actions. At evaluation the thesis decodes at $z = 0$.
+# loss MSE + ½·KL, and at decoding time $z \sim \mathcal N(0, I)$ clipped to $[-c, c]$, $c = 0.5$,
+# which keeps proposals near the likely actions. At evaluation the thesis decodes at $z = 0$.
 
 # %%
 display(show_source(VAE))
@@ -260,7 +297,7 @@ display(show_source(gaussian_kl))
 show_source(vae_loss)
 
 # %% [markdown]
-# The closed form (5.2) is the KL of `torch.distributions`, coordinate by coordinate:
+# The closed form of eq. 5.2 is the KL of `torch.distributions`, coordinate by coordinate:
 
 # %%
 g = torch.Generator().manual_seed(SEED)
@@ -281,6 +318,11 @@ print(f"largest relative difference from torch.distributions over 12,000 coordin
 
 # %%
 GRID = hc.halfcheetah_grid(PROFILE, DATA_ID, base=BASE)
+SOFT_T = hc.soft_target_time_constant(hc.AGENT_CONFIG)
+RUN_UPDATES = max(c.total_updates for c in GRID)
+glue("soft-t", f"{SOFT_T:,.0f}")
+glue("run-updates", f"{RUN_UPDATES:,}")
+glue("soft-share", 100 * (1 - np.exp(-RUN_UPDATES / SOFT_T)), digits=0)
 vae_cfg = loop.VAERunConfig.of(next(c for c in GRID if c.agent == "oddacvar" and c.seed == SEED))
 vae_run = loop.train_vae(vae_cfg, BASE, root=runs_root(PROFILE), progress=False)
 print(f"dataset {DATA_ID}: {len(BASE)} transitions; VAE run {vae_run.path.name}")
@@ -288,6 +330,8 @@ last = vae_run.metrics()[-1]
 print(
     f"after {last['update']} updates: reconstruction {last['recon_loss']:.4f}, KL {last['kl']:.2e}"
 )
+glue("vae-updates", f"{last['update']:,}")
+glue("vae-kl", f"{last['kl']:.1e}".replace("-", "−"))
 
 # %%
 fig = br.plot_vae_training(vae_run.metrics())
@@ -305,15 +349,8 @@ _ = save_figure(fig, "vae-training", profile=PROFILE)
 # (Lucas et al. 2019). Here the relevant variance is that of the action *given the state*: the
 # spread measured above. SAC's sampled actions spread far more than the Gaussian noise of σ = 0.1
 # that this project's earlier TD3 dataset added, but the printed share says how often a
-# coordinate's variance in a state clears 0.125, and the KL curve says what the VAE made of it.
-#
-# On this dataset only 9.8% of the (state, coordinate) pairs have an action variance above 0.125,
-# and the KL term fell to $1.6 \cdot 10^{-6}$ (seed 0, 10,000 updates), as it did on the earlier TD3
-# data ($2.8$ to $4.5 \cdot 10^{-6}$ over seeds 0–2). The residual of the data about the VAE's mode, printed below, has a
-# standard deviation of 0.14 to 0.30 per coordinate, a variance of 0.02 to 0.09: below 0.125 in
-# every coordinate, so by the argument above the latent is not worth its KL. With a stochastic
-# behaviour policy too, the VAE acts as a deterministic behaviour clone $D(s)$, and O-DDACVaR is
-# that clone plus the actor's trust region of ±λ.
+# coordinate's variance in a state clears $\sigma_D^2$, and the KL curve says what the VAE made of
+# it.
 #
 # Are the decoded actions like the dataset's? For a sample of the dataset's states we compare, per
 # action coordinate, the actions in the data with the VAE's samples $D(s, z)$ and its mode
@@ -326,17 +363,42 @@ data_actions, decoded, mode = br.decoded_actions(vae, BASE, DECODE_STATES, SEED)
 print("mean |D(s, 0) − a| per coordinate:", np.round(np.abs(mode - data_actions).mean(axis=0), 3))
 print("std of a − D(s, 0) per coordinate:", np.round((data_actions - mode).std(axis=0), 3))
 print("std of D(s, z) − D(s, 0) per coordinate:", np.round((decoded - mode).std(axis=0), 4))
+residual_std = (data_actions - mode).std(axis=0)
+sample_std = (decoded - mode).std(axis=0)
+VAE_CLAIMS = br.vae_claims(REPORT, spread, last["kl"], residual_std, sample_std, PROFILE)
+for claim in VAE_CLAIMS:
+    glue_claim(claim)
+CLAIMS_FILE = write_claims([*CLAIMS, *VAE_CLAIMS], PROFILE)
+glue("residual-std-min", float(residual_std.min()), digits=2)
+glue("residual-std-max", float(residual_std.max()), digits=2)
+glue("sample-std", float(sample_std.mean()), digits=3)
+show_table(
+    [(c.sentence, c.verdict, c.detail) for c in VAE_CLAIMS], ("claim", "verdict", "evidence")
+)
+
+# %% [markdown]
+# On this dataset {glue:text}`05-spread-mostly-below-decoder-variance.share`% of the (state,
+# coordinate) pairs have an action variance above $\sigma_D^2$; that this is fewer than half
+# {glue:text}`05-spread-mostly-below-decoder-variance`. The KL term ended at {glue:text}`vae-kl`
+# after {glue:text}`vae-updates` updates (seed 0). The residual of the data about the VAE's mode,
+# printed above, has a standard deviation of {glue:text}`residual-std-min` to
+# {glue:text}`residual-std-max` per coordinate; that its variance lies below $\sigma_D^2$ in every
+# coordinate {glue:text}`05-residual-below-decoder-variance`. Where it does, by the argument above
+# the latent is not worth its KL. That the latent stays unused (KL below $10^{-3}$, samples within
+# $\epsilon = 0.05$ of the mode) {glue:text}`05-latent-unused`. A VAE with an unused latent acts as
+# a deterministic behaviour clone $D(s)$, and O-DDACVaR is that clone plus the
+# actor's trust region of ±λ.
 
 # %%
 fig = br.plot_decoded_actions(data_actions, decoded, mode)
 _ = save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
-# The data's actions pile up at ±1 in most coordinates: the SAC policy's means sit deep in tanh's
-# saturation, so its sampled actions are nearly bang-bang, as the earlier TD3 data were. The VAE's
-# samples differ from its mode by about 0.01 per coordinate: the latent is unused, so samples and
-# mode coincide, and both follow the data's histograms with a little less weight at the edges. BCQ's clipping of the
-# latent and the thesis's $z = 0$ at evaluation change nothing here.
+# The histograms show how the data's actions spread in each coordinate: where a SAC policy's means
+# sit deep in tanh's saturation, its sampled actions are nearly bang-bang and pile up at ±1. The
+# VAE's samples differ from its mode by {glue:text}`sample-std` per coordinate on average (a
+# standard deviation); where the latent is unused, samples and mode coincide, and BCQ's clipping
+# of the latent and the thesis's $z = 0$ at evaluation change nothing.
 #
 # ## 5. The perturbation actor and the critic's target
 #
@@ -344,7 +406,7 @@ _ = save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 # risk. The actor adds a bounded correction,
 #
 # $$\pi(s, \hat a) = \mathrm{clip}\big(\hat a + \lambda\,\tanh f_\omega(s, \hat a),\, -1,\, 1\big),
-#   \qquad \hat a = D(s, z),\ z \sim \mathcal N(0, I) \text{ clipped to } \pm 0.5,$$
+#   \qquad \hat a = D(s, z),\ z \sim \mathcal N(0, I) \text{ clipped to } [-c, c],$$
 #
 # and $f_\omega$ is trained like the DDACVaR actor: it ascends the sampled distorted expectation
 # of the critic at the perturbed proposal (thesis eq. 3.13),
@@ -354,7 +416,7 @@ _ = save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 #
 # with no gradient into the VAE's proposal. With λ = 0 the agent imitates the data; with λ = 2 it
 # can reach any action, and the constraint is gone. The thesis and O-RAAC use λ = 0.5 on
-# HalfCheetah (BCQ's default is 0.05).
+# HalfCheetah (BCQ's default is λ = 0.05).
 
 # %%
 display(show_source(PerturbationActor))
@@ -405,19 +467,21 @@ show_source(ODDACVaR.update)
 # the way every second update, and each of their moves carries only the share $1 - \gamma$ of the
 # remaining gap into the value (the rest is the discounted future the target itself supplies). A
 # critic that starts at zero therefore approaches its fixed point roughly as $1 - e^{-n/T}$ with
-# $T = d/(\tau(1 - \gamma)) = 2/(0.005 \cdot 0.01) = 40{,}000$ updates: after the quick profile's
-# 20,000 updates it should be about 40% of the way there. Chapter 06 checks this prediction against
-# the trained critics.
+# $T = d/(\tau(1 - \gamma))$, here with $d = 2$, $\tau = 0.005$ and $\gamma = 0.99$:
+# {glue:text}`soft-t` updates. After the {glue:text}`run-updates` updates of chapter 06's runs at
+# this profile it should be about {glue:text}`soft-share`% of the way there. Chapter 06 checks this
+# prediction against the trained critics.
 #
 # ## What to take from this chapter
 #
 # - Offline, an actor that maximises its critic finds the critic's extrapolation errors, and
-#   bootstrapping spreads them; the one-state task shows it against exact values.
+#   bootstrapping spreads them; the one-state task tests it against exact values.
 # - A behaviour model that proposes in-distribution actions, and a bounded perturbation of its
 #   proposals, keep the critic's targets on the data. The price is that actions the data never
 #   tried stay out of reach.
 # - Whether the VAE models more than the mean action depends on the data: its latent is worth using
-#   only where the actions in a state vary more than its implied decoder variance, 0.125.
+#   only where the actions in a state vary more than its implied decoder variance,
+#   $\sigma_D^2 = 0.125$.
 # - The risk-averse part is unchanged from the online agent: the same IQN critic and the same
 #   distorted-expectation actor loss, applied to the perturbed proposal.
 

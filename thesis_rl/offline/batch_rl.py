@@ -7,10 +7,14 @@ example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.batc
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from ..claims import Claim
 from ..plots import COLORS
 from .datasets import OfflineDataset
 
@@ -128,3 +132,53 @@ def plot_decoded_actions(
     axes.flat[0].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+#: The decoder variance that the VAE's loss implies (MSE + ½·KL over 6 action and 12 latent
+#: coordinates: 1/(2σ_D²) = 4), chapter 05 §4.
+DECODER_VARIANCE = 0.125
+#: The D4RL-normalised scores of a "medium" dataset.
+MEDIUM_SCORES = (35.0, 45.0)
+
+
+def vae_claims(
+    report: Mapping[str, Any],
+    spread: np.ndarray,
+    kl: float,
+    residual_std: np.ndarray,
+    sample_std: np.ndarray,
+    profile: str,
+) -> list[Claim]:
+    """Chapter 05's claims on its dataset and VAE: the dataset is "medium" (its normalised score in
+    :data:`MEDIUM_SCORES`); the behaviour policy's action variance in a state exceeds the implied
+    decoder variance in under half of the (state, coordinate) pairs (``spread``: stds, (states, A));
+    the data's residual about the VAE's mode (``residual_std`` per coordinate) has a variance below
+    it in every coordinate; and the latent stays unused: the final KL (``kl``, per latent
+    coordinate) below 10⁻³ and the VAE's samples within 0.05 of its mode (``sample_std``, per
+    coordinate)."""
+    score = float(report["normalized_score"])
+    share = float(np.mean(np.asarray(spread) ** 2 > DECODER_VARIANCE))
+    res_var = np.asarray(residual_std, dtype=float) ** 2
+    samples = np.asarray(sample_std, dtype=float)
+    lo, hi = MEDIUM_SCORES
+    return [
+        Claim("05", "dataset-medium",
+              f"The dataset's D4RL-normalised score lies between {lo:g} and {hi:g} (a medium dataset)",
+              {"score": score}, lo <= score <= hi, profile, f"score {score:.1f}"),
+        Claim("05", "spread-mostly-below-decoder-variance",
+              "The behaviour policy's action variance in a state exceeds the decoder variance the "
+              "VAE's loss implies in fewer than half of the (state, coordinate) pairs",
+              {"share": 100 * share}, share < 0.5, profile, f"{100 * share:.1f}% of the pairs"),
+        Claim("05", "residual-below-decoder-variance",
+              "The variance of the data's actions about the VAE's mode lies below the decoder "
+              "variance in every action coordinate",
+              {"min": float(res_var.min()), "max": float(res_var.max())},
+              bool(np.all(res_var < DECODER_VARIANCE)), profile,
+              f"variances {res_var.min():.3f} to {res_var.max():.3f}"),
+        Claim("05", "latent-unused",
+              "The VAE's latent stays unused: its final KL is below 10⁻³ per latent coordinate and "
+              "its samples lie within 0.05 of its mode in every action coordinate",
+              {"kl": float(kl), "sample-std-max": float(samples.max())},
+              bool(kl < 1e-3 and np.all(samples < 0.05)), profile,
+              f"KL {kl:.1e}, largest std of D(s, z) − D(s, 0) {samples.max():.4f}"),
+    ]  # fmt: skip

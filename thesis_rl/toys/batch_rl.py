@@ -14,10 +14,13 @@ bounded perturbation) keeps the target's action inside the data, and its estimat
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from ..claims import Claim
 from ..offline.datasets import OfflineDataset
 from ..offline.loop import DatasetSampler
 from ..plots import COLORS
@@ -124,3 +127,52 @@ def plot_extrapolation_toy(
     ax_a.legend(fontsize=7, loc="best")
     fig.tight_layout()
     return fig
+
+
+def extrapolation_claims(
+    studies: Mapping[str, Sequence[Mapping[str, np.ndarray]]],
+    behaviour_mean: float,
+    behaviour_std: float,
+    perturbation: float,
+    profile: str,
+    unconstrained: str = "DDACVaR-no-VAE",
+    constrained: str = "O-DDACVaR",
+) -> list[Claim]:
+    """Chapter 05's claims on :func:`extrapolation_study` runs (``studies``: per agent, one result
+    per seed), each read from every seed's last record: the unconstrained actor leaves the data
+    (its action more than three behaviour stds from the behaviour mean) and its critic
+    overestimates the action's exact value; the constrained actor stays within the perturbation
+    λ of the data's band (three stds) and its critic does not overestimate."""
+    band = 3.0 * behaviour_std
+    last = {name: [{k: float(v[-1]) for k, v in r.items()} for r in runs]
+            for name, runs in studies.items()}  # fmt: skip
+    free, kept = last[unconstrained], last[constrained]
+
+    def claim(name, sentence, rows, passes):
+        k = sum(bool(passes(r)) for r in rows)
+        values = {"passing": k, "seeds": len(rows),
+                  "action-min": min(r["action"] for r in rows),
+                  "action-max": max(r["action"] for r in rows),
+                  "estimate-min": min(r["estimate"] for r in rows),
+                  "estimate-max": max(r["estimate"] for r in rows),
+                  "true-min": min(r["true"] for r in rows),
+                  "true-max": max(r["true"] for r in rows)}  # fmt: skip
+        return Claim("05", name, sentence, values, k == len(rows) if rows else None, profile,
+                     f"{k}/{len(rows)} seeds", seeds=len(rows))  # fmt: skip
+
+    return [
+        claim("no-vae-leaves-data",
+              f"The {unconstrained} actor's final action lies outside the data (more than three "
+              "behaviour stds from the behaviour mean) in every seed",
+              free, lambda r: abs(r["action"] - behaviour_mean) > band),
+        claim("no-vae-overestimates",
+              f"The {unconstrained} critic's final estimate of its action's value exceeds the exact "
+              "value in every seed", free, lambda r: r["estimate"] > r["true"]),
+        claim("constrained-stays-near-data",
+              f"The {constrained} actor's final action lies within λ of the data's band (three "
+              "behaviour stds) in every seed",
+              kept, lambda r: abs(r["action"] - behaviour_mean) <= band + perturbation),
+        claim("constrained-no-overestimate",
+              f"The {constrained} critic's final estimate does not exceed the exact value of its "
+              "action in any seed", kept, lambda r: r["estimate"] <= r["true"]),
+    ]  # fmt: skip
