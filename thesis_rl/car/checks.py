@@ -9,7 +9,8 @@
 - :func:`seed_outcomes`: what the seeds' policies do, counted, so that a table never averages a
   seed that never arrives with seeds that do;
 - :func:`summary_table`, :func:`results_table`, :func:`selection_table`, :func:`cruise_table`:
-  the chapters' result tables, each a :func:`thesis_rl.display.markdown_table`.
+  the chapters' result tables, each a :func:`thesis_rl.display.markdown_table`;
+- :func:`target_name`: a target's name among the chapters' claims (:mod:`thesis_rl.car.claims`).
 """
 
 from __future__ import annotations
@@ -151,6 +152,8 @@ class Target:
     recipe: str = "thesis"
     """The records' recipe (:func:`thesis_rl.car.records.run_recipe`): the thesis's, or the
     cruise option."""
+    measured: str = ""
+    """For a target reported as measured: what its predicate asks, for the chapter's claim."""
 
     @property
     def thesis(self) -> bool:
@@ -216,6 +219,7 @@ TARGETS: tuple[Target, ...] = (
     Target(
         0.2, "CVaR", "reported as measured (thesis: μ 0, CVaR_0.1 0)", _safe(10.0),
         "CVaR_0.1 = 20 (the optimum)", lambda r: r["cvar_0.1"] >= 20 - _EPS, scored=False,
+        measured="cautious as the thesis reports (speeds < 0.5 steps/episode, CVaR_0.1 ≥ 10)",
     ),
     Target(
         0.2, "CVaR", "speeds < 0.5 steps/episode, CVaR_0.1 ≥ 0", _safe(0.0),
@@ -230,6 +234,7 @@ TARGETS: tuple[Target, ...] = (
         0.2, "CVaR", "reported as measured (thesis: μ 60, CVaR_0.1 60)", _safe(50.0),
         "CVaR_0.1 = 70 (the optimum)", lambda r: r["cvar_0.1"] >= 70 - _EPS, preset="final",
         scored=False,
+        measured="cautious as the thesis reports (speeds < 0.5 steps/episode, CVaR_0.1 ≥ 50)",
     ),
     Target(
         0.2, "CVaR", "no speeding, CVaR_0.1 ≥ 50", _safe(50.0),
@@ -249,6 +254,16 @@ def target_case(t: Target) -> str:
     tags += ["selected checkpoint"] if t.selection == "best" else []
     suffix = f" ({', '.join(tags)})" if tags else ""
     return f"{t.preset}, P = {t.P:g}, {t.agent}{suffix}"
+
+
+def target_name(t: Target) -> str:
+    """A target's claim name, e.g. ``target-draft-p02-cvar-static`` or
+    ``target-draft-p1-mean-cruise-selected``."""
+    parts = ["target", t.preset, "p" + f"{t.P:g}".replace(".", ""), t.agent.lower()]
+    parts += [t.objective] if t.objective != "thesis" else []
+    parts += ["cruise"] if t.recipe == "cruise" else []
+    parts += ["selected"] if t.selection == "best" else []
+    return "-".join(parts)
 
 
 def reproduction_checks(
@@ -280,6 +295,10 @@ def reproduction_checks(
                 "n": n,
                 "passed": (n > 0 and k >= need) if t.scored else None,
                 "extra": f"{extra}/{n}: {t.extra_text}",
+                "need": need,
+                "name": target_name(t),
+                "claim": t.measured or t.text,
+                "met": n > 0 and k >= need,
             }
         )
     return out
