@@ -15,6 +15,7 @@ from thesis_rl.agents import DDACVaR
 from thesis_rl.agents.factory import ddacvar_config
 from thesis_rl.car.grid import CAR_AGENT_CONFIG, car_grid, compile_requested
 from thesis_rl.car.loop import CarRunConfig, train_car
+from thesis_rl.identity import identity, same_identity
 from thesis_rl.replay import ReplayBuffer
 from thesis_rl.runs import TrainingInterrupted, config_hash
 
@@ -87,8 +88,9 @@ def test_a_second_agent_reuses_the_compiled_functions(twins):
 def test_compile_is_part_of_the_run_hash_and_eager_hashes_stay():
     eager = CarRunConfig(total_steps=500)
     data = json.loads(json.dumps(dataclasses.asdict(eager)))
-    data.pop("compile")  # the layout the eager hashes were defined on
-    assert config_hash(eager) == config_hash(data)
+    data.pop("compile")  # a config file written before compile was a field
+    assert "compile" not in identity(eager) and same_identity(eager, data)
+    assert identity(dataclasses.replace(eager, compile=True))["compile"] is True
     assert config_hash(dataclasses.replace(eager, compile=True)) != config_hash(eager)
 
 

@@ -11,6 +11,7 @@ import torch
 from thesis_rl.agents.bc import BC, BCConfig, bc_loss
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaR, ODDACVaRConfig
+from thesis_rl.identity import same_identity
 from thesis_rl.offline import loop
 from thesis_rl.offline.datasets import OfflineDataset
 from thesis_rl.runs import (
@@ -19,7 +20,6 @@ from thesis_rl.runs import (
     canonical_config,
     config_hash,
     find_run,
-    hash_layout,
 )
 
 torch.set_num_threads(1)
@@ -248,12 +248,15 @@ def test_alpha_lives_in_the_agent_config_and_the_run_hash_counts_it_where_it_was
     data = canonical_config(cfg)
     assert "alpha" not in data and "distortion" not in data
     assert data["agent_config"]["alpha"] == 0.1
-    # the layout the hashes were defined on: α and the distortion on the run as well
+    # the layout the hashes were defined on: α and the distortion on the run as well (plain data
+    # hashes as it is)
     old = {**data, "alpha": 0.1, "distortion": "cvar"}
     assert config_hash(cfg) == config_hash(old)
     assert config_hash(cfg) != config_hash({**old, "alpha": 1.0})
     assert config_hash(dataclasses.replace(cfg, agent_config=SMALL_O)) != config_hash(cfg)
-    assert hash_layout(data["agent_config"]) == hash_layout(old["agent_config"])  # no other dict
+    assert same_identity(cfg, old) and not same_identity(cfg, {**old, "alpha": 1.0})
+    bc = loop.OfflineRunConfig(agent="bc")  # no risk level: nothing added
+    assert config_hash(bc) == config_hash(canonical_config(bc))
 
 
 def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data, root):

@@ -267,23 +267,22 @@ def test_a_static_agent_run_tracks_its_threshold(tmp_path):
 
 
 def _old_layout_hash(config: CarRunConfig) -> str:
-    """The hash as defined when CarRunConfig held alpha and distortion beside agent_config (the
-    agent config's own moved fields put back by their rule, as for every hash)."""
-    import hashlib
-    import json
-
-    from thesis_rl.runs import canonical_config, hash_layout
+    """The hash as defined when CarRunConfig held alpha and distortion beside agent_config, the
+    agent config in the single DDACVaR config's layout (every option a field), as plain data."""
+    from thesis_rl.agents.factory import flat_settings
+    from thesis_rl.runs import canonical_config, config_hash
 
     data = canonical_config(config)
+    data["agent_config"] = flat_settings(config.agent_config)
     ddacvar = config.agent == "ddacvar"
     data["alpha"] = config.agent_config.alpha if ddacvar else 1.0
     data["distortion"] = config.agent_config.distortion if ddacvar else "cvar"
-    data = hash_layout(data)  # the run's rule sees alpha on the run and leaves it
-    blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+    del data["compile"]  # not yet a field then
+    return config_hash(data)  # plain data hashes as it is
 
 
 def test_run_hashes_keep_the_layout_with_alpha_on_the_run():
+    from thesis_rl.identity import same_identity
     from thesis_rl.runs import canonical_config, config_hash
 
     configs = [
@@ -296,10 +295,10 @@ def test_run_hashes_keep_the_layout_with_alpha_on_the_run():
         assert "alpha" not in canonical_config(c)  # stored once, in the agent's config
         assert config_hash(c) == _old_layout_hash(c)
     assert len({config_hash(c) for c in configs}) == len(configs)
-    # a run folder written with the old layout is found by the new config
-    assert config_hash(canonical_config(configs[1]) | {"alpha": 0.1, "distortion": "cvar"}) == (
-        config_hash(configs[1])
-    )
+    # a run folder's config written with the old layout holds the new config
+    old = canonical_config(configs[1]) | {"alpha": 0.1, "distortion": "cvar"}
+    assert same_identity(configs[1], old)
+    assert not same_identity(configs[1], old | {"alpha": 0.2})
 
 
 def test_a_run_folder_written_with_the_old_layout_is_reused(tmp_path):

@@ -3,15 +3,15 @@
 ``runs/<kind>-<hash>/`` holds ``config.json``, ``metrics.jsonl`` (one row per evaluation),
 artefacts such as checkpoints, and ``summary.json`` once the run has finished. A run is a pure function
 of its config (seed included), so a finished run with the same config is reused instead of retrained.
-Every file is written atomically (temporary file, then rename). While a grid's task trains a run, the
-folder also holds ``lock`` (:func:`run_lock`), so that two grids never train one config at once.
+The hash is taken from the config's identity, which :mod:`thesis_rl.identity` decides field by
+field. Every file is written atomically (temporary file, then rename). While a grid's task trains a
+run, the folder also holds ``lock`` (:func:`run_lock`), so that two grids never train one config at
+once.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import hashlib
 import json
 import os
 import socket
@@ -24,65 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from ._io import atomic_write, atomic_write_json, atomic_write_text
+from .identity import _to_jsonable, canonical_config, config_hash, same_identity
 from .paths import runs_dir
-
-
-def _to_jsonable(obj: Any) -> Any:
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {k: _to_jsonable(v) for k, v in dataclasses.asdict(obj).items()}
-    if isinstance(obj, Mapping):
-        return {str(k): _to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_to_jsonable(v) for v in obj]
-    if hasattr(obj, "item") and callable(obj.item):  # numpy / torch scalars
-        return obj.item()
-    if isinstance(obj, float | int | str | bool) or obj is None:
-        return obj
-    raise TypeError(f"config value {obj!r} of type {type(obj).__name__} is not JSON-serialisable")
-
-
-def canonical_config(config: Any) -> dict:
-    """The config (a dataclass or mapping) as plain JSON data."""
-    data = _to_jsonable(config)
-    if not isinstance(data, dict):
-        raise TypeError(
-            f"a run config must be a dataclass or a mapping, got {type(config).__name__}"
-        )
-    return data
-
-
-#: Rules that map a config's canonical data to the layout its run hash was first defined on. When a
-#: field moves (say from the run's config into the agent's), its module registers a rule that puts
-#: it back for hashing, so finished runs keep their folders and results files keep naming them.
-_HASH_LAYOUTS: list[Callable[[dict], dict]] = []
-
-
-def register_hash_layout(rule: Callable[[dict], dict]) -> Callable[[dict], dict]:
-    """Register ``rule``: it receives every (nested) mapping of a config's canonical data, inner
-    ones first, and returns it unchanged unless it recognises it. Usable as a decorator."""
-    if rule not in _HASH_LAYOUTS:
-        _HASH_LAYOUTS.append(rule)
-    return rule
-
-
-def hash_layout(data: Any) -> Any:
-    """``data`` (canonical config data) in the layout the run hashes are defined on."""
-    if isinstance(data, dict):
-        out = {k: hash_layout(v) for k, v in data.items()}
-        for rule in _HASH_LAYOUTS:
-            out = rule(out)
-        return out
-    if isinstance(data, list):
-        return [hash_layout(v) for v in data]
-    return data
-
-
-def config_hash(config: Any, length: int = 12) -> str:
-    """A stable hex digest of the config: key order and tuple-vs-list do not matter, and fields
-    that moved since hashing began count where they were (:func:`register_hash_layout`)."""
-    data = hash_layout(canonical_config(config))
-    blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(blob.encode()).hexdigest()[:length]
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -336,11 +279,11 @@ def run_path(kind: str, config: Any, root: str | os.PathLike | None = None) -> P
 def get_run(kind: str, config: Any, root: str | os.PathLike | None = None) -> Run:
     """The run folder for ``config``, created (with ``config.json``) if new."""
     data = canonical_config(config)
-    path = run_path(kind, data, root)
+    path = run_path(kind, config, root)
     cfg_file = path / "config.json"
     if cfg_file.exists():
         stored = json.loads(cfg_file.read_text())
-        if hash_layout(stored) != hash_layout(data):
+        if stored != data and not same_identity(config, stored):
             raise RuntimeError(
                 f"run folder {path} holds a different config (hash collision or edited file); "
                 "delete the folder to start afresh"

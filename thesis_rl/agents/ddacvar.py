@@ -25,6 +25,7 @@ in :mod:`thesis_rl.speed`.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -47,6 +48,22 @@ from .common import (
 )
 
 DISTORTIONS = ("cvar", "wang", "cpw", "power")
+
+#: The settings of the single DDACVaR config on which the first run hashes were taken, with every
+#: option a field, at their values then (and their defaults now). The thesis's config and each
+#: option's class count those they do not have at these values (``RETIRED_FIELDS``,
+#: :mod:`thesis_rl.identity`), so the runs made before the split keep their folders.
+SINGLE_CONFIG_DEFAULTS: dict[str, Any] = {
+    "target": "distribution",
+    "search_candidates": 0,
+    "search_weight": 1.0,
+    "actor_gradient": "tanh",
+    "objective": "thesis",
+    "threshold_low": -100.0,
+    "threshold_high": 300.0,
+    "threshold_init": 0.0,
+    "threshold_update": True,
+}
 
 
 @dataclass(frozen=True)
@@ -91,6 +108,9 @@ class DDACVaRConfig:
     """Size of ψ(x, a) and of the cosine embedding φ(τ) (O-RAAC code)."""
     actor_hidden: tuple[int, ...] = (400, 300)
     """Hidden sizes of the tanh actor (O-RAAC code)."""
+
+    #: The run hash counts every option of the single config at its default (the thesis's).
+    RETIRED_FIELDS: ClassVar[dict[str, Any]] = SINGLE_CONFIG_DEFAULTS
 
     def __post_init__(self):
         if not 0.0 < self.alpha <= 1.0:

@@ -16,9 +16,10 @@ settings needs, and configs back from a run folder's stored data.
 Run hashes. The DDACVaR settings were once one dataclass with every option as a field (``objective``,
 ``target``, ``search_candidates``, ``search_weight``, ``actor_gradient`` and the static objective's
 ``threshold_*``), and the run folders of the committed results are named by hashes of that layout.
-:func:`_legacy_layout`, registered with :func:`thesis_rl.runs.register_hash_layout`, puts the fields
-a config class no longer has back at their old defaults (and ``objective`` to what the class is), so
-every run keeps its folder; config files written before the split load as they are.
+Each DDACVaR config class declares the fields it no longer has (``RETIRED_FIELDS``, read by
+:mod:`thesis_rl.identity`): their old defaults, and ``objective`` as what the class is. So every run
+keeps its folder, the identity of a DDACVaR config is its settings in the flat vocabulary
+(:func:`flat_settings`), and config files written before the split load as they are.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from ..runs import canonical_config, hash_layout, register_hash_layout
+from ..identity import identity
 from .bc import BC, BCConfig
-from .ddacvar import DDACVaR, DDACVaRConfig
+from .ddacvar import SINGLE_CONFIG_DEFAULTS, DDACVaR, DDACVaRConfig
 from .ddpg import DDPG, DDPGConfig
 from .offline import ODDACVaR, ODDACVaRConfig
 from .options import DDACVaROptions, DDACVaROptionsConfig
@@ -47,20 +48,10 @@ AGENT_CLASSES: dict[type, type] = {
 
 #: The settings of the old single DDACVaR config that the thesis's config does not have, at their
 #: defaults then (and now): what a run hash counts for a config that leaves them out.
-LEGACY_DEFAULTS: dict[str, Any] = {
-    "target": "distribution",
-    "search_candidates": 0,
-    "search_weight": 1.0,
-    "actor_gradient": "tanh",
-    "objective": "thesis",
-    "threshold_low": -100.0,
-    "threshold_high": 300.0,
-    "threshold_init": 0.0,
-    "threshold_update": True,
-}
+LEGACY_DEFAULTS: dict[str, Any] = SINGLE_CONFIG_DEFAULTS
 
-#: The objective each DDACVaR config class stands for, in the old layout's ``objective`` field.
-_OBJECTIVES = {DDACVaRConfig: "thesis", DDACVaROptionsConfig: "thesis", StaticCVaRConfig: "static"}
+#: The DDACVaR config classes: the thesis's, this project's options, the static objective.
+_DDACVAR_CLASSES = (DDACVaRConfig, DDACVaROptionsConfig, StaticCVaRConfig)
 
 
 def _field_names(cls: type) -> frozenset[str]:
@@ -81,7 +72,7 @@ def build_agent(config, obs_dim: int, act_dim: int, seed: int = 0, device=None):
 def config_fields(cls: type) -> dict[str, dataclasses.Field]:
     """The fields a config of ``cls``'s kind can set by name: for the DDACVaR configs those of the
     thesis's, the options' and the static objective's classes together; else ``cls``'s own."""
-    classes = list(_OBJECTIVES) if issubclass(cls, DDACVaRConfig) else [cls]
+    classes = _DDACVAR_CLASSES if issubclass(cls, DDACVaRConfig) else [cls]
     return {f.name: f for c in classes for f in dataclasses.fields(c)}
 
 
@@ -91,7 +82,7 @@ def ddacvar_config(base: DDACVaRConfig | None = None, **settings) -> DDACVaRConf
     :class:`~thesis_rl.agents.static.StaticCVaRConfig`; any of the options of
     :class:`~thesis_rl.agents.options.DDACVaROptionsConfig` away from its default gives one of those;
     otherwise the thesis's :class:`~thesis_rl.agents.ddacvar.DDACVaRConfig`."""
-    data = _legacy_layout(dataclasses.asdict(base)) if base is not None else dict(LEGACY_DEFAULTS)
+    data = identity(base) if base is not None else dict(LEGACY_DEFAULTS)
     known = set(config_fields(DDACVaRConfig)) | set(LEGACY_DEFAULTS)
     unknown = sorted(set(settings) - known)
     if unknown:
@@ -121,28 +112,27 @@ def ddacvar_config(base: DDACVaRConfig | None = None, **settings) -> DDACVaRConf
 
 def flat_settings(config) -> dict[str, Any]:
     """A DDACVaR config (or its stored data) as one flat dict in the vocabulary of
-    :func:`ddacvar_config`: every option named, at its default where the class has no such field,
-    and ``objective`` saying which objective it is. Other configs and mappings come back as their
-    canonical data."""
-    return hash_layout(canonical_config(config))
+    :func:`ddacvar_config`: its identity (:mod:`thesis_rl.identity`), which names every option, at
+    its default where the class has no such field, and ``objective`` saying which objective it is.
+    Other configs and mappings come back as their identity, the plain data of a mapping."""
+    if isinstance(config, Mapping) and _is_ddacvar_data(config):
+        config = config_from_data(DDACVaRConfig, config)
+    return identity(config)
 
 
 def config_from_data(cls: type, data: Mapping[str, Any]):
     """The config of ``cls``'s kind stored as ``data`` (a run folder's ``agent_config``), in the
-    layout it was written in, old or new: the DDACVaR configs through :func:`ddacvar_config`."""
+    layout it was written in, old or new: the DDACVaR configs through :func:`ddacvar_config`
+    (stored data of the static objective's class is known by its thresholds)."""
     if issubclass(cls, DDACVaRConfig):
-        return ddacvar_config(**hash_layout(dict(data)))
+        data = dict(data)
+        data.setdefault("objective", "static" if "threshold_low" in data else "thesis")
+        return ddacvar_config(**data)
     return cls(**data)
 
 
-@register_hash_layout
-def _legacy_layout(data: dict) -> dict:
-    """A DDACVaR config's canonical data in the layout the run hashes were defined on (the old single
-    config): the options a class does not have at their defaults, ``objective`` as the class's.
-    Other mappings pass unchanged."""
-    keys = frozenset(data)
-    for cls, objective in _OBJECTIVES.items():
-        if keys == _field_names(cls):
-            legacy = {**LEGACY_DEFAULTS, "objective": objective}
-            return {**{k: v for k, v in legacy.items() if k not in data}, **data}
-    return data
+def _is_ddacvar_data(data: Mapping[str, Any]) -> bool:
+    """Whether ``data`` is a DDACVaR config's stored data, in the single config's layout or a
+    class's: every field of the thesis's config and no setting no DDACVaR config has."""
+    known = set(config_fields(DDACVaRConfig)) | set(LEGACY_DEFAULTS)
+    return _field_names(DDACVaRConfig) <= data.keys() <= known

@@ -24,6 +24,7 @@ The static objective has an agent of its own, :mod:`thesis_rl.agents.static`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import torch
 
@@ -31,6 +32,7 @@ from ..nets import Actor, IQNCritic
 from ..replay import Batch
 from .common import actor_action, frozen, gradient_step, smoothed_target_action, soft_update
 from .ddacvar import (
+    SINGLE_CONFIG_DEFAULTS,
     DDACVaR,
     DDACVaRConfig,
     actor_taus,
@@ -70,6 +72,13 @@ class DDACVaROptionsConfig(DDACVaRConfig):
     """How the actor's loss differentiates its tanh: "tanh" (thesis) or "straight_through", which
     keeps a saturated actor responsive (Bengio et al. 2013; this project, under study, not shown
     to fix the Car)."""
+
+    #: The run hash counts the static objective's settings at their defaults (the single config's).
+    RETIRED_FIELDS: ClassVar[dict[str, Any]] = {
+        name: SINGLE_CONFIG_DEFAULTS[name]
+        for name in ("objective", "threshold_low", "threshold_high", "threshold_init",
+                     "threshold_update")
+    }  # fmt: skip
 
     def __post_init__(self):
         super().__post_init__()

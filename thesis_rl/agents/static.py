@@ -28,6 +28,7 @@ augmented MDP as in Lim and Malik (2022, Algorithm 1) over sampled actions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -36,7 +37,14 @@ from ..draws import uniform
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
 from .common import frozen, gradient_step, soft_update
-from .ddacvar import DDACVaR, DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
+from .ddacvar import (
+    SINGLE_CONFIG_DEFAULTS,
+    DDACVaR,
+    DDACVaRConfig,
+    iqn_critic_loss,
+    iqn_td_target,
+    uniform_taus,
+)
 from .search import (
     candidate_actions,
     candidate_values,
@@ -66,6 +74,14 @@ class StaticCVaRConfig(DDACVaRConfig):
     threshold_update: bool = True
     """Re-estimate b before each evaluation (Bäuerle and Ott 2011's outer step); False holds b at
     threshold_init, which isolates the inner problem (this project)."""
+
+    #: The run hash counts the options it does not have at the single config's defaults, and
+    #: ``objective`` as "static".
+    RETIRED_FIELDS: ClassVar[dict[str, Any]] = {
+        "target": SINGLE_CONFIG_DEFAULTS["target"],
+        "actor_gradient": SINGLE_CONFIG_DEFAULTS["actor_gradient"],
+        "objective": "static",
+    }
 
     def __post_init__(self):
         super().__post_init__()

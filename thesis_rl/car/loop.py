@@ -26,6 +26,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -36,6 +37,7 @@ from ..agents.ddpg import DDPGConfig
 from ..agents.factory import build_agent, config_from_data
 from ..envs.car import CarEnv, car_params
 from ..executors import train_runs
+from ..identity import added
 from ..replay import ReplayBuffer
 from ..runs import (
     NonFiniteLossError,
@@ -43,7 +45,6 @@ from ..runs import (
     TrainingInterrupted,
     find_run,
     get_run,
-    register_hash_layout,
 )
 from .evaluate import evaluate_agent, start_obs
 
@@ -124,10 +125,18 @@ class CarRunConfig:
     """Environment steps at the start of the run during which every speeding transition is fined
     (P = 1) before the run's penalty_prob applies; evaluations always use penalty_prob (0 = thesis;
     this project)."""
-    compile: bool = False
+    compile: bool = added(False)
     """Run the update's losses through ``torch.compile`` (:mod:`thesis_rl.compiled`), compiled once
     per worker process: the same draws, floats that differ in the last bits, so a run of its own
-    (False = eager, the bit-for-bit reference; this project). The thesis's DDACVaR agent only."""
+    (False = eager, the bit-for-bit reference; this project). The thesis's DDACVaR agent only.
+    Added after the first runs: their hashes leave it out while False."""
+
+    #: The run hashes were first taken when a CarRunConfig also held the actor's ``alpha`` and
+    #: ``distortion`` (the DDACVaR config's; 1 and "cvar" for DDPG): they still count there.
+    RETIRED_FIELDS: ClassVar[dict[str, Any]] = {
+        "alpha": lambda c: c.agent_config.alpha if c.agent == "ddacvar" else 1.0,
+        "distortion": lambda c: c.agent_config.distortion if c.agent == "ddacvar" else "cvar",
+    }
 
     def __post_init__(self):
         if self.agent not in AGENTS:
@@ -190,31 +199,6 @@ class CarRunConfig:
     def kind(self) -> str:
         """The run-folder prefix, e.g. ``car-ddacvar``."""
         return f"car-{self.agent}"
-
-
-@register_hash_layout
-def _run_risk_fields(data: dict) -> dict:
-    """The run hashes were defined when a CarRunConfig also held the actor's ``alpha`` and
-    ``distortion`` (equal to the DDACVaR config's; 1 and "cvar" for DDPG): put them back for
-    hashing, so finished runs keep their folders."""
-    car_run = {"preset", "penalty_prob", "agent", "agent_config", "max_steps"}
-    if not car_run <= data.keys() or "alpha" in data or not isinstance(data["agent_config"], dict):
-        return data
-    agent_cfg = data["agent_config"] if data["agent"] == "ddacvar" else {}
-    return {
-        **data,
-        "alpha": agent_cfg.get("alpha", 1.0),
-        "distortion": agent_cfg.get("distortion", "cvar"),
-    }
-
-
-@register_hash_layout
-def _eager_runs(data: dict) -> dict:
-    """``compile`` came after the run hashes: an eager run (compile False) hashes without it, so
-    eager runs keep their folders and a compiled run gets a folder of its own."""
-    if "compile" in data and data["compile"] is False and {"preset", "agent_config"} <= data.keys():
-        return {k: v for k, v in data.items() if k != "compile"}
-    return data
 
 
 # --- the pieces of a run -------------------------------------------------------------------------

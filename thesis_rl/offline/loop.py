@@ -31,7 +31,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -43,6 +43,7 @@ from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
 from ..draws import integers
 from ..executors import train_runs
+from ..identity import ABSENT
 from ..nets import VAE
 from ..quantile import quantile_midpoints
 from ..replay import Batch
@@ -53,7 +54,6 @@ from ..runs import (
     TrainingInterrupted,
     find_run,
     get_run,
-    register_hash_layout,
 )
 from .datasets import OfflineDataset
 
@@ -113,6 +113,13 @@ class OfflineRunConfig:
     """The agent's hyperparameters, its CVaR level α and distortion included; None = the agent's
     defaults (α = 1: the risk-neutral Mean agent, thesis; the DDACVaR baseline uses α = 1)."""
 
+    #: Offline run hashes were first taken when the run's config held α and the distortion beside
+    #: agent_config (equal to the agent's): they still count there. Behaviour cloning has neither.
+    RETIRED_FIELDS: ClassVar[dict[str, Any]] = {
+        "alpha": lambda c: getattr(c.agent_config, "alpha", ABSENT),
+        "distortion": lambda c: getattr(c.agent_config, "distortion", ABSENT),
+    }
+
     def __post_init__(self):
         if self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {sorted(AGENTS)}, got {self.agent!r}")
@@ -147,23 +154,6 @@ class OfflineRunConfig:
             "variant": self.variant, "penalty_prob": self.penalty_prob, "penalty": self.penalty,
             "speed_limit": self.speed_limit,
         }  # fmt: skip
-
-
-#: The fields of an :class:`OfflineRunConfig`'s data that tell it apart from other configs' data.
-_RUN_FIELDS = frozenset({"dataset", "dataset_hash", "relabel_seed", "agent_config"})
-
-
-@register_hash_layout
-def _alpha_on_the_run(data: dict) -> dict:
-    """Offline run hashes were defined when the run's config held α and the distortion beside its
-    agent_config (kept equal to the agent's); put the agent's back there for hashing, so that
-    finished runs keep their folders."""
-    agent = data.get("agent_config")
-    if not _RUN_FIELDS <= data.keys() or "alpha" in data or not isinstance(agent, dict):
-        return data
-    if "alpha" not in agent:  # behaviour cloning has no risk level (and no earlier layout)
-        return data
-    return {**data, "alpha": agent["alpha"], "distortion": agent["distortion"]}
 
 
 # --- the dataset ---------------------------------------------------------------------------------
