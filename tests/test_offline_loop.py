@@ -250,13 +250,15 @@ def test_alpha_lives_in_the_agent_config_and_the_run_hash_counts_it_where_it_was
     assert data["agent_config"]["alpha"] == 0.1
     # the layout the hashes were defined on: α and the distortion on the run as well (plain data
     # hashes as it is)
-    old = {**data, "alpha": 0.1, "distortion": "cvar"}
+    old = {k: v for k, v in data.items() if k != "device"} | {"alpha": 0.1, "distortion": "cvar"}
     assert config_hash(cfg) == config_hash(old)
     assert config_hash(cfg) != config_hash({**old, "alpha": 1.0})
     assert config_hash(dataclasses.replace(cfg, agent_config=SMALL_O)) != config_hash(cfg)
     assert same_identity(cfg, old) and not same_identity(cfg, {**old, "alpha": 1.0})
     bc = loop.OfflineRunConfig(agent="bc")  # no risk level: nothing added
-    assert config_hash(bc) == config_hash(canonical_config(bc))
+    assert config_hash(bc) == config_hash(
+        {k: v for k, v in canonical_config(bc).items() if k != "device"}
+    )
 
 
 def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data, root):

@@ -277,7 +277,7 @@ def _old_layout_hash(config: CarRunConfig) -> str:
     ddacvar = config.agent == "ddacvar"
     data["alpha"] = config.agent_config.alpha if ddacvar else 1.0
     data["distortion"] = config.agent_config.distortion if ddacvar else "cvar"
-    del data["compile"]  # not yet a field then
+    del data["compile"], data["device"]  # not yet fields then
     return config_hash(data)  # plain data hashes as it is
 
 

@@ -101,7 +101,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
     try:
         made = gen.submit_medium_dataset(
             profile=args.profile, seed=args.seed, root=args.datasets, runs_root=args.runs,
-            executor=args.executor, **_executor_options(args),
+            executor=args.executor, device=args.device, **_executor_options(args),
         )  # fmt: skip
         dataset = gen.load_generated_dataset(made, args.datasets)
     except (ValueError, ExecutorError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
@@ -181,8 +181,8 @@ def _readme(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_executor_arguments(parser: argparse.ArgumentParser, device: bool = True) -> None:
-    """--executor and its options (and --device): where the runs train."""
+def _add_executor_arguments(parser: argparse.ArgumentParser, with_compile: bool = True) -> None:
+    """--executor and its options, --device (and --compile): where and how the runs train."""
     group = parser.add_argument_group(
         "where the runs train", "see docs/cluster.md; each flag's default comes from its variable"
     )
@@ -204,11 +204,12 @@ def _add_executor_arguments(parser: argparse.ArgumentParser, device: bool = True
         "--time-limit", type=int, default=None, metavar="MINUTES",
         help="submitit: each job's time limit (default 1440; $THESIS_RL_SLURM_TIME)",
     )  # fmt: skip
-    if device:
-        group.add_argument(
-            "--device", choices=("cpu", "cuda"), default=None,
-            help="train the runs on this device (default cpu; $THESIS_RL_DEVICE)",
-        )  # fmt: skip
+    group.add_argument(
+        "--device", choices=("cpu", "cuda"), default=None,
+        help="train the runs on this device (default cpu; $THESIS_RL_DEVICE); a run on cuda is "
+        "a run of its own, beside the CPU's",
+    )  # fmt: skip
+    if with_compile:
         group.add_argument(
             "--compile", action="store_true",
             help="compile the Car runs' DDACVaR updates once per worker (runs of their own, not "
@@ -327,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0, help="seed of the behaviour run and rollout")
     gen.add_argument("--datasets", default=None, help="dataset folder (default: datasets/)")
     gen.add_argument("--runs", default=None, help="run cache folder (default: runs/)")
-    _add_executor_arguments(gen, device=False)
+    _add_executor_arguments(gen, with_compile=False)
     gen.set_defaults(func=_dataset_generate)
     info = dataset_sub.add_parser(
         "info",

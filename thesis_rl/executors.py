@@ -190,6 +190,25 @@ def run_device(device: Any = None) -> str:
     return str(dev)
 
 
+def config_device(value: Any) -> str:
+    """A run config's ``device`` field checked and normalised: cpu, cuda or cuda:N (unlike
+    :func:`run_device`, never read from the environment: the config says where it ran)."""
+    if not isinstance(value, str):
+        raise ValueError(f"device must be 'cpu', 'cuda' or 'cuda:N', got {value!r}")
+    return run_device(value)
+
+
+def on_device(config: Any, device: str) -> Any:
+    """``config`` with its ``device`` field set to ``device`` (the device is part of a run's
+    identity: a run on another device has a folder of its own); a config without one as it is."""
+    has = dataclasses.is_dataclass(config) and any(
+        f.name == "device" for f in dataclasses.fields(config)
+    )
+    if not has or config.device == device:
+        return config
+    return dataclasses.replace(config, device=device)
+
+
 # --- what runs on a worker -----------------------------------------------------------------------
 
 
@@ -684,14 +703,16 @@ def train_runs(
     executor: str | None = None,
     device: Any = None,
     **options: Any,
-) -> None:
+) -> list:
     """Train, as one grid (:func:`run_grid`), every config whose run has not finished: each task
     calls ``train(config, progress=False, root=root, device=device)`` while holding the lock of
     the config's run folder. ``kind``: the run kind (default: each config's ``kind``); ``device``:
-    :func:`run_device`. Remote workers must see ``root`` and, if it exists, the datasets folder."""
+    :func:`run_device`, every run's (:func:`on_device`). Returns the configs as trained, on that
+    device. Remote workers must see ``root`` and, if it exists, the datasets folder."""
     from .runs import find_run, run_path
 
     ex, device = grid_executor(executor, workers, device, **options)
+    configs = [on_device(c, device) for c in configs]
     base = Path(root).absolute() if root is not None else runs_dir()
     todo: dict[Path, Any] = {}
     for c in configs:
@@ -704,6 +725,7 @@ def train_runs(
         progress=progress, desc=desc, labels=[p.name for p in todo], locks=list(todo),
         shared=shared,
     )  # fmt: skip
+    return configs
 
 
 def batch_environment(

@@ -93,15 +93,47 @@ class Run:
 
         return torch.load(self.path / name, map_location=map_location, weights_only=False)
 
-    def finish(self, summary: Mapping[str, Any]) -> None:
-        """Mark the run finished with its summary; a later :func:`find_run` will reuse it."""
-        self.save_json("summary.json", dict(summary))
+    def finish(self, summary: Mapping[str, Any], device: Any = None) -> None:
+        """Mark the run finished with its summary; a later :func:`find_run` will reuse it.
+        ``device``: the device it trained on; given, the summary also records its
+        :func:`provenance`."""
+        extra = {} if device is None else {"provenance": provenance(device)}
+        self.save_json("summary.json", {**summary, **extra})
 
     def summary(self) -> dict:
         """The summary written by :meth:`finish`."""
         if not self.done:
             raise FileNotFoundError(f"run {self.path} has not finished (no summary.json)")
         return self.load_json("summary.json")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux's ``/proc/cpuinfo``; elsewhere what :mod:`platform` says)."""
+    import platform
+
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def provenance(device: Any) -> dict[str, Any]:
+    """Where a run trained: its device (with the GPU's name on CUDA), torch's version, the host
+    and its CPU model, for its summary (the numbers of another device or torch may differ in
+    their last bits)."""
+    import torch
+
+    dev = torch.device(device)
+    out = {
+        "device": str(dev),
+        "torch": torch.__version__,
+        "host": socket.gethostname(),
+        "cpu": cpu_model(),
+    }
+    if dev.type == "cuda":
+        out["gpu"] = torch.cuda.get_device_name(dev)
+    return out
 
 
 def run_parallel(

@@ -28,12 +28,9 @@ from ..draws import normal
 
 def default_device() -> torch.device:
     """The device an agent built without one uses: ``$THESIS_RL_DEVICE`` when set (``thesis-rl
-    figures --device`` sets it for the chapters; the tests set cpu), else CUDA when available,
-    else the CPU."""
-    named = os.environ.get("THESIS_RL_DEVICE")
-    if named:
-        return torch.device(named)
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    figures --device`` sets it for the chapters), else the CPU, GPU or not: the recorded results
+    are CPU results, and a GPU is asked for, never assumed."""
+    return torch.device(os.environ.get("THESIS_RL_DEVICE") or "cpu")
 
 
 def speed_setup() -> None:

@@ -31,12 +31,19 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from ..agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
+from ..agents.common import (
+    OUNoise,
+    default_device,
+    first_nonfinite,
+    loss_floats,
+    speed_setup,
+    torch_threads,
+)
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.ddpg import DDPGConfig
 from ..agents.factory import build_agent, config_from_data
 from ..envs.car import CarEnv, car_params
-from ..executors import train_runs
+from ..executors import config_device, train_runs
 from ..identity import added
 from ..replay import ReplayBuffer
 from ..runs import (
@@ -130,6 +137,10 @@ class CarRunConfig:
     per worker process: the same draws, floats that differ in the last bits, so a run of its own
     (False = eager, the bit-for-bit reference; this project). The thesis's DDACVaR agent only.
     Added after the first runs: their hashes leave it out while False."""
+    device: str = added("cpu")
+    """The device the run trains on: cpu, cuda or cuda:N (this project: cpu, on which every
+    recorded result was made). A run on another device rounds differently, so it is a run of its
+    own; added after the first runs, which trained on the CPU: their hashes leave it out."""
 
     #: The run hashes were first taken when a CarRunConfig also held the actor's ``alpha`` and
     #: ``distortion`` (the DDACVaR config's; 1 and "cvar" for DDPG): they still count there.
@@ -179,6 +190,7 @@ class CarRunConfig:
             )
         if self.curriculum_steps < 0:
             raise ValueError(f"curriculum_steps must be ≥ 0, got {self.curriculum_steps}")
+        object.__setattr__(self, "device", config_device(self.device))
         cls = AGENTS[self.agent]
         cfg = self.agent_config
         if cfg is None:
@@ -205,8 +217,10 @@ class CarRunConfig:
 
 
 def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=None):
-    """The run's agent, its networks initialised from the run's seed; with ``config.compile`` its
-    update runs compiled (:func:`thesis_rl.compiled.compiled_update`)."""
+    """The run's agent on ``device`` (default: the run's), its networks initialised from the run's
+    seed; with ``config.compile`` its update runs compiled
+    (:func:`thesis_rl.compiled.compiled_update`)."""
+    device = config.device if device is None else device
     agent = build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
     if config.compile:
         from ..compiled import compiled_update
@@ -221,7 +235,8 @@ def _eval_seed(config: CarRunConfig, index: int) -> int:
 
 
 class _Loop:
-    """The mutable state of one training run (everything a checkpoint holds)."""
+    """The mutable state of one training run (everything a checkpoint holds), on ``device``
+    (default: the run's)."""
 
     def __init__(self, config: CarRunConfig, device=None):
         c = config
@@ -420,9 +435,13 @@ def train_car(
     once n episodes have run in this call (a stand-in for a killed process, for tests).
     ``num_threads`` sets torch's intra-op threads while training (1: these small networks run
     fastest single-threaded, and a second run can use the other core); None leaves it alone.
+    ``device``: the run's device (``config.device``, the CPU unless asked) set to this one: a run
+    on another device is a run of its own, in a folder of its own.
     """
     if not isinstance(config, CarRunConfig):
         raise ValueError(f"train_car needs a CarRunConfig, got {type(config).__name__}")
+    if device is not None:
+        config = dataclasses.replace(config, device=str(device))
     if checkpoint_every < 1:
         raise ValueError(
             f"checkpoint_every must be a positive number of episodes, got {checkpoint_every}"
@@ -431,13 +450,13 @@ def train_car(
     if finished is not None:
         return finished
     with torch_threads(num_threads):
-        return _train(config, progress, root, checkpoint_every, interrupt_after, device)
+        return _train(config, progress, root, checkpoint_every, interrupt_after)
 
 
-def _train(config, progress, root, checkpoint_every, interrupt_after, device) -> Run:
+def _train(config, progress, root, checkpoint_every, interrupt_after) -> Run:
     speed_setup()
     run = get_run(config.kind, config, root)
-    loop = _Loop(config, device=device)
+    loop = _Loop(config)
     resumed_at = 0
     if run.file(CHECKPOINT).exists():
         loop.load_state_dict(run.load_torch(CHECKPOINT))
@@ -487,7 +506,8 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
             "train_seconds": seconds,
             "updates_per_second": updates_here / seconds if seconds > 0 else float("nan"),
             **({"compile_seconds": compile_seconds() - compiled_before} if config.compile else {}),
-        }
+        },
+        device=loop.agent.device,
     )
     run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
     return run
@@ -510,11 +530,13 @@ def _evaluate_selected(loop: _Loop, run: Run) -> dict | None:
 
 def load_agent(run: Run, device=None, selection: str = "final"):
     """The final agent of a finished run (networks restored from ``agent.pt``), or with
-    ``selection="best"`` its selected checkpoint (``best.pt``; runs with ``select_metric``)."""
+    ``selection="best"`` its selected checkpoint (``best.pt``; runs with ``select_metric``), on
+    ``device`` (default :func:`~thesis_rl.agents.common.default_device`, whatever the run
+    trained on)."""
     if selection not in ("final", "best"):
         raise ValueError(f"selection must be 'final' or 'best', got {selection!r}")
     config = run_config(run)
-    agent = make_agent(config, device=device)
+    agent = make_agent(config, device=default_device() if device is None else device)
     name = "agent.pt" if selection == "final" else BEST
     if not run.file(name).exists():
         raise FileNotFoundError(
@@ -543,11 +565,11 @@ def run_car_grid(
     """Train the configs not finished yet as one grid of :func:`thesis_rl.executors.train_runs`
     (``executor``: local processes, each single-threaded, by default; ray or submitit; its
     ``options``) and return every config's run in the order given. Finished runs are reused;
-    results do not depend on the executor or the number of workers. ``device``: the runs' device
-    (default ``$THESIS_RL_DEVICE``, else the CPU). ``progress``: a bar that counts finished runs.
-    A script that calls this needs the usual ``if __name__ == "__main__":`` guard (notebooks do
-    not)."""
-    train_runs(
+    results do not depend on the executor or the number of workers. ``device``: every run's
+    device (default ``$THESIS_RL_DEVICE``, else the CPU; a run's ``device`` field set to it).
+    ``progress``: a bar that counts finished runs. A script that calls this needs the usual
+    ``if __name__ == "__main__":`` guard (notebooks do not)."""
+    configs = train_runs(
         train_car, configs, root, workers, progress, "runs", executor=executor, device=device,
         **options,
     )  # fmt: skip

@@ -75,6 +75,7 @@ def run_recipe(config: Mapping[str, Any]) -> str:
     base = flat_settings(CAR_AGENT_CONFIG)
     run_defaults = {f.name: f.default for f in dataclasses.fields(CarRunConfig)}
     own = set(GRID_FIELDS) | set(vars(budget("quick"))) | {"eval_alpha", "seed", "max_steps"}
+    own.add("device")  # where the recipe ran, not the recipe
     run_fields = {k: v for k, v in config.items() if k not in own and k in run_defaults}
     changed_run = {k: v for k, v in run_fields.items() if v != run_defaults[k]}
     changed = {k: v for k, v in agent_cfg.items() if k in base and _differs(v, base[k])}

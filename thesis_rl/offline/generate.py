@@ -37,6 +37,7 @@ env's. So ``infos[t]`` is the state before action t and ``infos[t + 1]`` the sta
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import shutil
@@ -55,9 +56,11 @@ from ..agents.common import torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
 from ..agents.sac import SAC, SACConfig
 from ..budgets import halfcheetah_budget
+from ..executors import config_device, run_device
+from ..identity import added, identity
 from ..paths import check_profile, datasets_dir
 from ..replay import ReplayBuffer
-from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_path
+from ..runs import Run, config_hash, find_run, get_run, run_path
 from .datasets import D4RL_REF_SCORES
 
 ENV_ID = "HalfCheetah-v5"
@@ -161,8 +164,12 @@ class BehaviourConfig:
     """Checkpoint every this many episodes (this project)."""
     replay_capacity: int = 1_000_000
     """Replay buffer capacity (TD3 code)."""
+    device: str = added("cpu")
+    """The device the learner trains and rolls out on (this project: cpu, on which the pinned
+    datasets were made); added after the first runs, which trained on the CPU."""
 
     def __post_init__(self):
+        object.__setattr__(self, "device", config_device(self.device))
         if not isinstance(self.agent, SACConfig | DDPGConfig):
             raise ValueError(
                 "agent must be a SACConfig (e.g. SAC_AGENT) or a DDPGConfig (e.g. TD3_AGENT), got "
@@ -234,7 +241,7 @@ class BehaviourConfig:
         ``checkpoint_every`` never does (resume is exact). With a target, ``max_steps`` only decides
         when to give up, so it is left out too: a run that missed can be resumed with a higher cap.
         """
-        data = canonical_config(self)
+        data = identity(self)  # the device at cpu left out (thesis_rl.identity)
         data.pop("checkpoint_every")
         if self.target_return is not None:
             data.pop("max_steps")
@@ -410,9 +417,9 @@ def _check_finite(losses: dict[str, float], step: int, n_updates: int) -> None:
 
 
 def make_learner(config: BehaviourConfig, obs_dim: int, act_dim: int) -> SAC | DDPG:
-    """The behaviour run's learner (SAC or TD3), initialised from its seed."""
+    """The behaviour run's learner (SAC or TD3) on the run's device, initialised from its seed."""
     cls = SAC if config.learner == "sac" else DDPG
-    return cls(obs_dim, act_dim, config.agent, seed=config.seed)
+    return cls(obs_dim, act_dim, config.agent, seed=config.seed, device=config.device)
 
 
 def behaviour_noise(config: BehaviourConfig, agent) -> dict:
@@ -635,17 +642,19 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
             "updates": loop.agent.n_updates,
             "train_seconds": loop.seconds,
             "max_steps": c.max_steps,
-        }
+        },
+        device=loop.agent.device,
     )
     run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
     return run
 
 
 def finished_behaviour_run(
-    profile: str, seed: int = 0, root: str | os.PathLike | None = None
+    profile: str, seed: int = 0, root: str | os.PathLike | None = None, device: str | None = None
 ) -> Run:
-    """The finished behaviour run of a profile's dataset (under the runs root ``root``)."""
-    config = behaviour_config(profile, seed)
+    """The finished behaviour run of a profile's dataset (under the runs root ``root``), trained
+    on ``device`` (default ``$THESIS_RL_DEVICE``, else the CPU, as :func:`generate_medium_dataset`)."""
+    config = dataclasses.replace(behaviour_config(profile, seed), device=run_device(device))
     run = find_run(config.kind, config.run_key(), root)
     if run is None:
         raise FileNotFoundError(
@@ -878,13 +887,15 @@ def _noise_setting(config: BehaviourConfig, action_noise: float | None) -> float
     return "sampled" if config.learner == "sac" else float(config.behaviour_noise)
 
 
-def dataset_id(profile: str, seed: int = 0) -> str:
-    """The id of a profile's generated dataset; seeds other than 0 get their own ``-seedN`` name."""
+def dataset_id(profile: str, seed: int = 0, device: str = "cpu") -> str:
+    """The id of a profile's generated dataset; seeds other than 0 get their own ``-seedN`` name,
+    and a behaviour run on another device than the CPU its own ``-cuda`` name."""
     base = DATASET_IDS[check_profile(profile)]
-    if seed == 0:
+    tags = ([f"seed{seed}"] if seed != 0 else []) + ([] if device == "cpu" else [device])
+    if not tags:
         return base
     head, version = base.rsplit("-v", 1)
-    return f"{head}-seed{seed}-v{version}"
+    return "-".join([head, *tags]).replace(":", "") + f"-v{version}"
 
 
 def generate_medium_dataset(
@@ -895,6 +906,7 @@ def generate_medium_dataset(
     runs_root: str | os.PathLike | None = None,
     action_noise: float | None = None,
     num_threads: int | None = 2,
+    device: str | None = None,
 ):
     """The profile's "medium" HalfCheetah dataset as a ``MinariDataset``: a complete stored one whose
     settings match is reused; else the behaviour run is trained (or reused) and rolled out.
@@ -903,13 +915,15 @@ def generate_medium_dataset(
     ``runs/``); ``action_noise``: None = the behaviour policy's own (SAC: sampled actions; TD3:
     its ``behaviour_noise``), a number = Gaussian noise of that std on the noise-free policy instead;
     ``num_threads``: torch's threads for training and rollout (2: the behaviour run is the only job
-    while it trains, and SAC's updates run about 1.3 times faster on two threads than on one). The dataset's metadata (key ``thesis_rl``) records the settings, the behaviour run
-    (folder, hash, final evaluation, steps) and the rollout's wall time.
+    while it trains, and SAC's updates run about 1.3 times faster on two threads than on one);
+    ``device``: the behaviour run's (default ``$THESIS_RL_DEVICE``, else the CPU; another device
+    makes a run and a dataset of its own). The dataset's metadata (key ``thesis_rl``) records the
+    settings, the behaviour run (folder, hash, final evaluation, steps) and the rollout's wall time.
     """
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    did = dataset_id(profile, seed)
-    config = behaviour_config(profile, seed)
+    config = dataclasses.replace(behaviour_config(profile, seed), device=run_device(device))
+    did = dataset_id(profile, seed, config.device)
     run_dir = run_path(config.kind, config.run_key(), runs_root)
     settings = {
         "env_id": config.env_id,
@@ -966,8 +980,11 @@ def generate_medium_dataset(
 
 
 def _generate_task(args: tuple) -> str:
-    profile, seed, root, runs_root, action_noise, progress = args
-    return generate_medium_dataset(profile, seed, root, progress, runs_root, action_noise).id
+    profile, seed, root, runs_root, action_noise, progress, device = args
+    made = generate_medium_dataset(
+        profile, seed, root, progress, runs_root, action_noise, device=device
+    )
+    return made.id
 
 
 def submit_medium_dataset(
@@ -978,18 +995,20 @@ def submit_medium_dataset(
     runs_root: str | os.PathLike | None = None,
     action_noise: float | None = None,
     executor: str | None = None,
+    device: str | None = None,
     **options,
 ) -> str:
     """:func:`generate_medium_dataset` as one task of :func:`thesis_rl.executors.run_one` on
     ``executor`` (default ``$THESIS_RL_EXECUTOR``, else in this process), holding the behaviour
-    run's lock; returns the dataset's id. Remote workers must see both folders."""
+    run's lock; returns the dataset's id. ``device``: the behaviour run's (default
+    ``$THESIS_RL_DEVICE``, else the CPU). Remote workers must see both folders."""
     from ..executors import grid_executor, run_one
     from ..paths import runs_dir
 
-    ex, _ = grid_executor(executor, **options)  # the behaviour agent's device: $THESIS_RL_DEVICE
+    ex, device = grid_executor(executor, device=device, **options)
     folders = (Path(root or datasets_dir()).absolute(), Path(runs_root or runs_dir()).absolute())
-    config = behaviour_config(profile, seed)
+    config = dataclasses.replace(behaviour_config(profile, seed), device=device)
     lock = run_path(config.kind, config.run_key(), folders[1])
     task = (profile, seed, str(folders[0]), str(folders[1]), action_noise,
-            progress and ex.name == "local")  # fmt: skip
+            progress and ex.name == "local", device)  # fmt: skip
     return run_one(_generate_task, task, ex, "dataset", lock=lock, shared=folders)

@@ -37,13 +37,13 @@ import numpy as np
 import torch
 
 from ..agents.bc import BCConfig
-from ..agents.common import speed_setup, torch_threads
+from ..agents.common import default_device, speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
 from ..draws import integers
-from ..executors import train_runs
-from ..identity import ABSENT
+from ..executors import config_device, train_runs
+from ..identity import ABSENT, added
 from ..nets import VAE
 from ..quantile import quantile_midpoints
 from ..replay import Batch
@@ -112,6 +112,10 @@ class OfflineRunConfig:
     agent_config: ODDACVaRConfig | DDACVaRConfig | BCConfig | None = field(default=None)
     """The agent's hyperparameters, its CVaR level α and distortion included; None = the agent's
     defaults (α = 1: the risk-neutral Mean agent, thesis; the DDACVaR baseline uses α = 1)."""
+    device: str = added("cpu")
+    """The device the run (and its VAE) trains on: cpu, cuda or cuda:N (this project: cpu, on
+    which every recorded result was made); a run of its own on another device. Added after the
+    first runs, which trained on the CPU: their hashes leave it out."""
 
     #: Offline run hashes were first taken when the run's config held α and the distortion beside
     #: agent_config (equal to the agent's): they still count there. Behaviour cloning has neither.
@@ -133,6 +137,7 @@ class OfflineRunConfig:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
         if self.value_episodes < 0:
             raise ValueError(f"value_episodes must be ≥ 0, got {self.value_episodes}")
+        object.__setattr__(self, "device", config_device(self.device))
         cls = AGENTS[self.agent]
         cfg = self.agent_config if self.agent_config is not None else cls()
         if not isinstance(cfg, cls):
@@ -275,6 +280,12 @@ class VAERunConfig:
     """Hidden sizes of encoder and decoder (BCQ)."""
     log_every: int = 100
     """Log the losses every this many steps (this project)."""
+    device: str = added("cpu")
+    """The device it trains on (this project: cpu); added after the first VAEs, which trained on
+    the CPU: their hashes leave it out."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "device", config_device(self.device))
 
     @classmethod
     def of(cls, config: OfflineRunConfig) -> VAERunConfig:
@@ -284,6 +295,7 @@ class VAERunConfig:
             dataset=config.dataset, dataset_hash=config.dataset_hash, seed=config.seed,
             updates=a.vae_pretrain_updates, batch_size=a.batch_size, vae_lr=a.vae_lr,
             kl_weight=a.kl_weight, latent_dim=a.latent_dim, vae_hidden=tuple(a.vae_hidden),
+            device=config.device,
         )  # fmt: skip
 
 
@@ -297,15 +309,18 @@ def train_vae(
 ) -> Run:
     """Train (or fetch the finished) VAE of ``config``; its weights are ``vae.pt`` in the run folder
     and its metrics rows hold the loss, reconstruction and KL terms every ``log_every`` steps.
-    ``num_threads``: torch's intra-op threads while training (see :func:`train_offline`)."""
+    ``num_threads``: torch's intra-op threads while training (see :func:`train_offline`);
+    ``device``: ``config.device`` set to this one (see :func:`train_offline`)."""
+    if device is not None:
+        config = dataclasses.replace(config, device=str(device))
     finished = find_run("vae", config, root)
     if finished is not None:
         return finished
     with torch_threads(num_threads):
-        return _train_vae(config, dataset, root, progress, device)
+        return _train_vae(config, dataset, root, progress)
 
 
-def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
+def _train_vae(config: VAERunConfig, dataset, root, progress) -> Run:
     from tqdm import tqdm
 
     speed_setup()
@@ -316,7 +331,7 @@ def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
         raise ValueError(
             f"the dataset's fingerprint is {fp}, the VAE config says {config.dataset_hash}"
         )
-    device = torch.device(device) if device is not None else torch.device("cpu")
+    device = torch.device(config.device)
     run = get_run("vae", config, root)
     torch.manual_seed(config.seed)
     vae = VAE(dataset.obs_dim, dataset.act_dim, config.latent_dim, config.vae_hidden).to(device)
@@ -341,13 +356,14 @@ def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
     run.write_metrics(rows)
     run.save_torch("vae.pt", vae.state_dict())
     run.finish(
-        {"updates": config.updates, "final": rows[-1], "seconds": time.perf_counter() - start}
+        {"updates": config.updates, "final": rows[-1], "seconds": time.perf_counter() - start},
+        device=device,
     )
     return run
 
 
 def load_vae(run: Run, obs_dim: int, act_dim: int, device=None) -> VAE:
-    """The trained VAE of a finished :func:`train_vae` run."""
+    """The trained VAE of a finished :func:`train_vae` run, on ``device`` (default: the CPU)."""
     cfg = run.config
     vae = VAE(obs_dim, act_dim, cfg["latent_dim"], cfg["vae_hidden"])
     vae.load_state_dict(run.load_torch("vae.pt"))
@@ -421,7 +437,9 @@ def evaluate_offline(
 
 
 def make_agent(config: OfflineRunConfig, obs_dim: int, act_dim: int, device=None):
-    """The run's agent, its networks initialised from the run's seed."""
+    """The run's agent on ``device`` (default: the run's), its networks initialised from the run's
+    seed."""
+    device = config.device if device is None else device
     return build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
 
 
@@ -464,9 +482,13 @@ def train_offline(
     ``interrupt_after=n`` stops with :class:`~thesis_rl.runs.TrainingInterrupted` after n updates
     in this call (a stand-in for a killed process, for tests). ``num_threads``: torch's intra-op
     threads while training (1: a second run can use the other core); None leaves it alone.
+    ``device``: the run's device (``config.device``, the CPU unless asked) set to this one: a run
+    on another device is a run of its own, in a folder of its own, and so is its VAE.
     """
     if not isinstance(config, OfflineRunConfig):
         raise ValueError(f"train_offline needs an OfflineRunConfig, got {type(config).__name__}")
+    if device is not None:
+        config = dataclasses.replace(config, device=str(device))
     every = config.eval_every if checkpoint_every is None else checkpoint_every
     if every < 1 or every % config.eval_every:
         raise ValueError(
@@ -480,21 +502,21 @@ def train_offline(
     if finished is not None:
         return finished
     with torch_threads(num_threads):
-        return _train(config, base, root, progress, every, interrupt_after, device)
+        return _train(config, base, root, progress, every, interrupt_after)
 
 
-def _train(config, base, root, progress, checkpoint_every, interrupt_after, device) -> Run:
+def _train(config, base, root, progress, checkpoint_every, interrupt_after) -> Run:
     from tqdm import tqdm
 
     speed_setup()
-    device = torch.device(device) if device is not None else torch.device("cpu")
+    device = torch.device(config.device)
     data = training_dataset(config, base)
     c, a = config, config.agent_config
     limit = EXPLODE_FACTOR * float(np.abs(data.rewards).max()) / max(1.0 - a.gamma, 1e-6)
     agent = make_agent(c, data.obs_dim, data.act_dim, device)
     n_rows, vae_frozen_at = 0, None
     if c.agent == "oddacvar" and a.vae_pretrain_updates > 0:
-        vae_run = train_vae(VAERunConfig.of(c), base, root, progress, device)
+        vae_run = train_vae(VAERunConfig.of(c), base, root, progress)
         agent.vae.load_state_dict(vae_run.load_torch("vae.pt"))
         agent.freeze_vae()
         vae_frozen_at = 0
@@ -548,7 +570,7 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after, devi
     run.finish({
         "final": final, "updates": agent.n_updates, "vae_frozen_at": vae_frozen_at,
         "train_seconds": seconds,
-    })  # fmt: skip
+    }, device=device)  # fmt: skip
     run.file(CHECKPOINT).unlink(missing_ok=True)
     return run
 
@@ -562,8 +584,12 @@ def run_config(run: Run) -> OfflineRunConfig:
 
 
 def load_agent(run: Run, obs_dim: int, act_dim: int, device=None):
-    """The final agent of a finished offline run (networks restored from ``agent.pt``)."""
-    agent = make_agent(run_config(run), obs_dim, act_dim, device)
+    """The final agent of a finished offline run (networks restored from ``agent.pt``), on
+    ``device`` (default :func:`~thesis_rl.agents.common.default_device`, whatever the run
+    trained on)."""
+    agent = make_agent(
+        run_config(run), obs_dim, act_dim, default_device() if device is None else device
+    )
     agent.load_state_dict(run.load_torch("agent.pt"))
     return agent
 
@@ -579,8 +605,9 @@ def run_offline_grid(
 ) -> list[Run]:
     """Train every config (finished runs are reused) as grids of
     :func:`thesis_rl.executors.train_runs` (``executor`` and its ``options``: local processes by
-    default; ``device``: default ``$THESIS_RL_DEVICE``, else the CPU) and return the runs in the
-    order given: first the distinct VAEs the O-DDACVaR runs share, then the runs themselves.
+    default; ``device``: every run's and VAE's, default ``$THESIS_RL_DEVICE``, else the CPU) and
+    return the runs in the order given: first the distinct VAEs the O-DDACVaR runs share, then the
+    runs themselves.
     The configs need their ``dataset_hash`` (:func:`with_fingerprint`)."""
     if any(not c.dataset_hash for c in configs):
         raise ValueError("run_offline_grid needs configs with dataset_hash set (with_fingerprint)")
@@ -590,7 +617,7 @@ def run_offline_grid(
     ))  # fmt: skip
     grid = dict(executor=executor, device=device, **options)
     train_runs(train_vae, vaes, root, workers, progress, "VAEs", kind="vae", **grid)
-    train_runs(train_offline, configs, root, workers, progress, "runs", **grid)
+    configs = train_runs(train_offline, configs, root, workers, progress, "runs", **grid)
     runs = [find_run(c.kind, c, root) for c in configs]
     assert all(r is not None for r in runs)
     return runs
