@@ -133,3 +133,14 @@ def test_dataset_generate_passes_its_device_on(monkeypatch, capsys):
     monkeypatch.setattr(gen, "submit_medium_dataset", submit)
     assert cli.main(["dataset", "generate", "--profile", "smoke", "--device", "cuda"]) == 2
     assert seen["device"] == "cuda" and "stopped here" in capsys.readouterr().err
+
+
+def test_a_run_on_another_device_keeps_its_recipe():
+    from thesis_rl.car import grid as cg
+    from thesis_rl.car import records
+
+    for config in [c for g in cg.chapter_grids("smoke").values() for c in g[:1]]:
+        cpu = canonical_config(config)
+        cuda = canonical_config(dataclasses.replace(config, device="cuda"))
+        assert records.run_recipe(cuda) == records.run_recipe(cpu)
+        assert records.run_objective(cuda) == records.run_objective(cpu)
