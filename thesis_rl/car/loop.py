@@ -26,16 +26,25 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
-from ..agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
+from ..agents.common import (
+    OUNoise,
+    default_device,
+    first_nonfinite,
+    loss_floats,
+    speed_setup,
+    torch_threads,
+)
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.ddpg import DDPGConfig
 from ..agents.factory import build_agent, config_from_data
 from ..envs.car import CarEnv, car_params
-from ..executors import train_runs
+from ..executors import config_device, train_runs
+from ..identity import added
 from ..replay import ReplayBuffer
 from ..runs import (
     NonFiniteLossError,
@@ -43,7 +52,6 @@ from ..runs import (
     TrainingInterrupted,
     find_run,
     get_run,
-    register_hash_layout,
 )
 from .evaluate import evaluate_agent, start_obs
 
@@ -124,10 +132,22 @@ class CarRunConfig:
     """Environment steps at the start of the run during which every speeding transition is fined
     (P = 1) before the run's penalty_prob applies; evaluations always use penalty_prob (0 = thesis;
     this project)."""
-    compile: bool = False
+    compile: bool = added(False)
     """Run the update's losses through ``torch.compile`` (:mod:`thesis_rl.compiled`), compiled once
     per worker process: the same draws, floats that differ in the last bits, so a run of its own
-    (False = eager, the bit-for-bit reference; this project). The thesis's DDACVaR agent only."""
+    (False = eager, the bit-for-bit reference; this project). The thesis's DDACVaR agent only.
+    Added after the first runs: their hashes leave it out while False."""
+    device: str = added("cpu")
+    """The device the run trains on: cpu, cuda or cuda:N (this project: cpu, on which every
+    recorded result was made). A run on another device rounds differently, so it is a run of its
+    own; added after the first runs, which trained on the CPU: their hashes leave it out."""
+
+    #: The run hashes were first taken when a CarRunConfig also held the actor's ``alpha`` and
+    #: ``distortion`` (the DDACVaR config's; 1 and "cvar" for DDPG): they still count there.
+    RETIRED_FIELDS: ClassVar[dict[str, Any]] = {
+        "alpha": lambda c: c.agent_config.alpha if c.agent == "ddacvar" else 1.0,
+        "distortion": lambda c: c.agent_config.distortion if c.agent == "ddacvar" else "cvar",
+    }
 
     def __post_init__(self):
         if self.agent not in AGENTS:
@@ -170,6 +190,7 @@ class CarRunConfig:
             )
         if self.curriculum_steps < 0:
             raise ValueError(f"curriculum_steps must be ≥ 0, got {self.curriculum_steps}")
+        object.__setattr__(self, "device", config_device(self.device))
         cls = AGENTS[self.agent]
         cfg = self.agent_config
         if cfg is None:
@@ -192,37 +213,14 @@ class CarRunConfig:
         return f"car-{self.agent}"
 
 
-@register_hash_layout
-def _run_risk_fields(data: dict) -> dict:
-    """The run hashes were defined when a CarRunConfig also held the actor's ``alpha`` and
-    ``distortion`` (equal to the DDACVaR config's; 1 and "cvar" for DDPG): put them back for
-    hashing, so finished runs keep their folders."""
-    car_run = {"preset", "penalty_prob", "agent", "agent_config", "max_steps"}
-    if not car_run <= data.keys() or "alpha" in data or not isinstance(data["agent_config"], dict):
-        return data
-    agent_cfg = data["agent_config"] if data["agent"] == "ddacvar" else {}
-    return {
-        **data,
-        "alpha": agent_cfg.get("alpha", 1.0),
-        "distortion": agent_cfg.get("distortion", "cvar"),
-    }
-
-
-@register_hash_layout
-def _eager_runs(data: dict) -> dict:
-    """``compile`` came after the run hashes: an eager run (compile False) hashes without it, so
-    eager runs keep their folders and a compiled run gets a folder of its own."""
-    if "compile" in data and data["compile"] is False and {"preset", "agent_config"} <= data.keys():
-        return {k: v for k, v in data.items() if k != "compile"}
-    return data
-
-
 # --- the pieces of a run -------------------------------------------------------------------------
 
 
 def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=None):
-    """The run's agent, its networks initialised from the run's seed; with ``config.compile`` its
-    update runs compiled (:func:`thesis_rl.compiled.compiled_update`)."""
+    """The run's agent on ``device`` (default: the run's), its networks initialised from the run's
+    seed; with ``config.compile`` its update runs compiled
+    (:func:`thesis_rl.compiled.compiled_update`)."""
+    device = config.device if device is None else device
     agent = build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
     if config.compile:
         from ..compiled import compiled_update
@@ -237,7 +235,8 @@ def _eval_seed(config: CarRunConfig, index: int) -> int:
 
 
 class _Loop:
-    """The mutable state of one training run (everything a checkpoint holds)."""
+    """The mutable state of one training run (everything a checkpoint holds), on ``device``
+    (default: the run's)."""
 
     def __init__(self, config: CarRunConfig, device=None):
         c = config
@@ -436,9 +435,13 @@ def train_car(
     once n episodes have run in this call (a stand-in for a killed process, for tests).
     ``num_threads`` sets torch's intra-op threads while training (1: these small networks run
     fastest single-threaded, and a second run can use the other core); None leaves it alone.
+    ``device``: the run's device (``config.device``, the CPU unless asked) set to this one: a run
+    on another device is a run of its own, in a folder of its own.
     """
     if not isinstance(config, CarRunConfig):
         raise ValueError(f"train_car needs a CarRunConfig, got {type(config).__name__}")
+    if device is not None:
+        config = dataclasses.replace(config, device=str(device))
     if checkpoint_every < 1:
         raise ValueError(
             f"checkpoint_every must be a positive number of episodes, got {checkpoint_every}"
@@ -447,13 +450,13 @@ def train_car(
     if finished is not None:
         return finished
     with torch_threads(num_threads):
-        return _train(config, progress, root, checkpoint_every, interrupt_after, device)
+        return _train(config, progress, root, checkpoint_every, interrupt_after)
 
 
-def _train(config, progress, root, checkpoint_every, interrupt_after, device) -> Run:
+def _train(config, progress, root, checkpoint_every, interrupt_after) -> Run:
     speed_setup()
     run = get_run(config.kind, config, root)
-    loop = _Loop(config, device=device)
+    loop = _Loop(config)
     resumed_at = 0
     if run.file(CHECKPOINT).exists():
         loop.load_state_dict(run.load_torch(CHECKPOINT))
@@ -503,7 +506,8 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
             "train_seconds": seconds,
             "updates_per_second": updates_here / seconds if seconds > 0 else float("nan"),
             **({"compile_seconds": compile_seconds() - compiled_before} if config.compile else {}),
-        }
+        },
+        device=loop.agent.device,
     )
     run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
     return run
@@ -526,11 +530,13 @@ def _evaluate_selected(loop: _Loop, run: Run) -> dict | None:
 
 def load_agent(run: Run, device=None, selection: str = "final"):
     """The final agent of a finished run (networks restored from ``agent.pt``), or with
-    ``selection="best"`` its selected checkpoint (``best.pt``; runs with ``select_metric``)."""
+    ``selection="best"`` its selected checkpoint (``best.pt``; runs with ``select_metric``), on
+    ``device`` (default :func:`~thesis_rl.agents.common.default_device`, whatever the run
+    trained on)."""
     if selection not in ("final", "best"):
         raise ValueError(f"selection must be 'final' or 'best', got {selection!r}")
     config = run_config(run)
-    agent = make_agent(config, device=device)
+    agent = make_agent(config, device=default_device() if device is None else device)
     name = "agent.pt" if selection == "final" else BEST
     if not run.file(name).exists():
         raise FileNotFoundError(
@@ -559,11 +565,11 @@ def run_car_grid(
     """Train the configs not finished yet as one grid of :func:`thesis_rl.executors.train_runs`
     (``executor``: local processes, each single-threaded, by default; ray or submitit; its
     ``options``) and return every config's run in the order given. Finished runs are reused;
-    results do not depend on the executor or the number of workers. ``device``: the runs' device
-    (default ``$THESIS_RL_DEVICE``, else the CPU). ``progress``: a bar that counts finished runs.
-    A script that calls this needs the usual ``if __name__ == "__main__":`` guard (notebooks do
-    not)."""
-    train_runs(
+    results do not depend on the executor or the number of workers. ``device``: every run's
+    device (default ``$THESIS_RL_DEVICE``, else the CPU; a run's ``device`` field set to it).
+    ``progress``: a bar that counts finished runs. A script that calls this needs the usual
+    ``if __name__ == "__main__":`` guard (notebooks do not)."""
+    configs = train_runs(
         train_car, configs, root, workers, progress, "runs", executor=executor, device=device,
         **options,
     )  # fmt: skip
