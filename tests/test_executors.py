@@ -1,6 +1,6 @@
 """The grid runner's executors: the same smoke grids trained in this process, on a real local Ray
 cluster and as submitit's local jobs give the same runs; stage order; failures; bad choices fail
-before anything trains; the per-run-folder lock, with two processes."""
+before anything trains (the run lock's tests are in test_locks.py)."""
 
 import dataclasses
 import json
@@ -9,7 +9,6 @@ import os
 import socket
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from thesis_rl import executors
 from thesis_rl.car import variants as cv
 from thesis_rl.cli import main
 from thesis_rl.executors import ExecutorError, GridError, executor_from, run_grid
-from thesis_rl.runs import LOCK, LOCK_STALE_S, RunLocked, run_lock, run_path
+from thesis_rl.locks import LOCK
 
 torch.set_num_threads(1)
 ROOT = Path(thesis_rl.__file__).resolve().parents[1]
@@ -282,86 +281,3 @@ def test_the_figure_batch_hands_its_executor_and_device_to_every_chapter(
     if not torch.cuda.is_available():
         assert main(["figures", "--profile", "smoke", "--device", "cuda"]) == 2
         assert "torch sees no GPU" in capsys.readouterr().err
-
-
-# --- the lock ------------------------------------------------------------------------------------
-
-HOLDER = """
-import sys, time
-from pathlib import Path
-from thesis_rl.runs import run_lock
-folder, log, seconds = Path(sys.argv[1]), Path(sys.argv[2]), float(sys.argv[3])
-with run_lock(folder, poll=0.05):
-    start = time.time()
-    time.sleep(seconds)
-    log.open("a").write(f"{start} {time.time()}\\n")
-"""
-
-
-def _holder(folder: Path, log: Path, seconds: float) -> subprocess.Popen:
-    args = [sys.executable, "-c", textwrap.dedent(HOLDER), str(folder), str(log), str(seconds)]
-    return subprocess.Popen(args, env=_env())
-
-
-def _wait_for(path: Path, timeout: float = 60.0) -> None:
-    start = time.monotonic()
-    while not path.exists():
-        assert time.monotonic() - start < timeout, f"{path} never appeared"
-        time.sleep(0.02)
-
-
-def test_two_processes_never_hold_one_run_folder_at_once(tmp_path):
-    folder, log = tmp_path / "runs" / "car-ddacvar-0", tmp_path / "log"
-    first = _holder(folder, log, 1.0)
-    _wait_for(folder / LOCK)
-    second = _holder(folder, log, 0.2)  # starts while the first holds the lock: it waits
-    assert first.wait(60) == 0 and second.wait(60) == 0
-    (a_start, a_end), (b_start, b_end) = sorted(
-        tuple(map(float, line.split())) for line in log.read_text().splitlines()
-    )
-    assert a_end <= b_start  # one after the other
-    with run_lock(tmp_path / "fresh"):
-        assert (tmp_path / "fresh" / LOCK).exists()
-    assert not (tmp_path / "fresh").exists()  # the lock made the folder, and left it empty
-
-
-def test_a_grid_waits_for_a_run_folder_another_process_holds(tmp_path):
-    from thesis_rl.car.loop import run_car_grid
-
-    (config,) = cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), (0,)).configs()
-    folder, log = run_path(config.kind, config, tmp_path / "runs"), tmp_path / "log"
-    holder = _holder(folder, log, 1.0)
-    _wait_for(folder / LOCK)
-    (run,) = run_car_grid([config], workers=1, root=tmp_path / "runs")
-    assert holder.wait(60) == 0
-    released = float(log.read_text().split()[1])
-    assert (run.path / "config.json").stat().st_mtime >= released - 0.05  # trained after it
-    assert run.done and not (run.path / LOCK).exists()
-
-
-def _lock_file(folder: Path, host: str, pid: int, age: float = 0.0) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / LOCK
-    path.write_text(json.dumps({"host": host, "pid": pid, "token": "old", "since": 0}))
-    os.utime(path, (time.time() - age, time.time() - age))
-    return path
-
-
-def test_stale_locks_are_taken_over_and_live_ones_from_other_hosts_are_not(tmp_path):
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    _lock_file(tmp_path / "a", socket.gethostname(), dead.pid)  # a dead process on this host
-    with run_lock(tmp_path / "a", timeout=2) as lock:
-        assert json.loads(lock.path.read_text())["pid"] == os.getpid()
-    assert not (tmp_path / "a" / LOCK).exists()
-    _lock_file(tmp_path / "b", "another-host", 1)  # fresh: its holder may be alive there
-    with pytest.raises(RunLocked, match="pid 1 on another-host"):
-        with run_lock(tmp_path / "b", timeout=0.3, poll=0.05):
-            pass
-    with pytest.raises(RunLocked):
-        with run_lock(tmp_path / "b", wait=False):
-            pass
-    _lock_file(tmp_path / "c", "another-host", 1, age=LOCK_STALE_S + 60)  # never refreshed
-    with run_lock(tmp_path / "c", timeout=2):
-        pass
-    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == []  # nothing left behind

@@ -18,7 +18,7 @@ run folders and datasets at the same paths as this process (shared storage; ``TH
 ``THESIS_RL_DATASETS``): a preflight task on the workers reads a token file written here into each
 shared folder and compares their ``thesis_rl`` code and torch with this process's, and every task
 checks the tokens again before it starts. Each task can hold a run folder's lock
-(:func:`thesis_rl.runs.run_lock`), so that two grids never train one config at once. A failing task
+(:func:`thesis_rl.locks.run_lock`), so that two grids never train one config at once. A failing task
 prints its traceback while the others go on; the grid then raises one :class:`GridError` naming
 every failure. A bar counts finished tasks whatever the executor.
 
@@ -212,7 +212,7 @@ def _run_task(task: _Task, portable: bool = True) -> tuple:
             os.environ.update(task.env)
         if task.expected is not None:
             _check_answers([_preflight_task(task.tokens or {})], task.tokens or {}, task.expected)
-        from .runs import run_lock
+        from .locks import run_lock
 
         with run_lock(task.lock) if task.lock else contextlib.nullcontext():
             return ("ok", task.fn(task.item))

@@ -4,26 +4,23 @@
 artefacts such as checkpoints, and ``summary.json`` once the run has finished. A run is a pure function
 of its config (seed included), so a finished run with the same config is reused instead of retrained.
 Every file is written atomically (temporary file, then rename). While a grid's task trains a run, the
-folder also holds ``lock`` (:func:`run_lock`), so that two grids never train one config at once.
+folder also holds ``lock`` (:func:`thesis_rl.locks.run_lock`), so that two grids never train one
+config at once; a process that lost that lock raises :class:`thesis_rl.locks.LockLost` before its
+next write.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
 import os
-import socket
-import sys
-import threading
-import time
-import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from ._io import atomic_write, atomic_write_json, atomic_write_text
+from .locks import check_held
 from .paths import runs_dir
 
 
@@ -123,6 +120,7 @@ class Run:
     def write_metrics(self, rows: list[dict]) -> None:
         """Replace the metrics table with ``rows`` (atomic)."""
         text = "".join(json.dumps(_to_jsonable(r), sort_keys=True) + "\n" for r in rows)
+        check_held(self.path)
         atomic_write_text(self.path / "metrics.jsonl", text)
 
     def log(self, row: Mapping[str, Any]) -> None:
@@ -132,6 +130,7 @@ class Run:
     # --- artefacts -----------------------------------------------------------------------------
     def save_json(self, name: str, obj: Any) -> Path:
         """Write a JSON artefact atomically."""
+        check_held(self.path)
         return atomic_write_json(self.path / name, _to_jsonable(obj))
 
     def load_json(self, name: str) -> Any:
@@ -142,7 +141,11 @@ class Run:
         """``torch.save`` an artefact atomically (a checkpoint is never half-written)."""
         import torch
 
-        return atomic_write(self.path / name, lambda tmp: torch.save(obj, tmp))
+        def save(tmp: Path) -> None:
+            torch.save(obj, tmp)
+            check_held(self.path)  # last thing before the rename puts it in place
+
+        return atomic_write(self.path / name, save)
 
     def load_torch(self, name: str, map_location: Any = "cpu") -> Any:
         """``torch.load`` an artefact written by :meth:`save_torch`."""
@@ -175,155 +178,6 @@ def run_parallel(
     from .executors import run_grid
 
     return run_grid(fn, items, workers=workers, progress=progress, desc=desc)
-
-
-# --- one trainer per run folder ------------------------------------------------------------------
-
-#: The lock file inside a run folder while a process trains it (:func:`run_lock`).
-LOCK = "lock"
-#: Seconds between the holder's refreshes of its lock file's modification time.
-LOCK_HEARTBEAT_S = 30.0
-#: A lock file not refreshed for this long is stale whoever holds it (a crashed host cannot say).
-LOCK_STALE_S = 600.0
-
-
-class RunLocked(TimeoutError):
-    """Another process holds the run folder's lock (and the caller asked not to wait, or no longer)."""
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # alive, another user's
-        return True
-    return True
-
-
-class _RunLock:
-    """A lock file created with ``O_CREAT | O_EXCL`` (atomic on local disks and on NFS) that names
-    its holder (host, pid, token); a thread refreshes its modification time while it is held."""
-
-    def __init__(self, folder: Path):
-        self.folder = Path(folder)
-        self.path = self.folder / LOCK
-        self.me = {"host": socket.gethostname(), "pid": os.getpid(), "token": uuid.uuid4().hex}
-        self._created_folder = False
-        self._stop = None
-
-    def holder(self) -> tuple[dict | None, float | None]:
-        """The lock file's content (None while it is being written) and its modification time
-        (None once the file is gone)."""
-        try:
-            text, mtime = self.path.read_text(), self.path.stat().st_mtime
-        except FileNotFoundError:
-            return None, None
-        try:
-            info = json.loads(text)
-        except json.JSONDecodeError:
-            info = None
-        return (info if isinstance(info, dict) else None), mtime
-
-    def stale(self, info: dict | None, mtime: float) -> bool:
-        """A lock not refreshed for :data:`LOCK_STALE_S`, or one of a dead process on this host."""
-        if time.time() - mtime > LOCK_STALE_S:
-            return True
-        if not info or info.get("host") != self.me["host"] or not isinstance(info.get("pid"), int):
-            return False
-        return not _pid_alive(info["pid"])
-
-    def _try_create(self) -> bool:
-        if not self.folder.exists():
-            self.folder.mkdir(parents=True, exist_ok=True)
-            self._created_folder = True
-        try:
-            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            return False
-        except FileNotFoundError:  # a releasing holder just removed the empty folder: again
-            return False
-        with os.fdopen(fd, "w") as f:
-            json.dump({**self.me, "since": time.time()}, f)
-        return True
-
-    def _break(self, info: dict | None) -> None:
-        """Remove the stale lock ``info``: rename it aside (atomic, so one process wins), then
-        check that what moved is the stale lock and not a new one taken meanwhile (put back)."""
-        aside = self.path.with_name(f"{LOCK}.stale-{self.me['token']}")
-        try:
-            os.rename(self.path, aside)
-        except FileNotFoundError:
-            return
-        try:
-            moved = json.loads(aside.read_text())
-        except (json.JSONDecodeError, OSError):
-            moved = None
-        if moved is not None and (info is None or moved.get("token") != info.get("token")):
-            with contextlib.suppress(FileExistsError):
-                os.link(aside, self.path)  # a live lock: restore it
-        aside.unlink(missing_ok=True)
-
-    def acquire(self, wait: bool = True, timeout: float | None = None, poll: float = 0.5) -> None:
-        """Take the lock, waiting (``poll`` seconds between looks) while a live process holds it;
-        :class:`RunLocked` if ``wait`` is False or ``timeout`` seconds pass."""
-        start, told = time.monotonic(), False
-        while not self._try_create():
-            info, mtime = self.holder()
-            if mtime is None:
-                continue  # released between our two looks
-            if self.stale(info, mtime):
-                self._break(info)
-                continue
-            who = "a process" if info is None else f"pid {info.get('pid')} on {info.get('host')}"
-            if not wait or (timeout is not None and time.monotonic() - start > timeout):
-                raise RunLocked(
-                    f"{self.folder.name} is being trained by {who} (lock file {self.path}); "
-                    f"if that process is gone, delete the lock file (it counts as stale after "
-                    f"{LOCK_STALE_S:.0f} s without a refresh)"
-                )
-            if not told:
-                print(f"waiting for {self.folder.name}: {who} trains it", file=sys.stderr)
-                told = True
-            time.sleep(poll)
-        self._stop = threading.Event()
-        threading.Thread(target=self._heartbeat, args=(self._stop,), daemon=True).start()
-
-    def _heartbeat(self, stop) -> None:
-        while not stop.wait(LOCK_HEARTBEAT_S):
-            try:
-                os.utime(self.path)
-            except FileNotFoundError:
-                return
-
-    def release(self) -> None:
-        """Drop the lock if it is still ours, and the folder if the lock made it and it is empty."""
-        if self._stop is not None:
-            self._stop.set()
-        info, _ = self.holder()
-        if info is not None and info.get("token") == self.me["token"]:
-            self.path.unlink(missing_ok=True)
-        if self._created_folder:
-            with contextlib.suppress(OSError):
-                self.folder.rmdir()  # only if empty
-
-
-@contextlib.contextmanager
-def run_lock(
-    folder: str | os.PathLike, wait: bool = True, timeout: float | None = None, poll: float = 0.5
-):
-    """Hold the lock of run folder ``folder`` inside the block, so that two grids never train one
-    config at once (the second waits, then finds the run finished). The lock is the file ``lock``
-    in the folder, created atomically and naming its host and pid. A lock left by a dead process
-    on this host is taken over at once; one from another host only once its holder has stopped
-    refreshing it for :data:`LOCK_STALE_S` seconds (a host cannot see another's processes).
-    ``wait=False`` or ``timeout`` (seconds): raise :class:`RunLocked` instead of waiting."""
-    lock = _RunLock(Path(folder))
-    lock.acquire(wait, timeout, poll)
-    try:
-        yield lock
-    finally:
-        lock.release()
 
 
 def run_path(kind: str, config: Any, root: str | os.PathLike | None = None) -> Path:

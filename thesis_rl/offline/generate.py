@@ -55,6 +55,7 @@ from ..agents.common import torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
 from ..agents.sac import SAC, SACConfig
 from ..budgets import halfcheetah_budget
+from ..locks import pid_alive
 from ..paths import check_profile, datasets_dir
 from ..replay import ReplayBuffer
 from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_path
@@ -738,16 +739,6 @@ def rollout_episodes(
 _PARTIAL = ".partial-"
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def clean_partial_datasets(root: str | os.PathLike | None = None) -> list[Path]:
     """Remove the temporary folders that interrupted writes left under ``root`` (those whose
     writing process is gone); returns what was removed. Minari never lists them (hidden folders)."""
@@ -762,7 +753,7 @@ def clean_partial_datasets(root: str | os.PathLike | None = None) -> list[Path]:
             pid = int(path.name[len(_PARTIAL) :].split("-")[0])
         except ValueError:
             continue
-        if not _pid_alive(pid):
+        if not pid_alive(pid):
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed
