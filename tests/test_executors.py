@@ -1,11 +1,15 @@
 """The grid runner's executors: the same smoke grids trained in this process, on a real local Ray
 cluster and as submitit's local jobs give the same runs; stage order; failures; bad choices fail
-before anything trains (the run lock's tests are in test_locks.py)."""
+before anything trains; a local worker killed mid-task fails only its task (the run lock's own
+tests are in test_locks.py)."""
 
 import dataclasses
+import functools
 import json
 import math
+import operator
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -21,7 +25,7 @@ from thesis_rl import executors
 from thesis_rl.car import variants as cv
 from thesis_rl.cli import main
 from thesis_rl.executors import ExecutorError, GridError, executor_from, run_grid
-from thesis_rl.locks import LOCK
+from thesis_rl.locks import LOCK, run_lock
 
 torch.set_num_threads(1)
 ROOT = Path(thesis_rl.__file__).resolve().parents[1]
@@ -281,3 +285,26 @@ def test_the_figure_batch_hands_its_executor_and_device_to_every_chapter(
     if not torch.cuda.is_available():
         assert main(["figures", "--profile", "smoke", "--device", "cuda"]) == 2
         assert "torch sees no GPU" in capsys.readouterr().err
+
+
+def test_a_local_worker_killed_mid_task_fails_only_its_task(tmp_path, monkeypatch, capfd):
+    monkeypatch.delenv(executors.WORKERS_ENV, raising=False)  # two worker processes, not this one
+    values = ["a", "die", "b", "bad", "c"]
+    kill = functools.partial(signal.raise_signal, signal.SIGKILL)  # what the OOM killer sends
+    tasks = [functools.partial(str, v) for v in values]
+    tasks[1], tasks[3] = kill, functools.partial(math.sqrt, -1.0)
+    locks = [tmp_path / f"run-{v}" for v in values]
+    with pytest.raises(GridError) as info:
+        run_grid(operator.call, tasks, "local", workers=2, labels=values, locks=locks)
+    err = info.value
+    assert err.results == ["a", None, "b", None, "c"]  # the grid went on
+    died, bad = err.failures
+    assert (died.index, died.label, bad.index, bad.label) == (1, "die", 3, "bad")
+    assert isinstance(died.error, executors.WorkerDied) and isinstance(bad.error, ValueError)
+    assert "run run-die was killed by SIGKILL" in str(died.error) and "OOM" in str(err)
+    assert "2 of 5 runs failed" in str(err) and "math domain error" in str(err)
+    assert "WorkerDied" in capfd.readouterr().err
+    with run_lock(locks[1], timeout=5):  # its lock names a dead process: taken over at once
+        pass
+    assert [p.name for p in tmp_path.iterdir()] == ["run-die"]  # the others' folders went
+    assert not list(locks[1].iterdir())

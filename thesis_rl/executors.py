@@ -4,7 +4,8 @@ Every grid of the chapters (the Car runs, the VAEs, the offline runs, and the da
 them) goes through :func:`run_grid`, so the same call trains on one machine or on a cluster:
 
 - ``local`` (the default): ``workers`` processes started with "spawn", or this process with
-  ``workers=1`` (or a single task);
+  ``workers=1`` (or a single task); a worker killed mid-task (the OOM killer's SIGKILL) fails only
+  that task, and a fresh worker takes the next;
 - ``ray``: tasks on a Ray cluster, a local one started here (``ray.init(num_cpus=workers)``) or an
   existing one joined at ``address``;
 - ``submitit``: one job per task, on Slurm (``partition``, ``time_limit`` in minutes) or, with
@@ -326,8 +327,55 @@ def _outcome(get: Callable[[], tuple]) -> tuple:
 # --- the executors -------------------------------------------------------------------------------
 
 
+class WorkerDied(RuntimeError):
+    """A local worker process died while it ran a task (killed by a signal, the OOM killer's
+    SIGKILL say, or exited); that task failed, the grid's others went on."""
+
+
+def _local_worker(conn: Any) -> None:
+    """A local worker: run each task received on ``conn`` and send its outcome back, until None."""
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return
+        except Exception:  # the task did not unpickle here
+            conn.send(("error", None, traceback.format_exc(), socket.gethostname()))
+            continue
+        if task is None:
+            return
+        outcome = _run_task(task)
+        try:
+            conn.send(outcome)
+        except Exception:  # the result does not pickle
+            conn.send(("error", None, traceback.format_exc(), socket.gethostname()))
+
+
+def _died(proc: Any, task: _Task) -> tuple:
+    """The outcome of a task whose worker ``proc`` ended without answering."""
+    import signal
+
+    code = proc.exitcode
+    if code is not None and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        how = f"was killed by {name}" + (
+            " (the kernel's OOM killer sends it when memory runs out)" if name == "SIGKILL" else ""
+        )
+    else:
+        how = f"exited with code {code} without an answer"
+    what = f"run {Path(task.lock).name}" if task.lock else "this task"
+    exc = WorkerDied(
+        f"the worker process (pid {proc.pid}) running {what} {how}; the grid's other tasks went on"
+    )
+    return ("error", exc, f"{type(exc).__name__}: {exc}\n", socket.gethostname())
+
+
 class _Local:
-    """Spawned processes (or this process)."""
+    """Worker processes started with "spawn" (or this process). Each worker runs one task at a
+    time; a worker that dies fails only its task and is replaced."""
 
     remote = False
 
@@ -346,17 +394,63 @@ class _Local:
                 yield i, _run_task(task, portable=False)
             return
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing.connection import wait
 
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(self.ex.workers, len(tasks)), mp_context=ctx) as pool:
-            futures = {pool.submit(_run_task, task): i for i, task in enumerate(tasks)}
-            try:
-                for fut in as_completed(futures):
-                    yield futures[fut], _outcome(fut.result)
-            finally:  # interrupted: start nothing more
-                for fut in futures:
-                    fut.cancel()
+        queue, idle, busy = list(enumerate(tasks))[::-1], [], {}  # busy: {conn: (proc, i)}
+
+        def worker() -> tuple:
+            while idle:
+                conn, proc = idle.pop()
+                if proc.is_alive():
+                    return conn, proc
+                conn.close()
+            conn, child = ctx.Pipe()
+            proc = ctx.Process(target=_local_worker, args=(child,))
+            proc.start()
+            child.close()
+            return conn, proc
+
+        try:
+            while queue or busy:
+                while queue and len(busy) < min(self.ex.workers, len(tasks)):
+                    i, task = queue.pop()
+                    conn, proc = worker()
+                    try:
+                        conn.send(task)
+                    except Exception:  # a task that does not pickle: its own failure
+                        idle.append((conn, proc))
+                        yield i, ("error", None, traceback.format_exc(), socket.gethostname())
+                        continue
+                    busy[conn] = (proc, i)
+                ready = set(wait([*busy, *(proc.sentinel for proc, _ in busy.values())]))
+                for conn, (proc, i) in list(busy.items()):
+                    if conn not in ready and proc.sentinel not in ready:
+                        continue
+                    try:
+                        outcome = conn.recv() if conn.poll() else None
+                    except (EOFError, OSError):
+                        outcome = None
+                    del busy[conn]
+                    if outcome is None:
+                        proc.join()
+                        conn.close()
+                        outcome = _died(proc, tasks[i])
+                    else:
+                        idle.append((conn, proc))
+                    yield i, outcome
+        finally:  # done, or interrupted: start nothing more, stop the workers
+            for conn, _ in idle:
+                with contextlib.suppress(OSError):
+                    conn.send(None)
+            for proc, _ in busy.values():
+                proc.terminate()
+            for conn, proc in [*idle, *((c, p) for c, (p, _) in busy.items())]:
+                proc.join(10)
+                if proc.is_alive():
+                    proc.kill()
+                    proc.join()
+                conn.close()
 
 
 def _probe(address: str) -> None:
