@@ -144,9 +144,11 @@ class RunLock:
                 "process trains this run any more, delete the file"
             ) from None
         except OSError as exc:
-            if exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
-                return False  # held
-            raise
+            if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                raise
+            # held; or an NFS client resent a rename that had gone through, and the server's
+            # answer to the repeat is "exists": then the holder file in the lock is this one's
+            return self.file.exists()
         return True
 
     def _beat(self) -> None:
