@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ._io import atomic_write, atomic_write_json, atomic_write_text
+from .locks import LOCK as LOCK  # the lock's name in a run folder, for readers of run folders
 from .locks import check_held
 from .paths import runs_dir
 
