@@ -58,6 +58,7 @@ from ..agents.sac import SAC, SACConfig
 from ..budgets import halfcheetah_budget
 from ..executors import config_device, run_device
 from ..identity import added, identity
+from ..locks import pid_alive
 from ..paths import check_profile, datasets_dir
 from ..replay import ReplayBuffer
 from ..runs import Run, config_hash, find_run, get_run, run_path
@@ -747,16 +748,6 @@ def rollout_episodes(
 _PARTIAL = ".partial-"
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def clean_partial_datasets(root: str | os.PathLike | None = None) -> list[Path]:
     """Remove the temporary folders that interrupted writes left under ``root`` (those whose
     writing process is gone); returns what was removed. Minari never lists them (hidden folders)."""
@@ -771,7 +762,7 @@ def clean_partial_datasets(root: str | os.PathLike | None = None) -> list[Path]:
             pid = int(path.name[len(_PARTIAL) :].split("-")[0])
         except ValueError:
             continue
-        if not _pid_alive(pid):
+        if not pid_alive(pid):
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed
