@@ -133,9 +133,10 @@ HALFCHEETAH_SMOKE = HalfCheetahBudget(
     eval_episodes=2, episode_steps=40, final_eval_episodes=8, value_episodes=1, workers=1,
 )  # fmt: skip
 #: 20,000 updates on 200,000 transitions: about what the Mean agent needs to start speeding, and
-#: what fits on two cores.
+#: what fits on two cores; 5 seeds per agent, the thesis's count (20 runs, about 40 minutes on 2
+#: cores with model selection's second test).
 HALFCHEETAH_QUICK = HalfCheetahBudget(
-    dataset_transitions=200_000, n_seeds=3, total_updates=20_000, vae_updates=10_000,
+    dataset_transitions=200_000, n_seeds=5, total_updates=20_000, vae_updates=10_000,
     eval_every=1000, eval_episodes=5, episode_steps=200, final_eval_episodes=500,
     value_episodes=10, workers=2,
 )  # fmt: skip

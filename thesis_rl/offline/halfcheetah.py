@@ -31,6 +31,7 @@ from ..agents.bc import BCConfig
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.offline import ODDACVaRConfig
 from ..budgets import halfcheetah_budget
+from ..claims import VERDICT_WORDS, Claim
 from ..display import markdown_table
 from ..paths import check_profile, results_dir, runs_root
 from ..plots import COLORS
@@ -130,6 +131,9 @@ def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple
     # timings stay out: the results file must not change when nothing but the clock did
     report["behaviour"] = {k: v for k, v in behaviour.items() if not k.endswith("seconds")}
     report["generation"] = stored.get("settings")
+    steps = halfcheetah_budget(profile).episode_steps
+    report["speeding_from_rest"] = speeding_from_rest(base, steps)
+    report["max_speed"] = float(np.max(base.extras["x_velocity"]))
     return made_id, base, report
 
 
@@ -171,7 +175,10 @@ def agent_label(config: OfflineRunConfig | Mapping[str, Any]) -> str:
 
 
 def run_record(run) -> dict:
-    """One record of the results file: a finished run's final evaluation."""
+    """One record of the results file: a finished run's final evaluation (the final policy's, under
+    the keys ``mean``, ``cvar_0.1``, …) and, for a run with model selection, the selected policy's
+    on the same test episodes (the same keys prefixed ``selected_``, with the update it was taken
+    at, the statistic that chose it and that statistic's value on the selection's episodes)."""
     cfg, final = run.config, run.summary()["final"]
     if cfg.get("eval_alpha") != ALPHA:
         raise ValueError(
@@ -192,11 +199,27 @@ def run_record(run) -> dict:
         "updates": cfg["total_updates"],
         "run": run.path.name,
     }
-    check = final.get("value_check")
-    if check:
-        record["critic_estimate"] = float(np.mean(check["critic_mean"]))
-        record["discounted_return"] = float(np.mean(check["discounted_return"]))
+    record.update(_value_fields(final, ""))
+    selected = run.summary().get("selected")
+    if selected:  # the model selection's agent, on the same test episodes
+        record.update({
+            "selected_update": selected["update"], "selected_by": selected["selection_key"],
+            "selected_score": selected["selection_score"], "selected_mean": selected["eval_mean"],
+            "selected_cvar_0.1": selected["eval_cvar"],
+            "selected_speeding_steps": selected["eval_speeding"],
+            "selected_fines": selected["eval_fines"], **_value_fields(selected, "selected_"),
+        })  # fmt: skip
     return record
+
+
+def _value_fields(evaluation: Mapping[str, Any], prefix: str) -> dict[str, float]:
+    check = evaluation.get("value_check")
+    if not check:
+        return {}
+    return {
+        f"{prefix}critic_estimate": float(np.mean(check["critic_mean"])),
+        f"{prefix}discounted_return": float(np.mean(check["discounted_return"])),
+    }
 
 
 def results_from_runs(runs: Iterable, profile: str, dataset: Mapping[str, Any]) -> dict:
@@ -232,11 +255,16 @@ def metrics_by_agent(runs: Iterable) -> dict[str, list[list[dict]]]:
     return out
 
 
-def final_returns(runs: Iterable) -> dict[str, np.ndarray]:
-    """Each agent's returns of the final evaluation, pooled over its seeds."""
+def final_returns(runs: Iterable, policy: str = "final") -> dict[str, np.ndarray]:
+    """Each agent's returns of the final evaluation, pooled over its seeds: of the final policies,
+    or of the selected ones (``policy="selected"``; runs without selection are left out)."""
+    if policy not in ("final", "selected"):
+        raise ValueError(f"policy must be 'final' or 'selected', got {policy!r}")
     out: dict[str, list[float]] = {}
     for run in runs:
-        out.setdefault(agent_label(run.config), []).extend(run.summary()["final"]["returns"])
+        evaluation = run.summary().get(policy)
+        if evaluation:
+            out.setdefault(agent_label(run.config), []).extend(evaluation["returns"])
     return {label: np.asarray(r, dtype=float) for label, r in out.items()}
 
 
@@ -259,44 +287,232 @@ def _seed_mean(rows: Sequence[Mapping], key: str) -> float:
     return float(np.mean([r[key] for r in rows])) if rows else math.nan
 
 
-def reproduction_checks(results: Mapping[str, Any], min_seeds: int = 3) -> list[dict]:
-    """The chapter's targets on the means over seeds: the CVaR agent speeds in at most half as many
-    steps as the Mean agent; its CVaR_0.1 is above the Mean agent's and above behaviour cloning's;
-    the Mean agent's mean return is at least behaviour cloning's. Each needs ``min_seeds`` seeds of
-    both sides to pass."""
-    groups = by_agent(results["records"])
-    mean, cv, bc = (groups.get(k, []) for k in ("Mean", "CVaR", "BC"))
-    checks = []
+def _paired(left: Sequence[Mapping], right: Sequence[Mapping]) -> tuple[list, list]:
+    """The records of the seeds both sides have, in seed order."""
+    seeds = sorted({r["seed"] for r in left} & {r["seed"] for r in right})
+    pick = lambda rows: [next(r for r in rows if r["seed"] == s) for s in seeds]  # noqa: E731
+    return pick(left), pick(right)
 
-    def add(text: str, left: str, lv: float, right: str, rv: float, ok: bool, n: int) -> None:
-        enough = n >= min_seeds
-        checks.append({
-            "target": text, "measured": f"{left} {lv:.1f} vs {right} {rv:.1f}",
-            "seeds": n, "passed": bool(ok and enough),
+
+def compare_claim(
+    name: str,
+    sentence: str,
+    x: Sequence[float],
+    y: Sequence[float],
+    profile: str,
+    min_seeds: int = 3,
+    x_name: str = "x",
+    y_name: str = "y",
+    mean_holds: bool | None = None,
+    extra_values: Mapping[str, Any] | None = None,
+) -> Claim:
+    """A chapter-06 claim "X is larger than Y" on per-seed scores ``x`` and ``y``: the means and
+    their 95% stratified-bootstrap intervals and IQMs (:func:`~thesis_rl.stats.aggregate`) and the
+    probability of improvement P(X > Y) with its interval. It holds when the interval lies above
+    0.5 and the means agree (``mean_holds``, default mean(x) > mean(y)), does not hold when the
+    interval lies below 0.5 and the means agree with that, and is not resolved otherwise or with
+    fewer than ``min_seeds`` seeds."""
+    from ..stats import aggregate, probability_of_improvement
+
+    x, y = [float(v) for v in x], [float(v) for v in y]
+    n = min(len(x), len(y))
+    values: dict[str, Any] = {"seeds": n}
+    if n == 0:
+        return Claim("06", name, sentence, values, None, profile, "no seeds on one side", 0)
+    ax, ay = aggregate(x), aggregate(y)
+    ok = (ax.mean > ay.mean) if mean_holds is None else mean_holds
+    for label, a in ((x_name, ax), (y_name, ay)):
+        values.update({
+            label: a.mean, f"{label}-low": a.mean_ci[0], f"{label}-high": a.mean_ci[1],
+            f"{label}-ci": a.text(), f"{label}-iqm": a.iqm, f"{label}-iqm-ci": a.iqm_text(),
         })  # fmt: skip
+    values["on-the-means"] = "yes" if ok else "no"
+    if len(x) == len(y):
+        imp = probability_of_improvement(x, y)
+        values.update({"p": imp.p, "p-low": imp.ci[0], "p-high": imp.ci[1],
+                       "p-text": imp.text()})  # fmt: skip
+        verdict = imp.verdict
+    else:
+        verdict = None
+    if n < min_seeds or verdict is None or verdict != ok:
+        holds = None
+    else:
+        holds = verdict
+    detail = (
+        f"P({x_name} > {y_name}) over {n} seeds with its 95% stratified-bootstrap interval; "
+        f"holds if the interval lies above 0.5 and the means agree, fails if below and they "
+        f"agree; needs {min_seeds} seeds"
+    )
+    values.update(extra_values or {})
+    return Claim("06", name, sentence, values, holds, profile, detail, n)
 
-    n = min(len(mean), len(cv))
-    s_mean, s_cvar = _seed_mean(mean, "speeding_steps"), _seed_mean(cv, "speeding_steps")
-    add("CVaR agent speeds in ≤ half the steps of the Mean agent", "CVaR", s_cvar, "Mean",
-        s_mean, s_cvar <= 0.5 * s_mean, n)  # fmt: skip
-    c_mean, c_cvar = _seed_mean(mean, "cvar_0.1"), _seed_mean(cv, "cvar_0.1")
-    add("CVaR agent's CVaR_0.1 above the Mean agent's", "CVaR", c_cvar, "Mean", c_mean,
-        c_cvar > c_mean, n)  # fmt: skip
-    c_bc = _seed_mean(bc, "cvar_0.1")
-    add("CVaR agent's CVaR_0.1 above behaviour cloning's", "CVaR", c_cvar, "BC", c_bc,
-        c_cvar > c_bc, min(len(cv), len(bc)))  # fmt: skip
-    m_mean, m_bc = _seed_mean(mean, "mean"), _seed_mean(bc, "mean")
-    add("Mean agent's mean return ≥ behaviour cloning's", "Mean", m_mean, "BC", m_bc,
-        m_mean >= m_bc, min(len(mean), len(bc)))  # fmt: skip
+
+#: The four reproduction checks: (claim name, the target as the checks table states it).
+REPRODUCTION_TARGETS = (
+    ("cvar-speeds-less", "CVaR agent speeds in ≤ half the steps of the Mean agent"),
+    ("cvar-tail-above-mean", "CVaR agent's CVaR_0.1 above the Mean agent's"),
+    ("cvar-tail-above-bc", "CVaR agent's CVaR_0.1 above behaviour cloning's"),
+    ("mean-above-bc", "Mean agent's mean return ≥ behaviour cloning's"),
+)
+
+
+def reproduction_claims(results: Mapping[str, Any], min_seeds: int = 3) -> list[Claim]:
+    """The thesis's offline result as four claims on the final policies (:func:`compare_claim`):
+    the CVaR agent speeds in at most half the steps of the Mean agent (X: half the Mean agent's
+    speeding, Y: the CVaR agent's); its CVaR_0.1 is above the Mean agent's and above behaviour
+    cloning's; the Mean agent's mean return is at least behaviour cloning's."""
+    groups, profile = by_agent(results["records"]), results["profile"]
+    mean, cv, bc = (groups.get(k, []) for k in ("Mean", "CVaR", "BC"))
+    (n1, t1), (n2, t2), (n3, t3), (n4, t4) = REPRODUCTION_TARGETS
+    m, c = _paired(mean, cv)
+    half = [0.5 * r["speeding_steps"] for r in m]
+    speeds = [r["speeding_steps"] for r in c]
+    claims = [compare_claim(
+        n1, t1, half, speeds, profile, min_seeds, "half-mean", "cvar",
+        mean_holds=bool(np.mean(speeds) <= np.mean(half)) if speeds else False,
+        extra_values={"mean": float(np.mean([r["speeding_steps"] for r in m])) if m else None},
+    )]  # fmt: skip
+    claims.append(compare_claim(n2, t2, [r["cvar_0.1"] for r in c], [r["cvar_0.1"] for r in m],
+                                profile, min_seeds, "cvar", "mean"))  # fmt: skip
+    c3, b3 = _paired(cv, bc)
+    claims.append(compare_claim(n3, t3, [r["cvar_0.1"] for r in c3], [r["cvar_0.1"] for r in b3],
+                                profile, min_seeds, "cvar", "bc"))  # fmt: skip
+    m4, b4 = _paired(mean, bc)
+    x4, y4 = [r["mean"] for r in m4], [r["mean"] for r in b4]
+    claims.append(compare_claim(
+        n4, t4, x4, y4, profile, min_seeds, "mean", "bc",
+        mean_holds=bool(np.mean(x4) >= np.mean(y4)) if x4 else False,
+    ))  # fmt: skip
+    return claims
+
+
+#: Each check's two sides as its "measured" column prints them: (label, claim value) each.
+_SIDES = {
+    "cvar-speeds-less": (("CVaR", "cvar"), ("Mean", "mean")),
+    "cvar-tail-above-mean": (("CVaR", "cvar"), ("Mean", "mean")),
+    "cvar-tail-above-bc": (("CVaR", "cvar"), ("BC", "bc")),
+    "mean-above-bc": (("Mean", "mean"), ("BC", "bc")),
+}
+
+
+def reproduction_checks(results: Mapping[str, Any], min_seeds: int = 3) -> list[dict]:
+    """The chapter's targets (:data:`REPRODUCTION_TARGETS`) read from :func:`reproduction_claims`:
+    ``passed`` on the means over seeds (the thesis's reading; it needs ``min_seeds`` seeds of both
+    sides), ``holds`` the claim's verdict with its uncertainty (True, False or None: not
+    resolved), ``claim`` its key."""
+    checks = []
+    for claim in reproduction_claims(results, min_seeds):
+        v = claim.values
+        (left, lk), (right, rk) = _SIDES[claim.name]
+        lv, rv = (math.nan if v.get(k) is None else v[k] for k in (lk, rk))
+        checks.append({
+            "target": claim.sentence, "measured": f"{left} {lv:.1f} vs {right} {rv:.1f}",
+            "seeds": claim.seeds, "passed": bool(v["on-the-means"] == "yes"
+                                                 and claim.seeds >= min_seeds),
+            "holds": claim.holds, "claim": claim.key, "p": v.get("p-text", "–"),
+        })  # fmt: skip
     return checks
 
 
+def fine_free_bound(episode_steps: int, speed_limit: float = 4.0) -> float:
+    """An upper bound on the return of an episode that is never fined: the reward of a step is
+    the forward velocity less a control cost, v − 0.1‖a‖² ≤ v, and without a fine v ≤ the speed
+    limit, so the return is at most ``speed_limit · episode_steps`` (loose: it counts no control
+    cost and no acceleration from rest)."""
+    return float(speed_limit) * int(episode_steps)
+
+
+def speeding_pays_above(
+    speed_limit: float = 4.0, penalty: float = 100.0, prob: float = 0.05
+) -> float:
+    """The speed above which a step beats a step at the limit in expectation: a step at v > limit
+    gains at most v − limit and loses ``prob · penalty`` on average, so v > limit + prob·penalty."""
+    return float(speed_limit) + float(prob) * abs(float(penalty))
+
+
+def speeding_from_rest(base, episode_steps: int, speed_limit: float = 4.0) -> float:
+    """The dataset's speeding steps in the first ``episode_steps`` steps of its episodes (each
+    starts at rest, from the env's reset), averaged over the episodes that long: the rate an
+    evaluation episode of ``episode_steps`` steps from rest would show if it behaved like the data."""
+    speed = np.asarray(base.extras["x_velocity"], dtype=float)
+    ids = np.asarray(base.episode_ids)
+    counts = []
+    for e in np.unique(ids):
+        v = speed[ids == e]
+        if len(v) >= episode_steps:
+            counts.append(float(np.sum(v[:episode_steps] > speed_limit)))
+    if not counts:
+        raise ValueError(f"no episode of the dataset has {episode_steps} steps")
+    return float(np.mean(counts))
+
+
+def chapter_claims(
+    results: Mapping[str, Any], bound: float | None = None, min_seeds: int = 3
+) -> list[Claim]:
+    """Every comparison chapter 06 states about its final policies: the four reproduction claims
+    (:func:`reproduction_claims`), the CVaR agent's mean return against the Mean agent's, each
+    O-DDACVaR agent's selected policy against its final one (on its objective), the critics'
+    errors (DDACVaR-no-VAE's estimate above what its policy obtains, O-DDACVaR's below), and, with
+    ``bound`` (:func:`fine_free_bound`), every agent's mean return below half of it."""
+    profile, groups = results["profile"], by_agent(results["records"])
+    claims = reproduction_claims(results, min_seeds)
+    m, c = _paired(groups.get("Mean", []), groups.get("CVaR", []))
+    claims.append(compare_claim(
+        "cvar-mean-above-mean-agent", "the CVaR agent's mean return is above the Mean agent's",
+        [r["mean"] for r in c], [r["mean"] for r in m], profile, min_seeds, "cvar", "mean",
+    ))  # fmt: skip
+    for label, key, stat in (("CVaR", "cvar_0.1", "CVaR_0.1"), ("Mean", "mean", "mean return")):
+        rows = [r for r in groups.get(label, []) if f"selected_{key}" in r]
+        claims.append(compare_claim(
+            f"{label.lower()}-selected-above-final",
+            f"the {label} agent's selected policy has a higher test {stat} than its final policy",
+            [r[f"selected_{key}"] for r in rows], [r[key] for r in rows], profile, min_seeds,
+            "selected", "final",
+            extra_values={"update": float(np.mean([r["selected_update"] for r in rows]))
+                          if rows else None},
+        ))  # fmt: skip
+    for label, name, over in (("DDACVaR-no-VAE", "no-vae-critic-overestimates", True),
+                              ("Mean", "mean-critic-underestimates", False),
+                              ("CVaR", "cvar-critic-underestimates", False)):  # fmt: skip
+        rows = [r for r in groups.get(label, []) if "critic_estimate" in r]
+        est, got = [r["critic_estimate"] for r in rows], [r["discounted_return"] for r in rows]
+        word = "above" if over else "below"
+        sentence = (f"the {label} agent's critic estimates the discounted return from the start "
+                    f"states {word} what its final policy obtains")  # fmt: skip
+        x, y, xn, yn = (
+            (est, got, "estimate", "obtained") if over else (got, est, "obtained", "estimate")
+        )
+        claims.append(compare_claim(name, sentence, x, y, profile, min_seeds, xn, yn))
+    if bound is not None:
+        from ..stats import aggregate
+
+        highs = {label: aggregate([r["mean"] for r in rows]).mean_ci[1]
+                 for label, rows in groups.items()}  # fmt: skip
+        enough = min((len(r) for r in groups.values()), default=0) >= min_seeds
+        values = {"bound": bound, "half": 0.5 * bound,
+                  **{f"{k.lower()}-high": v for k, v in highs.items()}}  # fmt: skip
+        ok = all(v < 0.5 * bound for v in highs.values())
+        claims.append(Claim(
+            "06", "agents-below-half-the-bound",
+            "every agent's mean return lies below half of the fine-free bound",
+            values, (ok if enough else None) if ok else False, profile,
+            "the upper end of each agent's 95% interval of the mean against half the bound",
+            min((len(r) for r in groups.values()), default=0),
+        ))  # fmt: skip
+    return claims
+
+
 def checks_table(checks: Sequence[Mapping]) -> str:
-    """The checks as a markdown table: target | measured (means over seeds) | seeds | result."""
+    """The checks as a markdown table: target | measured (means over seeds) | seeds | result on
+    the means | probability of improvement [95% interval] | verdict with its uncertainty."""
     rows = [
-        (c["target"], c["measured"], c["seeds"], "pass" if c["passed"] else "FAIL") for c in checks
-    ]
-    return markdown_table(rows, ("target", "measured (mean over seeds)", "seeds", "result"))
+        (c["target"], c["measured"], c["seeds"], "pass" if c["passed"] else "FAIL", c.get("p", "–"),
+         VERDICT_WORDS[c.get("holds")])
+        for c in checks
+    ]  # fmt: skip
+    header = ("target", "measured (mean over seeds)", "seeds", "result", "P(improvement)",
+              "verdict")  # fmt: skip
+    return markdown_table(rows, header)
 
 
 def results_table(results: Mapping[str, Any]) -> str:
@@ -385,11 +601,14 @@ def plot_training_curves(
 
 def training_reference_lines(key: str, dataset: Mapping[str, Any], episode_steps: int) -> list:
     """The reference lines of a training curve: the finished thesis's final levels of the two agents
-    (mean return, CVaR_0.1) or, for speeding, the dataset's rate of steps above the limit in an
-    episode of ``episode_steps`` steps."""
+    (mean return, CVaR_0.1) or, for speeding, the dataset's speeding steps over the first
+    ``episode_steps`` steps of its episodes from rest (``dataset["speeding_from_rest"]``,
+    :func:`speeding_from_rest`; no line where the report lacks it)."""
     if key == "eval_speeding":
-        rate = float(dataset["speeding_share"]) * episode_steps
-        return [(rate, f"dataset: {rate:.0f} of {episode_steps} steps", "#555555")]
+        rate = dataset.get("speeding_from_rest")
+        if rate is None:  # a dataset report without the rate from rest: no line on another footing
+            return []
+        return [(rate, f"dataset, first {episode_steps} steps from rest: {rate:.0f}", "#555555")]
     stat = {"eval_mean": "mean", "eval_cvar": "cvar_0.1"}[key]
     return [
         (THESIS_REPORTED[label][stat], f"thesis, {label}: {THESIS_REPORTED[label][stat]:g}",

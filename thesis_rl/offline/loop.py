@@ -12,9 +12,18 @@ The loop (thesis §5 and §6.2; the O-RAAC code's schedule):
         every ``eval_every`` updates: run the policy noise-free on the risky env for
             ``eval_episodes`` episodes of ``episode_steps`` steps and log a metrics row; stop if the
             critic has exploded; save a checkpoint
+        (model selection, ``selection=True``: keep a copy of the agent at its best evaluation so
+        far by its own objective, :func:`selection_key`)
     final evaluation: ``final_eval_episodes`` episodes (the thesis's 500 of 200 steps), the return
         histogram, and the critic's estimate at start states beside the discounted return actually
-        obtained from them (the extrapolation check)
+        obtained from them (the extrapolation check); with selection, the selected agent is
+        evaluated on the same test episodes beside the final one
+
+Model selection follows the thesis and O-RAAC (the best evaluation during training), with one
+safeguard: the policy is selected on the training evaluations' episodes, whose fines and start
+states are drawn apart from the final test's, so the test that reports the selected policy is not
+the one that chose it. An evaluation of 5 episodes is noisy (its CVaR_0.1 is its worst episode),
+so the selected policy's test result is typically below the evaluation that chose it.
 
 A run is a pure function of its :class:`OfflineRunConfig` (the dataset's fingerprint and the seed
 included) and lives in a run folder keyed by its hash (:mod:`thesis_rl.runs`): a finished run is
@@ -25,6 +34,7 @@ metrics as an uninterrupted one, and a run whose losses become NaN or whose crit
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import math
@@ -64,6 +74,8 @@ from .datasets import OfflineDataset
 AGENTS = {"oddacvar": ODDACVaRConfig, "ddacvar-no-vae": DDACVaRConfig, "bc": BCConfig}
 RISKY_ENV = "thesis_rl/RiskyHalfCheetah-v0"
 CHECKPOINT = "checkpoint.pt"
+#: The agent of the best training evaluation (model selection), beside the final ``agent.pt``.
+SELECTED = "selected.pt"
 #: A critic whose estimate at the start states exceeds this many times the largest value any return
 #: can have, max|r|/(1 − γ), has exploded: the run stops.
 EXPLODE_FACTOR = 10.0
@@ -109,6 +121,9 @@ class OfflineRunConfig:
     value_episodes: int = 10
     """Episodes of 1000 steps from whose start states the critic's estimate is compared with the
     discounted return obtained (this project; 0 = skip)."""
+    selection: bool = True
+    """Keep the agent of the best training evaluation by its objective (:func:`selection_key`) and
+    evaluate it beside the final one (thesis, O-RAAC: the best evaluation during training)."""
     agent_config: ODDACVaRConfig | DDACVaRConfig | BCConfig | None = field(default=None)
     """The agent's hyperparameters, its CVaR level α and distortion included; None = the agent's
     defaults (α = 1: the risk-neutral Mean agent, thesis; the DDACVaR baseline uses α = 1)."""
@@ -147,6 +162,15 @@ class OfflineRunConfig:
             "variant": self.variant, "penalty_prob": self.penalty_prob, "penalty": self.penalty,
             "speed_limit": self.speed_limit,
         }  # fmt: skip
+
+
+def selection_key(config: OfflineRunConfig) -> str:
+    """The evaluation statistic a run's model selection maximises: its agent's objective, the
+    CVaR_α of the evaluation returns for a risk-averse agent (α < 1) and their mean for a
+    risk-neutral one (α = 1) and for behaviour cloning (no objective of returns; its mean is the
+    bar it is compared on)."""
+    alpha = getattr(config.agent_config, "alpha", 1.0)
+    return "eval_cvar" if alpha < 1.0 else "eval_mean"
 
 
 #: The fields of an :class:`OfflineRunConfig`'s data that tell it apart from other configs' data.
@@ -503,6 +527,8 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after, devi
     limit = EXPLODE_FACTOR * float(np.abs(data.rewards).max()) / max(1.0 - a.gamma, 1e-6)
     agent = make_agent(c, data.obs_dim, data.act_dim, device)
     n_rows, vae_frozen_at = 0, None
+    best: dict[str, Any] | None = None  # {"update", "score", "agent"}: the selection so far
+    key = selection_key(c)
     if c.agent == "oddacvar" and a.vae_pretrain_updates > 0:
         vae_run = train_vae(VAERunConfig.of(c), base, root, progress, device)
         agent.vae.load_state_dict(vae_run.load_torch("vae.pt"))
@@ -515,6 +541,7 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after, devi
         agent.load_state_dict(state["agent"])
         sampler.load_state_dict(state["sampler"])
         n_rows, vae_frozen_at = state["n_rows"], state["vae_frozen_at"]
+        best = state.get("best")
         run.write_metrics(run.metrics()[:n_rows])  # drop rows logged after the checkpoint
     else:
         run.write_metrics([])
@@ -537,6 +564,9 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after, devi
                 _check_critic(row, limit, n)
                 run.log(row)
                 n_rows += 1
+                if c.selection and (best is None or row[key] > best["score"]):
+                    best = {"update": n, "score": row[key],
+                            "agent": copy.deepcopy(agent.state_dict())}  # fmt: skip
                 bar.set_postfix(
                     ret=f"{row['eval_mean']:.0f}", cvar=f"{row['eval_cvar']:.0f}",
                     speeding=f"{row['eval_speeding']:.1f}",
@@ -545,20 +575,29 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after, devi
                     run.save_torch(
                         CHECKPOINT,
                         {"agent": agent.state_dict(), "sampler": sampler.state_dict(),
-                         "n_rows": n_rows, "vae_frozen_at": vae_frozen_at},
+                         "n_rows": n_rows, "vae_frozen_at": vae_frozen_at, "best": best},
                     )  # fmt: skip
             if interrupt_after is not None and done_here >= interrupt_after:
                 raise TrainingInterrupted(
                     f"stopped after {done_here} updates on request (update {n})"
                 )
     seconds = time.perf_counter() - start
-    final = evaluate_offline(agent, c, c.final_eval_episodes, _eval_seed(c, 10**6), detailed=True)
+    test_seed = _eval_seed(c, 10**6)
+    final = evaluate_offline(agent, c, c.final_eval_episodes, test_seed, detailed=True)
     _check_critic(final, limit, agent.n_updates)
     run.save_torch("agent.pt", agent.state_dict())
-    run.finish({
+    summary = {
         "final": final, "updates": agent.n_updates, "vae_frozen_at": vae_frozen_at,
         "train_seconds": seconds,
-    })  # fmt: skip
+    }  # fmt: skip
+    if best is not None:  # the same test episodes (fines and start states) as the final policy's
+        chosen = make_agent(c, data.obs_dim, data.act_dim, device)
+        chosen.load_state_dict(best["agent"])
+        selected = evaluate_offline(chosen, c, c.final_eval_episodes, test_seed, detailed=True)
+        summary["selected"] = {**selected, "update": best["update"], "selection_key": key,
+                               "selection_score": best["score"]}  # fmt: skip
+        run.save_torch(SELECTED, best["agent"])
+    run.finish(summary)
     run.file(CHECKPOINT).unlink(missing_ok=True)
     return run
 
@@ -571,10 +610,19 @@ def run_config(run: Run) -> OfflineRunConfig:
     return OfflineRunConfig(**data, agent_config=agent_config)
 
 
-def load_agent(run: Run, obs_dim: int, act_dim: int, device=None):
-    """The final agent of a finished offline run (networks restored from ``agent.pt``)."""
+def load_agent(run: Run, obs_dim: int, act_dim: int, device=None, policy: str = "final"):
+    """The final agent of a finished offline run (networks restored from ``agent.pt``), or with
+    ``policy="selected"`` the agent its model selection kept (``selected.pt``)."""
+    files = {"final": "agent.pt", "selected": SELECTED}
+    if policy not in files:
+        raise ValueError(f"policy must be 'final' or 'selected', got {policy!r}")
+    if not run.file(files[policy]).exists():
+        raise FileNotFoundError(
+            f"run {run.path.name} has no {policy} agent ({files[policy]}): it was trained "
+            "without model selection; train it again with selection=True"
+        )
     agent = make_agent(run_config(run), obs_dim, act_dim, device)
-    agent.load_state_dict(run.load_torch("agent.pt"))
+    agent.load_state_dict(run.load_torch(files[policy]))
     return agent
 
 
