@@ -124,6 +124,14 @@ class HalfCheetahBudget:
     """1000-step episodes checking the critic's estimate against the discounted return."""
     workers: int
     """Processes training side by side (each single-threaded)."""
+    critic_only_updates: int
+    """Updates of each critic-only test of the critic's gap (chapter 06: the actor frozen)."""
+    gap_states: int
+    """Dataset states the critic-gap diagnostics read."""
+    gap_steps: int
+    """Steps of the policy's own rollouts in the critic-gap diagnostics."""
+    gap_horizon: int
+    """Steps left that a state needs for its truncated return-to-go to count (γ^horizon missing)."""
 
 
 #: Every code path in seconds on a dataset of a few episodes; the results mean nothing (two seeds,
@@ -131,6 +139,7 @@ class HalfCheetahBudget:
 HALFCHEETAH_SMOKE = HalfCheetahBudget(
     dataset_transitions=3_000, n_seeds=2, total_updates=120, vae_updates=60, eval_every=40,
     eval_episodes=2, episode_steps=40, final_eval_episodes=8, value_episodes=1, workers=1,
+    critic_only_updates=60, gap_states=200, gap_steps=60, gap_horizon=20,
 )  # fmt: skip
 #: 20,000 updates on 200,000 transitions: about what the Mean agent needs to start speeding, and
 #: what fits on two cores; 5 seeds per agent, the thesis's count (20 runs, about 40 minutes on 2
@@ -138,13 +147,15 @@ HALFCHEETAH_SMOKE = HalfCheetahBudget(
 HALFCHEETAH_QUICK = HalfCheetahBudget(
     dataset_transitions=200_000, n_seeds=5, total_updates=20_000, vae_updates=10_000,
     eval_every=1000, eval_episodes=5, episode_steps=200, final_eval_episodes=500,
-    value_episodes=10, workers=2,
+    value_episodes=10, workers=2, critic_only_updates=60_000, gap_states=5000, gap_steps=1000,
+    gap_horizon=500,
 )  # fmt: skip
 #: The thesis's scale: O-RAAC's 200k updates, 5 seeds, a dataset of D4RL's size (1M).
 HALFCHEETAH_FULL = HalfCheetahBudget(
     dataset_transitions=1_000_000, n_seeds=5, total_updates=200_000, vae_updates=10_000,
     eval_every=1000, eval_episodes=5, episode_steps=200, final_eval_episodes=500,
-    value_episodes=20, workers=2,
+    value_episodes=20, workers=2, critic_only_updates=60_000, gap_states=5000, gap_steps=1000,
+    gap_horizon=500,
 )  # fmt: skip
 HALFCHEETAH_BUDGETS = {
     "smoke": HALFCHEETAH_SMOKE, "quick": HALFCHEETAH_QUICK, "full": HALFCHEETAH_FULL,

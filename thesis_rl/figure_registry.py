@@ -263,7 +263,8 @@ FIGURES: tuple[FigureSpec, ...] = (
         "6.10 [5.10]",
         "06_results_halfcheetah",
         "HalfCheetah: steps above the speed limit per 200-step evaluation episode during training, "
-        "mean +- 1 std over seeds (clipped at 0), with the dataset's rate.",
+        "mean +- 1 std over seeds (clipped at 0), with the dataset's rate over the first 200 steps "
+        "of its episodes from rest.",
     ),
     FigureSpec(
         "halfcheetah-return-histogram",
@@ -279,6 +280,15 @@ FIGURES: tuple[FigureSpec, ...] = (
         "HalfCheetah: each critic's estimate of the discounted return at the evaluation start "
         "states during training, against the discounted return its final policy obtains in "
         "1000-step episodes and the approach the soft targets' time constant predicts.",
+    ),
+    FigureSpec(
+        "offline-critic-gap",
+        None,
+        "06_results_halfcheetah",
+        "HalfCheetah, the CVaR agent's critic gap: a fresh critic trained alone with the final "
+        "actor frozen at two soft-target rates, against the value the policy obtains; and the "
+        "data's discounted return-to-go beside the critic at the data's and the policy's actions, "
+        "binned by speed.",
     ),
     # --- 07_car_diagnosis ---------------------------------------------------------------------------
     FigureSpec(

@@ -324,7 +324,8 @@ def compare_claim(
     for label, a in ((x_name, ax), (y_name, ay)):
         values.update({
             label: a.mean, f"{label}-low": a.mean_ci[0], f"{label}-high": a.mean_ci[1],
-            f"{label}-ci": a.text(), f"{label}-iqm": a.iqm, f"{label}-iqm-ci": a.iqm_text(),
+            f"{label}-ci": a.text().replace("-", "−"), f"{label}-iqm": a.iqm,
+            f"{label}-iqm-ci": a.iqm_text().replace("-", "−"),
         })  # fmt: skip
     values["on-the-means"] = "yes" if ok else "no"
     if len(x) == len(y):
@@ -734,3 +735,90 @@ def plot_dataset(base, speed_limit: float = 4.0) -> plt.Figure:
     ax_v.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return fig
+
+
+def selection_table(results: Mapping[str, Any]) -> str:
+    """Per agent with model selection: the update its selected policies were taken at, and the test
+    mean return and CVaR_0.1 of the final and the selected policies (mean ± std over seeds), on
+    the same 500 test episodes."""
+    rows = []
+    for label, recs in by_agent(results["records"]).items():
+        recs = [r for r in recs if "selected_mean" in r]
+        if recs:
+            rows.append((
+                label, len(recs), mean_std_text([r["selected_update"] for r in recs]),
+                mean_std_text([r["mean"] for r in recs]),
+                mean_std_text([r["selected_mean"] for r in recs]),
+                mean_std_text([r["cvar_0.1"] for r in recs]),
+                mean_std_text([r["selected_cvar_0.1"] for r in recs]),
+            ))  # fmt: skip
+    header = ("agent", "seeds", "selected at update", "final mean", "selected mean",
+              "final CVaR_0.1", "selected CVaR_0.1")  # fmt: skip
+    return markdown_table(rows, header)
+
+
+def plot_critic_gap(
+    critic_only: Mapping[float, Sequence[Mapping]],
+    obtained: float,
+    by_speed: Sequence[Mapping],
+    label: str = "CVaR",
+) -> plt.Figure:
+    """The critic-gap tests in two panels. Left: a fresh critic trained alone with the final actor
+    frozen (one line per soft-target rate, ``critic_only``: polyak → metrics rows) against the
+    discounted return the policy obtains (dotted). Right: per speed bin of the data's steps, the
+    data's discounted return-to-go beside the critic at the data's action and at the policy's
+    (``by_speed``: rows of :func:`~.critic_gap.data_values_by_speed`)."""
+    fig, (ax_c, ax_d) = plt.subplots(1, 2, figsize=(9.0, 3.5))
+    shades = ("#1F77B4", "#FF7F0E", "#9467BD")
+    for (polyak, rows), color in zip(sorted(critic_only.items()), shades, strict=False):
+        ax_c.plot([r["update"] for r in rows], [r["critic_value"] for r in rows], color=color,
+                  label=f"critic alone, polyak {polyak:g}")  # fmt: skip
+    ax_c.axhline(obtained, color="0.3", ls=":", lw=1.2, label=f"obtained: {obtained:.0f}")
+    ax_c.set(xlabel="critic updates (actor frozen)", ylabel="estimate at the start states",
+             title=f"{label} agent's final actor")  # fmt: skip
+    ax_c.legend(fontsize=7)
+    x = np.arange(len(by_speed))
+    for k, (key, text) in enumerate((("return_to_go", "data's return-to-go"),
+                                     ("critic_data", "critic at (s, a_data)"),
+                                     ("critic_policy", "critic at (s, π(s))"))):  # fmt: skip
+        ax_d.bar(x + (k - 1) * 0.27, [r[key] for r in by_speed], width=0.27, label=text,
+                 color=("0.6", "#8C564B", AGENT_COLORS[label])[k])  # fmt: skip
+    ax_d.set_xticks(x, [r["speed"] for r in by_speed], fontsize=8)
+    ax_d.set(xlabel="speed of the data's step (m/s)", ylabel="discounted return",
+             title="along the data")  # fmt: skip
+    ax_d.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def curve_summary(groups: Mapping[str, Sequence[Sequence[Mapping]]], key: str) -> dict:
+    """Per agent, the training curve ``key`` as the figures draw it (the mean over seeds at each
+    evaluation, each seed held at its last): its lowest and highest value, its last, and its
+    highest before the last 10% of training, ``{label: {"low", "high", "last", "peak"}}``."""
+    from ..stats import align_metric, mean_std_over_seeds
+
+    out = {}
+    for label, runs in groups.items():
+        updates = sorted({r["update"] for run in runs for r in run})
+        if not updates:
+            continue
+        grid = np.asarray(updates, dtype=float)
+        mean, _, _ = mean_std_over_seeds(align_metric(runs, key, grid, x="update"))
+        early = mean[grid <= 0.9 * grid[-1]]
+        out[label] = {
+            "low": float(np.min(mean)), "high": float(np.max(mean)), "last": float(mean[-1]),
+            "peak": float(np.max(early)) if len(early) else float(mean[0]),
+        }  # fmt: skip
+    return out
+
+
+def interval_rows(claims: Iterable[Claim]) -> list[tuple]:
+    """Per claim of :func:`compare_claim`: its sentence, each side's mean and IQM with their 95%
+    intervals (X first), as table rows."""
+    rows = []
+    for c in claims:
+        sides = [k[: -len("-iqm-ci")] for k in c.values if k.endswith("-iqm-ci")]
+        if len(sides) == 2:
+            rows.append((c.sentence, *(c.values[f"{s}-ci"] for s in sides),
+                         *(c.values[f"{s}-iqm-ci"] for s in sides)))  # fmt: skip
+    return rows
