@@ -204,3 +204,26 @@ def test_the_dataset_table_is_one_row():
         "| `x/y-v0` | 200,000 | 200 | 4012 | 34.6 | 62% | evaluation return 4501 after 75,000 "
         "SAC steps |"
     )
+
+
+#: Decimals chapter 06's prose may type: the finished thesis's numbers, its sections and figures,
+#: and the task's and the algorithm's settings; anything else about the runs is glued.
+LITERAL_DECIMALS = {
+    "220.75", "238.18", "−131.77", "130.63",  # the finished thesis's results
+    "6.2", "5.2", "6.8", "5.8", "6.9", "5.9", "6.10", "5.10", "6.11", "5.11",  # its sections, figures
+    "0.05", "0.1", "0.99", "0.005", "0.5", "0.95", "0.01",  # the task's and the agents' settings
+}  # fmt: skip
+
+
+def test_chapter_06_types_no_decimal_about_its_own_runs():
+    import re
+
+    text = (project_root() / "notebooks" / "06_results_halfcheetah.py").read_text(encoding="utf-8")
+    typed = set()
+    for cell in re.split(r"^# %%", text, flags=re.M):
+        if cell.startswith(" [markdown]"):
+            prose = re.sub(r"\{glue:text\}`[^`]+`", "", cell)
+            typed |= set(re.findall(r"(?<![\w.])[-−]?\d[\d,]*\.\d+", prose))
+    assert typed <= LITERAL_DECIMALS, (
+        f"typed numbers to glue instead: {sorted(typed - LITERAL_DECIMALS)}"
+    )

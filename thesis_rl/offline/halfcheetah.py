@@ -8,7 +8,12 @@ What lives here, in the order the chapter uses it:
   (:func:`halfcheetah_grid`); each seed draws its own fines onto the data (``relabel_seed = seed``);
 - one record per finished run from its final evaluation (500 episodes of 200 steps at quick and
   full), the results file ``results/halfcheetah.json`` (``build/results/`` at smoke) and its loader;
-- the reproduction checks and the table beside the finished thesis's numbers;
+- the selected policy (the best training evaluation, :func:`~.loop.selection_key`) beside the
+  final one in every record (``selected_*``);
+- the chapter's comparisons as claims (:func:`chapter_claims`: the reproduction checks and what the
+  prose states, each with bootstrap intervals and the probability of improvement), the reproduction
+  checks read from them, and the table beside the finished thesis's numbers;
+- what the task allows (:func:`fine_free_bound`) and the data's speeding from rest;
 - one plotting function per figure; each returns a matplotlib Figure and writes nothing.
 
 The algorithm's settings are :data:`AGENT_CONFIG` (α set per agent) at every profile; profiles
