@@ -74,7 +74,8 @@ def test_compiled_update_is_the_eager_update_up_to_rounding(twins):
 @needs_compiler
 def test_a_second_agent_reuses_the_compiled_functions(twins):
     spent = dict(compiled.COMPILE_SECONDS)
-    assert set(spent) == {"critic_loss", "actor_loss"} and all(s > 0 for s in spent.values())
+    assert set(spent) == {"ddacvar_critic_loss", "risk_actor_loss"}
+    assert all(s > 0 for s in spent.values())
     frames = torch._dynamo.utils.counters["stats"]["unique_graphs"]
     other = DDACVaR(2, 1, dataclasses.replace(CAR_AGENT_CONFIG, alpha=0.1), seed=7, device="cpu")
     update, buffer = compiled.compiled_update(other), _car_buffer(seed=1)

@@ -7,16 +7,19 @@ overhead and elementwise passes over (B·N, ·) tensors, which the compiler fuse
 keeps the compiled functions at module level: the first run of a worker pays the compile, every later
 run of that worker reuses it (the networks are the functions' arguments, not constants of the graph).
 
-What is compiled is the arithmetic of :meth:`thesis_rl.agents.ddacvar.DDACVaR.update`, as its plain
-formulas:
+What is compiled are the two functions :meth:`thesis_rl.agents.ddacvar.DDACVaR.update` calls, traced
+inside :func:`thesis_rl.speed.for_compiler` so the compiler sees their plain formulas where an
+optimised kernel's hand-written backward pass would hide the arithmetic from it:
 
-* the critic's loss, target included: y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j) with the smoothed
-  target action a', and Σ_i mean_j ρ^κ_{τ_i}(y_j − Z(x, a; τ_i)) (thesis eq. 3.2–3.3);
-* the actor's loss −mean_k Z(x, μ(x); τ_k) with the critic frozen (thesis eq. 3.12–3.13).
+* :func:`~thesis_rl.agents.ddacvar.ddacvar_critic_loss`, the critic's loss, target included:
+  y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j) with the smoothed target action a', and
+  Σ_i mean_j ρ^κ_{τ_i}(y_j − Z(x, a; τ_i)) (thesis eq. 3.2–3.3);
+* :func:`~thesis_rl.agents.ddacvar.risk_actor_loss`, the actor's loss −mean_k Z(x, μ(x); τ_k) with
+  the critic frozen (thesis eq. 3.12–3.13).
 
-The random levels and the smoothing noise are drawn outside the graph, by the agent's generator in
-the eager update's order, and Adam and the soft target updates run eagerly (already one fused pass
-each). A compiled run therefore draws the same numbers as its eager twin; its arithmetic is fused and
+The update around them is the eager one: the random levels and the smoothing noise are drawn
+outside the graph, by the agent's generator in the eager order, and Adam and the soft target
+updates run eagerly (already one fused pass each). A compiled run therefore draws the same numbers as its eager twin; its arithmetic is fused and
 reordered, so its floats differ in the last bits and the trajectories drift apart over a run. That is
 why a compiled run is a run of its own (``CarRunConfig.compile`` is part of its hash) and eager stays
 the bit-for-bit reference.
@@ -27,15 +30,14 @@ compiled, but whole runs only 1.04–1.09× and a ten-run grid not faster (``doc
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 
 import torch
 
-from .agents.common import smoothed_target_action
-from .draws import normal
-from .nets import IQNCritic, IQNHead
-from .quantile import quantile_td_loss
+from . import speed
+from .agents.ddacvar import DDACVaR, ddacvar_critic_loss, risk_actor_loss
 from .replay import Batch
 
 #: The compiled functions of this process, by name: compiled once, reused by every later agent.
@@ -43,34 +45,6 @@ _COMPILED: dict[str, Callable] = {}
 #: Seconds this process spent in its first calls of each compiled function (tracing and code
 #: generation included), by name; read by the training loop for the run's summary.
 COMPILE_SECONDS: dict[str, float] = {}
-
-
-def critic_z(critic: IQNCritic, obs, act, taus) -> torch.Tensor:
-    """Z(x, a; τ) (B, N) by the critic's plain formulas (the optimised kernels' hand-written
-    backward passes would hide the arithmetic from the compiler)."""
-    psi = IQNCritic.features.formula(critic, obs, act)  # (B, F)
-    return IQNHead.forward.formula(critic.head, psi, taus)  # (B, N)
-
-
-def critic_loss(
-    critic, critic_targ, actor_targ, obs, act, rew, next_obs, done, taus, tau_primes, eps,
-    gamma: float, noise_std: float, noise_clip: float, reward_scale: float, kappa: float,
-):  # fmt: skip
-    """The quantile-Huber TD loss of :func:`thesis_rl.agents.ddacvar.iqn_critic_loss` against the
-    target of :func:`~thesis_rl.agents.ddacvar.iqn_td_target`, with the smoothing noise ``eps``
-    (B, act_dim) of N(0, 1) drawn by the caller (None: no smoothing)."""
-    with torch.no_grad():
-        std = noise_std if eps is not None else 0.0
-        next_act = smoothed_target_action(actor_targ, next_obs, std, noise_clip, unit_noise=eps)
-        next_z = critic_z(critic_targ, next_obs, next_act, tau_primes)  # (B, N')
-        target = (reward_scale * rew).unsqueeze(-1) + gamma * (1.0 - done).unsqueeze(-1) * next_z
-    pred = critic_z(critic, obs, act, taus)  # (B, N)
-    return quantile_td_loss.formula(pred, target, taus, kappa)
-
-
-def actor_loss(actor, critic, obs, taus) -> torch.Tensor:
-    """−mean_k Z(x, μ(x); τ_k) (:func:`thesis_rl.agents.ddacvar.risk_actor_loss`)."""
-    return -critic_z(critic, obs, actor(obs), taus).mean()
 
 
 def _backend():
@@ -91,16 +65,21 @@ def _backend():
 
 
 def compiled(fn: Callable) -> Callable:
-    """``torch.compile(fn)``, made once per process and timed on its first call."""
+    """``torch.compile(fn)``, traced and run inside :func:`thesis_rl.speed.for_compiler`, made once
+    per process and timed on its first call."""
     name = fn.__qualname__
     if name not in _COMPILED:
         inner = torch.compile(fn, backend=_backend(), dynamic=False)
 
+        def formulas(*args, **kwargs):
+            with speed.for_compiler():
+                return inner(*args, **kwargs)
+
         def first_call(*args, **kwargs):
             start = time.perf_counter()
-            out = inner(*args, **kwargs)
+            out = formulas(*args, **kwargs)
             COMPILE_SECONDS[name] = time.perf_counter() - start
-            _COMPILED[name] = inner
+            _COMPILED[name] = formulas
             return out
 
         _COMPILED[name] = first_call
@@ -141,8 +120,6 @@ def check_compiler(device) -> None:
 def supports(agent) -> bool:
     """True for the agents whose update this module compiles: the thesis's DDACVaR itself (not
     this project's options, the static objective or DDPG, whose updates differ)."""
-    from .agents.ddacvar import DDACVaR
-
     return type(agent) is DDACVaR
 
 
@@ -156,37 +133,8 @@ def compiled_update(agent) -> Callable[[Batch], dict[str, torch.Tensor]]:
             "train this agent with compile=False"
         )
     check_compiler(agent.device)
-    from .agents.common import frozen, gradient_step, soft_update
-    from .agents.ddacvar import actor_taus, uniform_taus
 
-    c = agent.config
-    scalars = dict(
-        gamma=c.gamma, noise_std=c.target_noise, noise_clip=c.target_noise_clip,
-        reward_scale=c.reward_scale, kappa=c.kappa,
+    return functools.partial(
+        DDACVaR.update, agent,
+        critic_loss_fn=compiled(ddacvar_critic_loss), actor_loss_fn=compiled(risk_actor_loss),
     )  # fmt: skip
-
-    def update(batch: Batch) -> dict[str, torch.Tensor]:
-        g, b = agent.generator, len(batch)
-        taus = uniform_taus(b, c.n_taus, g, agent.device)  # (B, N)
-        tau_primes = uniform_taus(b, c.n_tau_primes, g, agent.device)  # (B, N')
-        eps = None
-        if c.target_noise > 0.0:
-            eps = normal((b, batch.act.shape[-1]), g, agent.device)  # (B, act_dim)
-        loss = compiled(critic_loss)(
-            agent.critic, agent.critic_targ, agent.actor_targ, batch.obs, batch.act, batch.rew,
-            batch.next_obs, batch.done, taus, tau_primes, eps, **scalars,
-        )  # fmt: skip
-        gradient_step(agent.critic_opt, loss)
-        agent.n_updates += 1
-        out = {"critic_loss": loss.detach()}
-        if agent.n_updates % c.policy_delay == 0:
-            taus_k = actor_taus(b, c.n_actor_taus, agent.risk, g, agent.device)  # (B, K)
-            with frozen(agent.critic):
-                a_loss = compiled(actor_loss)(agent.actor, agent.critic, batch.obs, taus_k)
-                gradient_step(agent.actor_opt, a_loss)
-            soft_update(agent.critic, agent.critic_targ, c.polyak)
-            soft_update(agent.actor, agent.actor_targ, c.polyak)
-            out["actor_loss"] = a_loss.detach()
-        return out
-
-    return update

@@ -64,15 +64,33 @@ def reference(on: bool = True):
         _mode.reference = before
 
 
+@contextlib.contextmanager
+def for_compiler():
+    """Inside the block the kernels with hand-written backward passes give way to their formulas,
+    which ``torch.compile`` can see into; the kernels made of plain torch operators (``plain``
+    in :func:`kernel`: the Huber function) stay. :mod:`thesis_rl.compiled` traces in here."""
+    before = getattr(_mode, "compiling", False)
+    _mode.compiling = True
+    try:
+        yield
+    finally:
+        _mode.compiling = before
+
+
 #: The kernels by the qualified name of the formula they compute ("soft_update", "IQNHead.forward").
 KERNELS: dict[str, Callable] = {}
+#: The names of the kernels made of plain torch operators, which run inside :func:`for_compiler`.
+PLAIN_KERNELS: set[str] = set()
 
 
-def kernel(name: str):
-    """Register the decorated function as the kernel of the formula called ``name``."""
+def kernel(name: str, plain: bool = False):
+    """Register the decorated function as the kernel of the formula called ``name``; ``plain``:
+    it is made of torch operators only (no autograd function of its own)."""
 
     def register(fn: Callable) -> Callable:
         KERNELS[name] = fn
+        if plain:
+            PLAIN_KERNELS.add(name)
         return fn
 
     return register
@@ -85,11 +103,11 @@ def optimised(formula: Callable) -> Callable:
     name = formula.__qualname__
     if name not in KERNELS:
         raise KeyError(f"no optimised kernel is registered for {name!r} in thesis_rl.speed")
-    fast = KERNELS[name]
+    fast, plain = KERNELS[name], name in PLAIN_KERNELS
 
     @functools.wraps(formula)
     def dispatch(*args, **kwargs):
-        if not use_reference():
+        if not use_reference() and (plain or not getattr(_mode, "compiling", False)):
             out = fast(*args, **kwargs)
             if out is not NotImplemented:
                 return out
@@ -111,7 +129,7 @@ def _positive_kappa(kappa) -> float | None:
     return kappa if math.isfinite(kappa) and kappa > 0 else None
 
 
-@kernel("huber")
+@kernel("huber", plain=True)
 def _huber(u, kappa: float = 1.0):
     """Huber_κ(u) by torch's fused kernel: one pass instead of the formula's five (~3× on CPU)."""
     kappa = _positive_kappa(kappa)

@@ -24,13 +24,14 @@ in :mod:`thesis_rl.speed`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
-from ..draws import uniform
+from ..draws import normal, uniform
 from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
 from ..replay import Batch
@@ -141,14 +142,18 @@ def iqn_td_target(
     reward_scale: float = 1.0,
     generator: torch.Generator | None = None,
     next_act: torch.Tensor | None = None,
+    unit_noise: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j) with a' the smoothed target action (thesis eq. 3.2,
     TD3 eq. 14); shape (B, N'). No gradient flows into the targets. ``next_act`` (B, act_dim),
-    when given, is used as a' instead (the offline agent's and this project's options)."""
+    when given, is used as a' instead (the offline agent's and this project's options);
+    ``unit_noise`` (B, act_dim): the smoothing's N(0, 1) draws, made by the caller instead of
+    drawn here from ``generator``."""
     if next_act is None:
         next_act = smoothed_target_action(
-            actor_targ, batch.next_obs, target_noise, target_noise_clip, generator
-        )  # (B, act_dim)
+            actor_targ, batch.next_obs, target_noise, target_noise_clip, generator,
+            unit_noise=unit_noise,
+        )  # fmt: skip  # (B, act_dim)
     next_z = critic_targ(batch.next_obs, next_act, tau_primes)  # (B, N')
     rew = (reward_scale * batch.rew).unsqueeze(-1)  # (B, 1)
     not_done = (1.0 - batch.done).unsqueeze(-1)  # (B, 1)
@@ -161,6 +166,41 @@ def iqn_critic_loss(
     """Quantile-Huber TD loss of Z(x, a; τ_i) against the targets y_j (thesis eq. 3.3)."""
     pred = critic(batch.obs, batch.act, taus)  # (B, N)
     return quantile_td_loss(pred, target, taus, kappa)
+
+
+def target_unit_noise(
+    batch_size: int, act_dim: int, target_noise: float, generator: torch.Generator | None, device
+) -> torch.Tensor | None:
+    """The N(0, 1) draws (B, act_dim) of the target policy smoothing, or None where it is off
+    (``target_noise`` 0); drawn in the order the smoothing would draw them itself."""
+    if target_noise <= 0.0:
+        return None
+    return normal((batch_size, act_dim), generator, device)  # (B, act_dim)
+
+
+def ddacvar_critic_loss(
+    critic: IQNCritic,
+    critic_targ: IQNCritic,
+    actor_targ: Actor,
+    batch: Batch,
+    taus: torch.Tensor,
+    tau_primes: torch.Tensor,
+    unit_noise: torch.Tensor | None,
+    gamma: float,
+    target_noise: float,
+    target_noise_clip: float,
+    reward_scale: float,
+    kappa: float,
+) -> torch.Tensor:
+    """The critic's loss of one DDACVaR update, its target included (thesis eq. 3.2–3.3), from the
+    caller's draws: levels ``taus`` (B, N), ``tau_primes`` (B, N') and the smoothing noise
+    ``unit_noise`` of :func:`target_unit_noise`. The eager update calls it as it is;
+    :mod:`thesis_rl.compiled` compiles it."""
+    target = iqn_td_target(
+        critic_targ, actor_targ, batch, tau_primes, gamma, target_noise, target_noise_clip,
+        reward_scale, unit_noise=unit_noise,
+    )  # fmt: skip  # (B, N')
+    return iqn_critic_loss(critic, batch, taus, target, kappa)
 
 
 # --- the actor -----------------------------------------------------------------------------------
@@ -214,20 +254,33 @@ class DDACVaR:
         self.generator.manual_seed(seed + 1)
         self.n_updates = 0
 
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+    def critic_draws(self, batch: Batch):
+        """The critic step's random draws, in order: τ_i (B, N), τ'_j (B, N') and the target
+        smoothing's N(0, 1) noise (B, act_dim) or None."""
+        c, g, b = self.config, self.generator, len(batch)
+        taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
+        tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
+        unit_noise = target_unit_noise(b, batch.act.shape[-1], c.target_noise, g, self.device)
+        return taus, tau_primes, unit_noise
+
+    def update(
+        self,
+        batch: Batch,
+        critic_loss_fn: Callable = ddacvar_critic_loss,
+        actor_loss_fn: Callable = risk_actor_loss,
+    ) -> dict[str, torch.Tensor]:
         """One update on a replay minibatch (thesis §3.1–3.3): a critic step on the quantile-Huber
         TD loss; every ``policy_delay`` steps an actor step on the distorted expectation, then the
         soft target updates. Returns the losses as detached 0-d tensors (reading them out would
-        wait for the device)."""
+        wait for the device). ``critic_loss_fn``, ``actor_loss_fn``: the two losses, for
+        :func:`thesis_rl.compiled.compiled_update` to pass their compiled versions."""
         c, g, b = self.config, self.generator, len(batch)
         # critic: y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j), a' = μ'(x') + clipped noise
-        taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
-        tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
-        target = iqn_td_target(
-            self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
-            c.target_noise, c.target_noise_clip, c.reward_scale, g,
-        )  # fmt: skip  # (B, N')
-        critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
+        taus, tau_primes, unit_noise = self.critic_draws(batch)
+        critic_loss = critic_loss_fn(
+            self.critic, self.critic_targ, self.actor_targ, batch, taus, tau_primes, unit_noise,
+            c.gamma, c.target_noise, c.target_noise_clip, c.reward_scale, c.kappa,
+        )  # fmt: skip
         gradient_step(self.critic_opt, critic_loss)
         self.n_updates += 1
         out = {"critic_loss": critic_loss.detach()}
@@ -235,7 +288,7 @@ class DDACVaR:
             # actor: ascend mean_k Z(x, μ(x); τ_k), τ_k from the distortion (U[0, α] for CVaR_α)
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
-                actor_loss = risk_actor_loss(self.actor, self.critic, batch.obs, taus_k)
+                actor_loss = actor_loss_fn(self.actor, self.critic, batch.obs, taus_k)
                 gradient_step(self.actor_opt, actor_loss)
             soft_update(self.critic, self.critic_targ, c.polyak)
             soft_update(self.actor, self.actor_targ, c.polyak)
