@@ -31,13 +31,13 @@ critic's errors cannot be blamed on exploration or on a moving policy:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-from ..agents.common import gradient_step, soft_update
-from ..agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
+from ..agents.critic_only import evaluate_policy_iqn
+from ..agents.ddacvar import DDACVaRConfig
 from ..agents.search import candidate_actions, risk_levels, search_actions
 from ..budgets import CriticStudyBudget, critic_study_budget
 from ..display import markdown_table
@@ -78,7 +78,7 @@ def evaluate_throttle(
 ) -> np.ndarray:
     """The critic's quantiles Z(x0, 1; τ) at ``levels`` (m,) in reward units, after ``n_updates``
     of the DDACVaR critic update for the fixed policy a ≡ 1 (target smoothing as in ``config``)."""
-    from ..toys.ddpg_iqn import ConstantActor, critic_quantiles, evaluate_policy_iqn
+    from ..toys.ddpg_iqn import ConstantActor, critic_quantiles
 
     critic, _ = evaluate_policy_iqn(buffer, ConstantActor(1.0), config, n_updates, seed)
     obs, act = np.array([[0.0, 0.0]]), np.array([[1.0]])
@@ -173,37 +173,6 @@ def coverage_replay(
     return buffer
 
 
-def _train_critic(
-    buffer: ReplayBuffer,
-    config: DDACVaRConfig,
-    n_updates: int,
-    next_action: Callable[[IQNCritic, torch.Tensor, torch.Generator], torch.Tensor],
-    seed: int = 0,
-) -> IQNCritic:
-    """The critic half of DDACVaR on a fixed ``buffer``: ``n_updates`` quantile-Huber steps against
-    y = s·r + γ(1 − d)·Z'(x', a'; τ'), with a' = ``next_action(critic, x', generator)`` (B, 1), and
-    a soft target update every ``policy_delay`` steps. Returns the trained online critic."""
-    if n_updates < 0:
-        raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
-    from ..toys.ddpg_iqn import fresh_car_critic
-
-    c = config
-    critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
-    for step in range(n_updates):
-        batch = buffer.sample(c.batch_size)
-        next_act = next_action(critic, batch.next_obs, gen)  # (B, 1)
-        taus = uniform_taus(len(batch), c.n_taus, gen)
-        tau_primes = uniform_taus(len(batch), c.n_tau_primes, gen)
-        target = iqn_td_target(
-            critic_targ, None, batch, tau_primes, c.gamma,
-            reward_scale=c.reward_scale, next_act=next_act,
-        )  # fmt: skip
-        gradient_step(opt, iqn_critic_loss(critic, batch, taus, target, c.kappa))
-        if (step + 1) % c.policy_delay == 0:
-            soft_update(critic, critic_targ, c.polyak)
-    return critic
-
-
 def _critic_cvar(
     critic: IQNCritic, config: DDACVaRConfig, state: Sequence[float], actions: Sequence[float]
 ) -> np.ndarray:
@@ -239,7 +208,7 @@ def cliff_study(
         cands = candidate_actions(n_candidates, 1, gen)
         return search_actions(critic, next_obs, center, cands, levels)
 
-    critic = _train_critic(buffer, config, n_updates, best_next, seed)
+    critic, _ = evaluate_policy_iqn(buffer, None, config, n_updates, seed, next_action=best_next)
     return _critic_cvar(critic, config, state, actions)
 
 
@@ -295,7 +264,7 @@ def cruise_study(
     def cruise_next(critic, next_obs, gen):
         return cruise_action(next_obs, speed, params.dt)
 
-    critic = _train_critic(buffer, config, n_updates, cruise_next, seed)
+    critic, _ = evaluate_policy_iqn(buffer, None, config, n_updates, seed, next_action=cruise_next)
     return float(_critic_cvar(critic, config, state, [0.0])[0])
 
 

@@ -8,7 +8,8 @@ Each helper feeds one demo of ``notebooks/03_ddpg_and_iqn.py`` and leans on the 
   ascent on it;
 * Ornstein–Uhlenbeck paths over episodes and the closed-form spread of the process;
 * the Car's two reference policies as torch modules, transitions gathered by a noisy behaviour
-  policy, and the critic half of DDACVaR run as policy evaluation of a fixed policy (eqs. 3.2–3.3);
+  policy, and the critic half of DDACVaR run as policy evaluation of a fixed policy (eqs. 3.2–3.3;
+  :func:`thesis_rl.agents.critic_only.evaluate_policy_iqn`, which chapter 07's critic study runs too);
 * sampled distorted expectations (eq. 3.12) and exact distorted expectations of given return laws;
 * the probability that target policy smoothing (TD3) turns a given action into a speeding one.
 """
@@ -22,8 +23,8 @@ import torch
 from scipy.special import ndtr
 from torch import nn
 
-from ..agents.common import OUNoise, make_adam, make_target, smoothed_target_action, soft_update
-from ..agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
+from ..agents.common import OUNoise, smoothed_target_action
+from ..agents.critic_only import evaluate_policy_iqn as evaluate_policy_iqn
 from ..agents.ddpg import q_actor_loss
 from ..envs.car import BatchedCar, CarParams, car_step
 from ..nets import IQNCritic
@@ -259,62 +260,6 @@ def collect_transitions(
             _ = getattr(policy_fn, "reset", lambda: None)()
             obs = env.reset()
     return buffer
-
-
-def fresh_car_critic(config: DDACVaRConfig, buffer: ReplayBuffer, seed: int = 0):
-    """A Car IQN critic initialised from ``seed``, its frozen target, its Adam optimiser and a torch
-    generator for the τ's; the buffer's sampling is reseeded too, so a study is a function of seed."""
-    torch.manual_seed(seed)
-    critic = IQNCritic(2, 1, hidden=config.critic_hidden, feature_dim=config.critic_features)
-    critic_targ = make_target(critic)
-    opt = make_adam(critic.parameters(), config.critic_lr)
-    gen = torch.Generator().manual_seed(seed + 1)
-    buffer.rng = np.random.default_rng(seed + 2)
-    return critic, critic_targ, opt, gen
-
-
-def evaluate_policy_iqn(
-    buffer: ReplayBuffer,
-    target_actor: nn.Module,
-    config: DDACVaRConfig,
-    n_updates: int,
-    seed: int = 0,
-) -> tuple[IQNCritic, np.ndarray]:
-    """The critic half of DDACVaR with the actor frozen: learn Z^μ of a fixed policy μ from replay.
-
-    Each update draws a minibatch and τ_i, τ'_j ~ U[0, 1], builds y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j)
-    with a' = ``target_actor``(x') plus the config's target smoothing (thesis eq. 3.2), steps Adam on
-    the quantile-Huber loss (eq. 3.3) and, every ``policy_delay`` updates, soft-updates Z' with rate
-    ``polyak``, exactly as :meth:`thesis_rl.agents.DDACVaR.update` does. Returns the critic (its
-    outputs are in reward units × ``reward_scale``) and the loss per update.
-    """
-    if n_updates < 0:
-        raise ValueError(f"n_updates must be ≥ 0, got {n_updates}")
-    c = config
-    if getattr(c, "target", "distribution") != "distribution":
-        raise ValueError(
-            f"evaluate_policy_iqn learns the return distribution (thesis eq. 3.2); got a config with "
-            f"target={c.target!r}: pass target='distribution'"
-        )
-    critic, critic_targ, opt, gen = fresh_car_critic(c, buffer, seed)
-    losses = np.zeros(n_updates)
-    for step in range(n_updates):
-        batch = buffer.sample(c.batch_size)
-        b = len(batch)
-        taus = uniform_taus(b, c.n_taus, gen)  # (B, N)
-        tau_primes = uniform_taus(b, c.n_tau_primes, gen)  # (B, N')
-        target = iqn_td_target(
-            critic_targ, target_actor, batch, tau_primes, c.gamma,
-            c.target_noise, c.target_noise_clip, c.reward_scale, gen,
-        )  # fmt: skip
-        loss = iqn_critic_loss(critic, batch, taus, target, c.kappa)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        losses[step] = loss.item()
-        if (step + 1) % c.policy_delay == 0:
-            soft_update(critic, critic_targ, c.polyak)
-    return critic, losses
 
 
 @torch.no_grad()
