@@ -51,8 +51,10 @@ DISTORTIONS = ("cvar", "wang", "cpw", "power")
 
 
 @dataclass(frozen=True)
-class DDACVaRConfig:
-    """Hyperparameters of the thesis's DDACVaR; each field names the source of its default."""
+class RiskActorCriticConfig:
+    """What DDACVaR and O-DDACVaR share: the fields both list first, in their order, and the checks
+    of those and of the fields each lists later (``polyak``, ``policy_delay``, ``actor_hidden``),
+    once; each config adds its own fields, sources and checks."""
 
     alpha: float = 1.0
     """CVaR level of the actor's objective; 1 is the risk-neutral "Mean" agent (thesis §3.2)."""
@@ -76,6 +78,38 @@ class DDACVaRConfig:
     """Adam learning rate of the actor (thesis §3.3, O-RAAC)."""
     critic_lr: float = 1e-3
     """Adam learning rate of the critic (thesis §3.3, O-RAAC)."""
+
+    def __post_init__(self):
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
+        if self.distortion not in DISTORTIONS:
+            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
+        if self.distortion == "cvar" and self.eta is not None:
+            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
+        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
+            raise ValueError(
+                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
+            )
+        if self.kappa < 0:
+            raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
+        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
+        _ = self.risk  # builds the Distortion, which checks eta
+
+    @property
+    def risk(self) -> Distortion:
+        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
+        if self.distortion == "cvar":
+            return Distortion("cvar", alpha=self.alpha)
+        return Distortion(self.distortion, eta=self.eta)
+
+
+@dataclass(frozen=True)
+class DDACVaRConfig(RiskActorCriticConfig):
+    """Hyperparameters of the thesis's DDACVaR; each field names the source of its default."""
+
     polyak: float = 0.005
     """Soft target update rate: θ' ← polyak·θ + (1 − polyak)·θ' (O-RAAC code)."""
     policy_delay: int = 2
@@ -92,32 +126,6 @@ class DDACVaRConfig:
     """Size of ψ(x, a) and of the cosine embedding φ(τ) (O-RAAC code)."""
     actor_hidden: tuple[int, ...] = (400, 300)
     """Hidden sizes of the tanh actor (O-RAAC code)."""
-
-    def __post_init__(self):
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
-        if self.distortion not in DISTORTIONS:
-            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
-        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
-        if self.kappa < 0:
-            raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
-        if self.distortion == "cvar" and self.eta is not None:
-            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
-        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
-        _ = self.risk  # builds the Distortion, which checks eta
-
-    @property
-    def risk(self) -> Distortion:
-        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
-        if self.distortion == "cvar":
-            return Distortion("cvar", alpha=self.alpha)
-        return Distortion(self.distortion, eta=self.eta)
 
 
 # --- the critic ----------------------------------------------------------------------------------

@@ -36,37 +36,22 @@ from torch import nn
 
 from ..nets import VAE, IQNCritic, PerturbationActor
 from ..replay import Batch
-from ..risk import Distortion
 from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
-from .ddacvar import DISTORTIONS, actor_taus, iqn_critic_loss, iqn_td_target, uniform_taus
+from .ddacvar import (
+    RiskActorCriticConfig,
+    actor_taus,
+    iqn_critic_loss,
+    iqn_td_target,
+    uniform_taus,
+)
 
 
 @dataclass(frozen=True)
-class ODDACVaRConfig:
-    """Hyperparameters of O-DDACVaR; each field names the source of its default."""
+class ODDACVaRConfig(RiskActorCriticConfig):
+    """Hyperparameters of O-DDACVaR; each field names the source of its default (those it shares
+    with DDACVaR, from α to the critic's learning rate: :class:`~thesis_rl.agents.ddacvar.
+    RiskActorCriticConfig`; O-RAAC's halfcheetah settings agree with them)."""
 
-    alpha: float = 1.0
-    """CVaR level of the actor's objective; 1 is the risk-neutral "Mean" agent (thesis)."""
-    distortion: str = "cvar"
-    """Risk distortion of the actor: cvar, wang, cpw or power (finished thesis §3.5)."""
-    eta: float | None = None
-    """Parameter of wang/cpw/power; None uses −0.75 / 0.71 / −2 (O-RAAC defaults)."""
-    gamma: float = 0.99
-    """Discount factor (O-RAAC halfcheetah)."""
-    batch_size: int = 128
-    """Minibatch size (O-RAAC halfcheetah)."""
-    n_taus: int = 32
-    """N: levels τ_i of the online critic in the TD loss (thesis, O-RAAC)."""
-    n_tau_primes: int = 32
-    """N': levels τ'_j of the target critic in the TD loss (thesis, O-RAAC)."""
-    n_actor_taus: int = 8
-    """K: levels τ_k of the actor's distorted expectation (thesis, O-RAAC)."""
-    kappa: float = 1.0
-    """Huber threshold κ of the quantile-Huber loss (thesis, O-RAAC)."""
-    actor_lr: float = 1e-4
-    """Adam learning rate of the perturbation actor (O-RAAC)."""
-    critic_lr: float = 1e-3
-    """Adam learning rate of the critic (O-RAAC)."""
     vae_lr: float = 1e-3
     """Adam learning rate of the VAE (O-RAAC and BCQ: Adam's default)."""
     polyak: float = 0.005
@@ -98,38 +83,17 @@ class ODDACVaRConfig:
     """Rewards are multiplied by this inside the critic's target (1 = thesis and O-RAAC)."""
 
     def __post_init__(self):
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
-        if self.distortion not in DISTORTIONS:
-            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
-        if self.distortion == "cvar" and self.eta is not None:
-            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
-        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        super().__post_init__()
         if not isinstance(self.vae_pretrain_updates, int) or self.vae_pretrain_updates < 0:
             raise ValueError(
                 "vae_pretrain_updates must be an integer ≥ 0 (0 = train the VAE jointly), "
                 f"got {self.vae_pretrain_updates!r}"
             )
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
         if not 0.0 <= self.perturbation <= 2.0:
             raise ValueError(f"perturbation λ must lie in [0, 2], got {self.perturbation}")
-        if self.kappa < 0 or self.kl_weight < 0:
-            raise ValueError(f"kappa and kl_weight must be ≥ 0, got {self.kappa}, {self.kl_weight}")
+        if self.kl_weight < 0:
+            raise ValueError(f"kl_weight must be ≥ 0, got {self.kl_weight}")
         object.__setattr__(self, "vae_hidden", tuple(self.vae_hidden))
-        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
-        _ = self.risk  # builds the Distortion, which checks eta
-
-    @property
-    def risk(self) -> Distortion:
-        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
-        if self.distortion == "cvar":
-            return Distortion("cvar", alpha=self.alpha)
-        return Distortion(self.distortion, eta=self.eta)
 
 
 # --- the behaviour model -------------------------------------------------------------------------
