@@ -7,13 +7,14 @@ On a dataset of one behaviour policy it learns that policy's mean action in each
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ..nets import Actor
 from ..replay import Batch
+from .checkpointing import Checkpointed
 from .common import default_device, gradient_step, make_adam, noise_free_action
 
 
@@ -46,10 +47,11 @@ def bc_loss(actor: Actor, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
     return ((actor(obs) - act) ** 2).sum(dim=-1).mean()
 
 
-class BC:
+class BC(Checkpointed):
     """The cloned policy, its optimiser and update counter."""
 
     kind = "bc"
+    checkpointed = ("actor", "opt")
 
     def __init__(self, obs_dim: int, act_dim: int, config: BCConfig, seed: int = 0, device=None):
         self.config = config
@@ -70,18 +72,3 @@ class BC:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """μ(x) for observations (n, obs_dim) → actions (n, act_dim)."""
         return noise_free_action(self.actor, obs, self.device)
-
-    def state_dict(self) -> dict:
-        """Network, optimiser and counter."""
-        return {
-            "config": asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "opt": self.opt.state_dict(),
-            "n_updates": self.n_updates,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` saved."""
-        self.actor.load_state_dict(state["actor"])
-        self.opt.load_state_dict(state["opt"])
-        self.n_updates = int(state["n_updates"])

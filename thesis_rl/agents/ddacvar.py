@@ -25,17 +25,17 @@ in :mod:`thesis_rl.speed`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
 from ..draws import normal, uniform
 from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
 from ..replay import Batch
 from ..risk import Distortion, sample_taus
+from .checkpointing import Checkpointed
 from .common import (
     default_device,
     frozen,
@@ -238,10 +238,11 @@ def risk_actor_loss(
 # --- the agent -----------------------------------------------------------------------------------
 
 
-class DDACVaR:
+class DDACVaR(Checkpointed):
     """Networks, targets, optimisers and generator of one DDACVaR learner."""
 
     kind = "ddacvar"
+    checkpointed = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
 
     def __init__(
         self, obs_dim: int, act_dim: int, config: DDACVaRConfig, seed: int = 0, device=None
@@ -334,25 +335,3 @@ class DDACVaR:
         taus_t = taus_t.reshape(1, -1).expand(obs_t.shape[0], -1)  # (n, m)
         z = self.critic(obs_t, act_t, taus_t)  # (n, m)
         return z.cpu().numpy() / self.config.reward_scale
-
-    def state_dict(self) -> dict:
-        """Everything needed to resume: networks, targets, optimisers, generator, counter."""
-        return {
-            "config": asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_targ": self.actor_targ.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "n_updates": self.n_updates,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` saved."""
-        for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):
-            module: nn.Module = getattr(self, name)
-            module.load_state_dict(state[name])
-        self.generator.set_state(state["generator"])
-        self.n_updates = int(state["n_updates"])

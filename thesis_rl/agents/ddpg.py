@@ -13,7 +13,7 @@ and target updates only every ``policy_delay`` critic steps.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -21,6 +21,7 @@ from torch import nn
 
 from ..nets import Actor, ScalarCritic
 from ..replay import Batch
+from .checkpointing import Checkpointed
 from .common import (
     actor_action,
     default_device,
@@ -119,10 +120,11 @@ def q_actor_loss(
     return -critic(obs, actor_action(actor, obs, gradient)).mean()
 
 
-class DDPG:
+class DDPG(Checkpointed):
     """Networks, targets, optimisers and generator of one DDPG (or TD3) learner."""
 
     kind = "ddpg"
+    checkpointed = ("actor", "critics", "actor_targ", "critics_targ", "actor_opt", "critic_opt")
 
     def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig, seed: int = 0, device=None):
         self.config = config
@@ -181,24 +183,3 @@ class DDPG:
         obs_t = obs_t.reshape(-1, obs_t.shape[-1])  # (n, obs_dim)
         q = self.critic(obs_t, self.actor(obs_t))  # (n,)
         return q.cpu().numpy() / self.config.reward_scale
-
-    def state_dict(self) -> dict:
-        """Everything needed to resume: networks, targets, optimisers, generator, counter."""
-        return {
-            "config": asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "critics": self.critics.state_dict(),
-            "actor_targ": self.actor_targ.state_dict(),
-            "critics_targ": self.critics_targ.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "n_updates": self.n_updates,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` saved."""
-        for name in ("actor", "critics", "actor_targ", "critics_targ", "actor_opt", "critic_opt"):
-            getattr(self, name).load_state_dict(state[name])
-        self.generator.set_state(state["generator"])
-        self.n_updates = int(state["n_updates"])

@@ -28,14 +28,14 @@ behaviour model is :class:`~thesis_rl.agents.ddacvar.DDACVaR` with α = 1 traine
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
 from ..nets import VAE, IQNCritic, PerturbationActor
 from ..replay import Batch
+from .checkpointing import Checkpointed
 from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
 from .ddacvar import (
     RiskActorCriticConfig,
@@ -190,10 +190,13 @@ def perturbation_actor_loss(
 # --- the agent -----------------------------------------------------------------------------------
 
 
-class ODDACVaR:
+class ODDACVaR(Checkpointed):
     """Networks, targets, optimisers, generator and VAE state of one O-DDACVaR learner."""
 
     kind = "oddacvar"
+    checkpointed = (
+        "actor", "critic", "vae", "actor_targ", "critic_targ", "actor_opt", "critic_opt", "vae_opt",
+    )  # fmt: skip
 
     def __init__(
         self, obs_dim: int, act_dim: int, config: ODDACVaRConfig, seed: int = 0, device=None
@@ -293,30 +296,18 @@ class ODDACVaR:
     def state_dict(self) -> dict:
         """Everything needed to resume: networks, targets, optimisers, generator, VAE state."""
         return {
-            "config": asdict(self.config),
-            **{name: getattr(self, name).state_dict() for name in _MODULES},
-            "generator": self.generator.get_state(),
+            **super().state_dict(),
             "stopper": self.stopper.state_dict(),
             "vae_trainable": self.vae_trainable,
-            "n_updates": self.n_updates,
             "n_vae_updates": self.n_vae_updates,
         }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` saved."""
-        for name in _MODULES:
-            module: nn.Module = getattr(self, name)
-            module.load_state_dict(state[name])
-        self.generator.set_state(state["generator"])
+        super().load_state_dict(state)
         self.stopper.load_state_dict(state["stopper"])
         self.vae_trainable = True
         self.vae.requires_grad_(True)
         if not state["vae_trainable"]:
             self.freeze_vae()
-        self.n_updates = int(state["n_updates"])
         self.n_vae_updates = int(state["n_vae_updates"])
-
-
-_MODULES = (
-    "actor", "critic", "vae", "actor_targ", "critic_targ", "actor_opt", "critic_opt", "vae_opt",
-)  # fmt: skip

@@ -16,7 +16,7 @@ update on a replay minibatch (x, a, r, x', d), in the order of Haarnoja et al. (
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -25,6 +25,7 @@ from torch import nn
 from .. import draws
 from ..nets import ScalarCritic, mlp
 from ..replay import Batch
+from .checkpointing import Checkpointed
 from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
 
 #: The log-std of the Gaussian is clipped to this range (the SAC authors' code; keeps exp finite).
@@ -104,10 +105,11 @@ def squashed_sample(
     return torch.tanh(u), (log_normal - log_det).sum(dim=-1)
 
 
-class SAC:
+class SAC(Checkpointed):
     """Policy, twin critics and their targets, the temperature, optimisers and generator."""
 
     kind = "sac"
+    checkpointed = ("actor", "critics", "critics_targ", "actor_opt", "critic_opt", "alpha_opt")
 
     def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, seed: int = 0, device=None):
         self.config = config
@@ -178,24 +180,10 @@ class SAC:
 
     def state_dict(self) -> dict:
         """Everything needed to resume: networks, targets, temperature, optimisers, generator."""
-        return {
-            "config": asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "critics": self.critics.state_dict(),
-            "critics_targ": self.critics_targ.state_dict(),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "alpha_opt": self.alpha_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "n_updates": self.n_updates,
-        }
+        return {**super().state_dict(), "log_alpha": self.log_alpha.detach().clone()}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` saved."""
-        for name in ("actor", "critics", "critics_targ", "actor_opt", "critic_opt", "alpha_opt"):
-            getattr(self, name).load_state_dict(state[name])
+        super().load_state_dict(state)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.generator.set_state(state["generator"])
-        self.n_updates = int(state["n_updates"])
