@@ -684,11 +684,12 @@ def train_runs(
     executor: str | None = None,
     device: Any = None,
     **options: Any,
-) -> None:
+) -> list:
     """Train, as one grid (:func:`run_grid`), every config whose run has not finished: each task
     calls ``train(config, progress=False, root=root, device=device)`` while holding the lock of
     the config's run folder. ``kind``: the run kind (default: each config's ``kind``); ``device``:
-    :func:`run_device`. Remote workers must see ``root`` and, if it exists, the datasets folder."""
+    :func:`run_device`. Remote workers must see ``root`` and, if it exists, the datasets folder.
+    Returns every config's finished run (:class:`thesis_rl.runs.Run`) in the order given."""
     from .runs import find_run, run_path
 
     ex, device = grid_executor(executor, workers, device, **options)
@@ -704,6 +705,7 @@ def train_runs(
         progress=progress, desc=desc, labels=[p.name for p in todo], locks=list(todo),
         shared=shared,
     )  # fmt: skip
+    return [find_run(kind or c.kind, c, root) for c in configs]
 
 
 def batch_environment(

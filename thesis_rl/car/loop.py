@@ -563,10 +563,6 @@ def run_car_grid(
     (default ``$THESIS_RL_DEVICE``, else the CPU). ``progress``: a bar that counts finished runs.
     A script that calls this needs the usual ``if __name__ == "__main__":`` guard (notebooks do
     not)."""
-    train_runs(
-        train_car, configs, root, workers, progress, "runs", executor=executor, device=device,
-        **options,
-    )  # fmt: skip
-    runs = [find_run(c.kind, c, root) for c in configs]
-    assert all(r is not None for r in runs)
-    return runs
+    return train_runs(
+        train_car, configs, root, workers, progress, executor=executor, device=device, **options
+    )

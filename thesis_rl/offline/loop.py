@@ -600,7 +600,4 @@ def run_offline_grid(
     ))  # fmt: skip
     grid = dict(executor=executor, device=device, **options)
     train_runs(train_vae, vaes, root, workers, progress, "VAEs", kind="vae", **grid)
-    train_runs(train_offline, configs, root, workers, progress, "runs", **grid)
-    runs = [find_run(c.kind, c, root) for c in configs]
-    assert all(r is not None for r in runs)
-    return runs
+    return train_runs(train_offline, configs, root, workers, progress, **grid)
