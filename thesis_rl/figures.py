@@ -92,30 +92,22 @@ def run_notebook(
     params = {"PROFILE": profile}
     if seed is not None:
         params["SEED"] = seed
-    env_backup = {k: os.environ.get(k) for k in ("MPLBACKEND", "THESIS_RL_PROFILE")}
     # The inline backend, as in JupyterLab: each figure a cell leaves open becomes an image output
     # of that cell, so the executed copy shows what the chapter saved.
-    os.environ["MPLBACKEND"] = INLINE_BACKEND
-    os.environ["THESIS_RL_PROFILE"] = profile
     try:
-        pm.execute_notebook(
-            str(nb_path),
-            str(target),
-            parameters=params,
-            kernel_name="python3",
-            cwd=str(nb_path.parent),
-            progress_bar=progress,
-            stderr_file=sys.stderr if progress else None,
-            extra_arguments=KERNEL_ARGUMENTS,
-        )
+        with environment({"MPLBACKEND": INLINE_BACKEND, "THESIS_RL_PROFILE": profile}):
+            pm.execute_notebook(
+                str(nb_path),
+                str(target),
+                parameters=params,
+                kernel_name="python3",
+                cwd=str(nb_path.parent),
+                progress_bar=progress,
+                stderr_file=sys.stderr if progress else None,
+                extra_arguments=KERNEL_ARGUMENTS,
+            )
     except PapermillExecutionError as exc:
         raise NotebookFailed(_describe_failure(nb_path, target, exc)) from exc
-    finally:
-        for k, v in env_backup.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     return target
 
 

@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 from ._io import atomic_write_text
-from .figures import KERNEL_ARGUMENTS
+from .figures import KERNEL_ARGUMENTS, environment
 
 CHECK_MARKER = "NBVAL_CHECK_OUTPUT"
 
@@ -21,22 +21,13 @@ CHECK_MARKER = "NBVAL_CHECK_OUTPUT"
 def _execute_smoke(nb, cwd: Path, timeout: int):
     import nbclient
 
-    env_backup = {k: os.environ.get(k) for k in ("MPLBACKEND", "THESIS_RL_PROFILE")}
-    os.environ["MPLBACKEND"] = "Agg"
-    os.environ["THESIS_RL_PROFILE"] = "smoke"
-    try:
+    with environment({"MPLBACKEND": "Agg", "THESIS_RL_PROFILE": "smoke"}):
         run = copy.deepcopy(nb)
         nbclient.NotebookClient(
             run, kernel_name="python3", timeout=timeout,
             resources={"metadata": {"path": str(cwd)}}, extra_arguments=KERNEL_ARGUMENTS,
         ).execute()  # fmt: skip
         return run
-    finally:
-        for k, v in env_backup.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def sync(py_path: str | os.PathLike, record: bool = True, timeout: int = 600) -> Path:
