@@ -37,6 +37,7 @@ from ..replay import Batch
 from ..risk import Distortion, sample_taus
 from .checkpointing import Checkpointed
 from .common import (
+    critic_step,
     default_device,
     frozen,
     gradient_step,
@@ -44,7 +45,7 @@ from .common import (
     make_target,
     noise_free_action,
     smoothed_target_action,
-    soft_update,
+    update_targets,
 )
 
 DISTORTIONS = ("cvar", "wang", "cpw", "power")
@@ -176,6 +177,26 @@ def iqn_critic_loss(
     return quantile_td_loss(pred, target, taus, kappa)
 
 
+def critic_loss_at(
+    critic: IQNCritic,
+    critic_targ: IQNCritic,
+    batch: Batch,
+    taus: torch.Tensor,
+    tau_primes: torch.Tensor,
+    next_act: torch.Tensor,
+    gamma: float,
+    reward_scale: float,
+    kappa: float,
+) -> torch.Tensor:
+    """The quantile-Huber TD loss (thesis eq. 3.3) against the targets y_j of the given target
+    action a' = ``next_act`` (B, act_dim) (eq. 3.2): the critic step of the agents that choose a'
+    their own way (O-DDACVaR's behaviour model, this project's action search)."""
+    target = iqn_td_target(
+        critic_targ, None, batch, tau_primes, gamma, reward_scale=reward_scale, next_act=next_act
+    )  # (B, N')
+    return iqn_critic_loss(critic, batch, taus, target, kappa)
+
+
 def target_unit_noise(
     batch_size: int, act_dim: int, target_noise: float, generator: torch.Generator | None, device
 ) -> torch.Tensor | None:
@@ -290,17 +311,14 @@ class DDACVaR(Checkpointed):
             self.critic, self.critic_targ, self.actor_targ, batch, taus, tau_primes, unit_noise,
             c.gamma, c.target_noise, c.target_noise_clip, c.reward_scale, c.kappa,
         )  # fmt: skip
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
         out = {"critic_loss": critic_loss.detach()}
-        if self.n_updates % c.policy_delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay):
             # actor: ascend mean_k Z(x, μ(x); τ_k), τ_k from the distortion (U[0, α] for CVaR_α)
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
                 actor_loss = actor_loss_fn(self.actor, self.critic, batch.obs, taus_k)
                 gradient_step(self.actor_opt, actor_loss)
-            soft_update(self.critic, self.critic_targ, c.polyak)
-            soft_update(self.actor, self.actor_targ, c.polyak)
+            update_targets(self, c.polyak)
             out["actor_loss"] = actor_loss.detach()
         return out
 

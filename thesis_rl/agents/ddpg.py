@@ -24,6 +24,7 @@ from ..replay import Batch
 from .checkpointing import Checkpointed
 from .common import (
     actor_action,
+    critic_step,
     default_device,
     frozen,
     gradient_step,
@@ -158,11 +159,8 @@ class DDPG(Checkpointed):
             c.target_noise_clip, c.reward_scale, self.generator,
         )  # fmt: skip
         critic_loss = sum(q_critic_loss(q, batch, target) for q in self.critics)
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
         out = {"critic_loss": critic_loss.detach()}
-        delay = c.policy_delay if c.td3 else 1
-        if self.n_updates % delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay if c.td3 else 1):
             with frozen(self.critics):  # the actor's loss only trains the actor
                 actor_loss = q_actor_loss(self.actor, self.critic, batch.obs, c.actor_gradient)
                 gradient_step(self.actor_opt, actor_loss)

@@ -36,12 +36,19 @@ import torch
 from ..nets import VAE, IQNCritic, PerturbationActor
 from ..replay import Batch
 from .checkpointing import Checkpointed
-from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
+from .common import (
+    critic_step,
+    default_device,
+    frozen,
+    gradient_step,
+    make_adam,
+    make_target,
+    update_targets,
+)
 from .ddacvar import (
     RiskActorCriticConfig,
     actor_taus,
-    iqn_critic_loss,
-    iqn_td_target,
+    critic_loss_at,
     uniform_taus,
 )
 
@@ -250,23 +257,19 @@ class ODDACVaR(Checkpointed):
         taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
         tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
         next_act = behaviour_target_action(self.actor_targ, self.vae, batch.next_obs, g)  # (B, A)
-        target = iqn_td_target(
-            self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
-            reward_scale=c.reward_scale, next_act=next_act,
-        )  # fmt: skip  # (B, N')
-        critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
+        critic_loss = critic_loss_at(
+            self.critic, self.critic_targ, batch, taus, tau_primes, next_act, c.gamma,
+            c.reward_scale, c.kappa,
+        )  # fmt: skip
         out["critic_loss"] = critic_loss.item()
-        if self.n_updates % c.policy_delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay):
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
                 actor_loss = perturbation_actor_loss(
                     self.actor, self.critic, self.vae, batch.obs, taus_k, g
                 )
                 gradient_step(self.actor_opt, actor_loss)
-            soft_update(self.critic, self.critic_targ, c.polyak)
-            soft_update(self.actor, self.actor_targ, c.polyak)
+            update_targets(self, c.polyak)
             out["actor_loss"] = actor_loss.item()
         return out
 

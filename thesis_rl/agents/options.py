@@ -29,13 +29,20 @@ import torch
 
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
-from .common import actor_action, frozen, gradient_step, smoothed_target_action, soft_update
+from .common import (
+    actor_action,
+    critic_step,
+    frozen,
+    gradient_step,
+    smoothed_target_action,
+    update_targets,
+)
 from .ddacvar import (
     DDACVaR,
     DDACVaRConfig,
     actor_taus,
+    critic_loss_at,
     iqn_critic_loss,
-    iqn_td_target,
     uniform_taus,
 )
 from .search import (
@@ -156,16 +163,14 @@ class DDACVaROptions(DDACVaR):
             target = nested_td_target(
                 self.critic_targ, batch, next_act, tau_primes, c.gamma, c.reward_scale
             )  # (B, 1)
+            critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
         else:
-            target = iqn_td_target(
-                self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
-                reward_scale=c.reward_scale, next_act=next_act,
-            )  # fmt: skip  # (B, N')
-        critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
+            critic_loss = critic_loss_at(
+                self.critic, self.critic_targ, batch, taus, tau_primes, next_act, c.gamma,
+                c.reward_scale, c.kappa,
+            )  # fmt: skip
         out = {"critic_loss": critic_loss.detach()}
-        if self.n_updates % c.policy_delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay):
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
                 pre = self.actor.net(batch.obs)  # (B, A): one forward pass for both losses
@@ -179,7 +184,6 @@ class DDACVaROptions(DDACVaR):
                     actor_loss = actor_loss + c.search_weight * search_loss
                     out["search_loss"] = search_loss.detach()
                 gradient_step(self.actor_opt, actor_loss)
-            soft_update(self.critic, self.critic_targ, c.polyak)
-            soft_update(self.actor, self.actor_targ, c.polyak)
+            update_targets(self, c.polyak)
             out["actor_loss"] = actor_loss.detach()
         return out

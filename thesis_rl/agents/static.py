@@ -35,7 +35,7 @@ import torch
 from ..draws import uniform
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
-from .common import frozen, gradient_step, soft_update
+from .common import critic_step, frozen, gradient_step, update_targets
 from .ddacvar import DDACVaR, DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
 from .search import (
     candidate_actions,
@@ -184,10 +184,8 @@ class StaticCVaR(DDACVaR):
             c.target_noise, c.target_noise_clip, scale, g, next_act=next_act,
         )  # fmt: skip  # (B, N')
         critic_loss = iqn_critic_loss(self.critic, aug, taus, target, c.kappa)
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
         out = {"critic_loss": critic_loss.detach()}
-        if self.n_updates % c.policy_delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay):
             with frozen(self.critic):  # the actor's loss only trains the actor
                 levels = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
                 thr_z = thr * scale  # (B,) in the critic's units
@@ -200,8 +198,7 @@ class StaticCVaR(DDACVaR):
                     out["search_loss"] = search_loss.detach()
                     actor_loss = actor_loss + c.search_weight * search_loss
                 gradient_step(self.actor_opt, actor_loss)
-            soft_update(self.critic, self.critic_targ, c.polyak)
-            soft_update(self.actor, self.actor_targ, c.polyak)
+            update_targets(self, c.polyak)
             out["actor_loss"] = actor_loss.detach()
         return out
 
