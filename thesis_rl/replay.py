@@ -55,18 +55,22 @@ class ReplayBuffer:
             raise ValueError(f"obs_dim and act_dim must be positive, got {obs_dim}, {act_dim}")
         self.obs_dim, self.act_dim, self.capacity = int(obs_dim), int(act_dim), int(capacity)
         self.rng = np.random.default_rng(seed)
-        # Arrays grow on demand up to ``capacity`` so a 10^6 buffer for a 20k-step run stays small.
+        self._empty()
+        self.pos = 0  # next write index
+        self.size = 0  # number of stored transitions
+
+    def __len__(self) -> int:
+        return self.size
+
+    def _empty(self) -> None:
+        """No storage yet: the arrays grow on demand up to ``capacity`` (:meth:`_grow`), so a 10^6
+        buffer for a 20k-step run stays small."""
         self._alloc = 0
         self.obs = np.zeros((0, self.obs_dim), np.float32)
         self.act = np.zeros((0, self.act_dim), np.float32)
         self.rew = np.zeros(0, np.float32)
         self.next_obs = np.zeros((0, self.obs_dim), np.float32)
         self.done = np.zeros(0, np.float32)
-        self.pos = 0  # next write index
-        self.size = 0  # number of stored transitions
-
-    def __len__(self) -> int:
-        return self.size
 
     def _grow(self, needed: int) -> None:
         if needed <= self._alloc:
@@ -140,12 +144,7 @@ class ReplayBuffer:
                 f"{(self.obs_dim, self.act_dim, self.capacity)}: build the buffer from the same config"
             )
         n = int(state["size"])
-        self._alloc = 0
-        self.obs = np.zeros((0, self.obs_dim), np.float32)
-        self.act = np.zeros((0, self.act_dim), np.float32)
-        self.rew = np.zeros(0, np.float32)
-        self.next_obs = np.zeros((0, self.obs_dim), np.float32)
-        self.done = np.zeros(0, np.float32)
+        self._empty()
         self._grow(n)
         for name in ("obs", "act", "rew", "next_obs", "done"):
             getattr(self, name)[:n] = state[name]
