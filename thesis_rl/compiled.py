@@ -19,10 +19,10 @@ optimised kernel's hand-written backward pass would hide the arithmetic from it:
 
 The update around them is the eager one: the random levels and the smoothing noise are drawn
 outside the graph, by the agent's generator in the eager order, and Adam and the soft target
-updates run eagerly (already one fused pass each). A compiled run therefore draws the same numbers as its eager twin; its arithmetic is fused and
-reordered, so its floats differ in the last bits and the trajectories drift apart over a run. That is
-why a compiled run is a run of its own (``CarRunConfig.compile`` is part of its hash) and eager stays
-the bit-for-bit reference.
+updates run eagerly (already one fused pass each). A compiled run therefore draws the same numbers
+as its eager twin; its arithmetic is fused and reordered, so its floats differ in the last bits and
+the trajectories drift apart over a run. That is why a compiled run is a run of its own
+(``CarRunConfig.compile`` is part of its hash) and eager stays the bit-for-bit reference.
 
 It is opt-in: on the 2-core machine this project was measured on, the update alone ran 1.4× faster
 compiled, but whole runs only 1.04–1.09× and a ten-run grid not faster (``docs/throughput.md``).

@@ -45,12 +45,7 @@ from .common import (
     make_target,
     update_targets,
 )
-from .ddacvar import (
-    RiskActorCriticConfig,
-    actor_taus,
-    critic_loss_at,
-    uniform_taus,
-)
+from .ddacvar import RiskActorCriticConfig, actor_taus, critic_loss_at, uniform_taus
 
 
 @dataclass(frozen=True)
