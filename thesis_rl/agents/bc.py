@@ -14,7 +14,7 @@ import torch
 
 from ..nets import Actor
 from ..replay import Batch
-from .checkpointing import Checkpointed
+from .base import Checkpointed
 from .common import default_device, gradient_step, make_adam, noise_free_action
 
 

@@ -87,20 +87,6 @@ def gradient_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
     optimizer.step()
 
 
-def critic_step(agent, loss: torch.Tensor, delay: int) -> bool:
-    """One optimiser step of ``agent``'s critic on ``loss``, counted in ``agent.n_updates``; True
-    when the actor's turn has come: every ``delay`` critic steps (TD3's delayed policy updates)."""
-    gradient_step(agent.critic_opt, loss)
-    agent.n_updates += 1
-    return agent.n_updates % delay == 0
-
-
-def update_targets(agent, polyak: float) -> None:
-    """The soft updates of ``agent``'s two targets, the critic's first, then the actor's."""
-    soft_update(agent.critic, agent.critic_targ, polyak)
-    soft_update(agent.actor, agent.actor_targ, polyak)
-
-
 def first_nonfinite(losses: dict) -> tuple[str, float] | None:
     """The first (name, value) among ``losses`` (floats or 0-d tensors) that is NaN or infinite, or
     None; tensors are checked together, so the device is read once, not once per loss."""

@@ -35,9 +35,8 @@ from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
 from ..replay import Batch
 from ..risk import Distortion, sample_taus
-from .checkpointing import Checkpointed
+from .base import Checkpointed, critic_step, update_targets
 from .common import (
-    critic_step,
     default_device,
     frozen,
     gradient_step,
@@ -45,7 +44,6 @@ from .common import (
     make_target,
     noise_free_action,
     smoothed_target_action,
-    update_targets,
 )
 
 DISTORTIONS = ("cvar", "wang", "cpw", "power")

@@ -21,10 +21,9 @@ from torch import nn
 
 from ..nets import Actor, ScalarCritic
 from ..replay import Batch
-from .checkpointing import Checkpointed
+from .base import Checkpointed, critic_step
 from .common import (
     actor_action,
-    critic_step,
     default_device,
     frozen,
     gradient_step,

@@ -35,16 +35,8 @@ import torch
 
 from ..nets import VAE, IQNCritic, PerturbationActor
 from ..replay import Batch
-from .checkpointing import Checkpointed
-from .common import (
-    critic_step,
-    default_device,
-    frozen,
-    gradient_step,
-    make_adam,
-    make_target,
-    update_targets,
-)
+from .base import Checkpointed, critic_step, update_targets
+from .common import default_device, frozen, gradient_step, make_adam, make_target
 from .ddacvar import RiskActorCriticConfig, actor_taus, critic_loss_at, uniform_taus
 
 

@@ -29,14 +29,8 @@ import torch
 
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
-from .common import (
-    actor_action,
-    critic_step,
-    frozen,
-    gradient_step,
-    smoothed_target_action,
-    update_targets,
-)
+from .base import critic_step, update_targets
+from .common import actor_action, frozen, gradient_step, smoothed_target_action
 from .ddacvar import (
     DDACVaR,
     DDACVaRConfig,

@@ -25,7 +25,7 @@ from torch import nn
 from .. import draws
 from ..nets import ScalarCritic, mlp
 from ..replay import Batch
-from .checkpointing import Checkpointed
+from .base import Checkpointed
 from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
 
 #: The log-std of the Gaussian is clipped to this range (the SAC authors' code; keeps exp finite).

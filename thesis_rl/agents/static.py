@@ -35,7 +35,8 @@ import torch
 from ..draws import uniform
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
-from .common import critic_step, frozen, gradient_step, update_targets
+from .base import critic_step, update_targets
+from .common import frozen, gradient_step
 from .ddacvar import DDACVaR, DDACVaRConfig, iqn_critic_loss, iqn_td_target, uniform_taus
 from .search import (
     candidate_actions,

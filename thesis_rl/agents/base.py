@@ -1,8 +1,13 @@
-"""Saving and restoring an agent's training state, the same way for every agent."""
+"""What the agents share: saving and restoring their training state, and the steps of an
+actor-critic update (the critic's step with the actor's turn, the soft target updates)."""
 
 from __future__ import annotations
 
 from dataclasses import asdict
+
+import torch
+
+from .common import gradient_step, soft_update
 
 
 class Checkpointed:
@@ -29,3 +34,17 @@ class Checkpointed:
         if getattr(self, "generator", None) is not None:
             self.generator.set_state(state["generator"])
         self.n_updates = int(state["n_updates"])
+
+
+def critic_step(agent, loss: torch.Tensor, delay: int) -> bool:
+    """One optimiser step of ``agent``'s critic on ``loss``, counted in ``agent.n_updates``; True
+    when the actor's turn has come: every ``delay`` critic steps (TD3's delayed policy updates)."""
+    gradient_step(agent.critic_opt, loss)
+    agent.n_updates += 1
+    return agent.n_updates % delay == 0
+
+
+def update_targets(agent, polyak: float) -> None:
+    """The soft updates of ``agent``'s two targets, the critic's first, then the actor's."""
+    soft_update(agent.critic, agent.critic_targ, polyak)
+    soft_update(agent.actor, agent.actor_targ, polyak)
