@@ -801,8 +801,9 @@ def train_runs(
     """Train, as one grid (:func:`run_grid`), every config whose run has not finished: each task
     calls ``train(config, progress=False, root=root, device=device)`` while holding the lock of
     the config's run folder. ``kind``: the run kind (default: each config's ``kind``); ``device``:
-    :func:`run_device`, every run's (:func:`on_device`). Returns the configs as trained, on that
-    device. Remote workers must see ``root`` and, if it exists, the datasets folder."""
+    :func:`run_device`, every run's (:func:`on_device`). Remote workers must see ``root`` and, if
+    it exists, the datasets folder. Returns every config's finished run
+    (:class:`thesis_rl.runs.Run`, its config on that device) in the order given."""
     from .runs import find_run, run_path
 
     ex, device = grid_executor(executor, workers, device, **options)
@@ -819,7 +820,7 @@ def train_runs(
         progress=progress, desc=desc, labels=[p.name for p in todo], locks=list(todo),
         shared=shared,
     )  # fmt: skip
-    return configs
+    return [find_run(kind or c.kind, c, base) for c in configs]
 
 
 def batch_environment(

@@ -24,18 +24,19 @@ in :mod:`thesis_rl.speed`.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from torch import nn
 
-from ..draws import uniform
+from ..draws import normal, uniform
 from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
 from ..replay import Batch
 from ..risk import Distortion, sample_taus
+from .base import Checkpointed, critic_step, update_targets
 from .common import (
     default_device,
     frozen,
@@ -44,7 +45,6 @@ from .common import (
     make_target,
     noise_free_action,
     smoothed_target_action,
-    soft_update,
 )
 
 DISTORTIONS = ("cvar", "wang", "cpw", "power")
@@ -67,8 +67,10 @@ SINGLE_CONFIG_DEFAULTS: dict[str, Any] = {
 
 
 @dataclass(frozen=True)
-class DDACVaRConfig:
-    """Hyperparameters of the thesis's DDACVaR; each field names the source of its default."""
+class RiskActorCriticConfig:
+    """What DDACVaR and O-DDACVaR share: the fields both list first, in their order, and the checks
+    of those and of the fields each lists later (``polyak``, ``policy_delay``, ``actor_hidden``),
+    once; each config adds its own fields, sources and checks."""
 
     alpha: float = 1.0
     """CVaR level of the actor's objective; 1 is the risk-neutral "Mean" agent (thesis §3.2)."""
@@ -92,6 +94,38 @@ class DDACVaRConfig:
     """Adam learning rate of the actor (thesis §3.3, O-RAAC)."""
     critic_lr: float = 1e-3
     """Adam learning rate of the critic (thesis §3.3, O-RAAC)."""
+
+    def __post_init__(self):
+        if not 0.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
+        if self.distortion not in DISTORTIONS:
+            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
+        if self.distortion == "cvar" and self.eta is not None:
+            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
+        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
+            raise ValueError(
+                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
+            )
+        if self.kappa < 0:
+            raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
+        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
+        _ = self.risk  # builds the Distortion, which checks eta
+
+    @property
+    def risk(self) -> Distortion:
+        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
+        if self.distortion == "cvar":
+            return Distortion("cvar", alpha=self.alpha)
+        return Distortion(self.distortion, eta=self.eta)
+
+
+@dataclass(frozen=True)
+class DDACVaRConfig(RiskActorCriticConfig):
+    """Hyperparameters of the thesis's DDACVaR; each field names the source of its default."""
+
     polyak: float = 0.005
     """Soft target update rate: θ' ← polyak·θ + (1 − polyak)·θ' (O-RAAC code)."""
     policy_delay: int = 2
@@ -111,32 +145,6 @@ class DDACVaRConfig:
 
     #: The run hash counts every option of the single config at its default (the thesis's).
     RETIRED_FIELDS: ClassVar[dict[str, Any]] = SINGLE_CONFIG_DEFAULTS
-
-    def __post_init__(self):
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
-        if self.distortion not in DISTORTIONS:
-            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
-        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
-        if self.kappa < 0:
-            raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
-        if self.distortion == "cvar" and self.eta is not None:
-            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
-        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
-        _ = self.risk  # builds the Distortion, which checks eta
-
-    @property
-    def risk(self) -> Distortion:
-        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
-        if self.distortion == "cvar":
-            return Distortion("cvar", alpha=self.alpha)
-        return Distortion(self.distortion, eta=self.eta)
 
 
 # --- the critic ----------------------------------------------------------------------------------
@@ -161,14 +169,18 @@ def iqn_td_target(
     reward_scale: float = 1.0,
     generator: torch.Generator | None = None,
     next_act: torch.Tensor | None = None,
+    unit_noise: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j) with a' the smoothed target action (thesis eq. 3.2,
     TD3 eq. 14); shape (B, N'). No gradient flows into the targets. ``next_act`` (B, act_dim),
-    when given, is used as a' instead (the offline agent's and this project's options)."""
+    when given, is used as a' instead (the offline agent's and this project's options);
+    ``unit_noise`` (B, act_dim): the smoothing's N(0, 1) draws, made by the caller instead of
+    drawn here from ``generator``."""
     if next_act is None:
         next_act = smoothed_target_action(
-            actor_targ, batch.next_obs, target_noise, target_noise_clip, generator
-        )  # (B, act_dim)
+            actor_targ, batch.next_obs, target_noise, target_noise_clip, generator,
+            unit_noise=unit_noise,
+        )  # fmt: skip  # (B, act_dim)
     next_z = critic_targ(batch.next_obs, next_act, tau_primes)  # (B, N')
     rew = (reward_scale * batch.rew).unsqueeze(-1)  # (B, 1)
     not_done = (1.0 - batch.done).unsqueeze(-1)  # (B, 1)
@@ -181,6 +193,61 @@ def iqn_critic_loss(
     """Quantile-Huber TD loss of Z(x, a; τ_i) against the targets y_j (thesis eq. 3.3)."""
     pred = critic(batch.obs, batch.act, taus)  # (B, N)
     return quantile_td_loss(pred, target, taus, kappa)
+
+
+def critic_loss_at(
+    critic: IQNCritic,
+    critic_targ: IQNCritic,
+    batch: Batch,
+    taus: torch.Tensor,
+    tau_primes: torch.Tensor,
+    next_act: torch.Tensor,
+    gamma: float,
+    reward_scale: float,
+    kappa: float,
+) -> torch.Tensor:
+    """The quantile-Huber TD loss (thesis eq. 3.3) against the targets y_j of the given target
+    action a' = ``next_act`` (B, act_dim) (eq. 3.2): the critic step of the agents that choose a'
+    their own way (O-DDACVaR's behaviour model, this project's action search)."""
+    target = iqn_td_target(
+        critic_targ, None, batch, tau_primes, gamma, reward_scale=reward_scale, next_act=next_act
+    )  # (B, N')
+    return iqn_critic_loss(critic, batch, taus, target, kappa)
+
+
+def target_unit_noise(
+    batch_size: int, act_dim: int, target_noise: float, generator: torch.Generator | None, device
+) -> torch.Tensor | None:
+    """The N(0, 1) draws (B, act_dim) of the target policy smoothing, or None where it is off
+    (``target_noise`` 0); drawn in the order the smoothing would draw them itself."""
+    if target_noise <= 0.0:
+        return None
+    return normal((batch_size, act_dim), generator, device)  # (B, act_dim)
+
+
+def ddacvar_critic_loss(
+    critic: IQNCritic,
+    critic_targ: IQNCritic,
+    actor_targ: Actor,
+    batch: Batch,
+    taus: torch.Tensor,
+    tau_primes: torch.Tensor,
+    unit_noise: torch.Tensor | None,
+    gamma: float,
+    target_noise: float,
+    target_noise_clip: float,
+    reward_scale: float,
+    kappa: float,
+) -> torch.Tensor:
+    """The critic's loss of one DDACVaR update, its target included (thesis eq. 3.2–3.3), from the
+    caller's draws: levels ``taus`` (B, N), ``tau_primes`` (B, N') and the smoothing noise
+    ``unit_noise`` of :func:`target_unit_noise`. The eager update calls it as it is;
+    :mod:`thesis_rl.compiled` compiles it."""
+    target = iqn_td_target(
+        critic_targ, actor_targ, batch, tau_primes, gamma, target_noise, target_noise_clip,
+        reward_scale, unit_noise=unit_noise,
+    )  # fmt: skip  # (B, N')
+    return iqn_critic_loss(critic, batch, taus, target, kappa)
 
 
 # --- the actor -----------------------------------------------------------------------------------
@@ -210,10 +277,11 @@ def risk_actor_loss(
 # --- the agent -----------------------------------------------------------------------------------
 
 
-class DDACVaR:
+class DDACVaR(Checkpointed):
     """Networks, targets, optimisers and generator of one DDACVaR learner."""
 
     kind = "ddacvar"
+    checkpointed = ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt")
 
     def __init__(
         self, obs_dim: int, act_dim: int, config: DDACVaRConfig, seed: int = 0, device=None
@@ -234,31 +302,41 @@ class DDACVaR:
         self.generator.manual_seed(seed + 1)
         self.n_updates = 0
 
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+    def critic_draws(self, batch: Batch):
+        """The critic step's random draws, in order: τ_i (B, N), τ'_j (B, N') and the target
+        smoothing's N(0, 1) noise (B, act_dim) or None."""
+        c, g, b = self.config, self.generator, len(batch)
+        taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
+        tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
+        unit_noise = target_unit_noise(b, batch.act.shape[-1], c.target_noise, g, self.device)
+        return taus, tau_primes, unit_noise
+
+    def update(
+        self,
+        batch: Batch,
+        critic_loss_fn: Callable = ddacvar_critic_loss,
+        actor_loss_fn: Callable = risk_actor_loss,
+    ) -> dict[str, torch.Tensor]:
         """One update on a replay minibatch (thesis §3.1–3.3): a critic step on the quantile-Huber
         TD loss; every ``policy_delay`` steps an actor step on the distorted expectation, then the
         soft target updates. Returns the losses as detached 0-d tensors (reading them out would
-        wait for the device)."""
+        wait for the device). ``critic_loss_fn``, ``actor_loss_fn``: the two losses, for
+        :func:`thesis_rl.compiled.compiled_update` to pass their compiled versions."""
         c, g, b = self.config, self.generator, len(batch)
         # critic: y_j = s·r + γ(1 − d)·Z'(x', a'; τ'_j), a' = μ'(x') + clipped noise
-        taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
-        tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
-        target = iqn_td_target(
-            self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
-            c.target_noise, c.target_noise_clip, c.reward_scale, g,
-        )  # fmt: skip  # (B, N')
-        critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
+        taus, tau_primes, unit_noise = self.critic_draws(batch)
+        critic_loss = critic_loss_fn(
+            self.critic, self.critic_targ, self.actor_targ, batch, taus, tau_primes, unit_noise,
+            c.gamma, c.target_noise, c.target_noise_clip, c.reward_scale, c.kappa,
+        )  # fmt: skip
         out = {"critic_loss": critic_loss.detach()}
-        if self.n_updates % c.policy_delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay):
             # actor: ascend mean_k Z(x, μ(x); τ_k), τ_k from the distortion (U[0, α] for CVaR_α)
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
-                actor_loss = risk_actor_loss(self.actor, self.critic, batch.obs, taus_k)
+                actor_loss = actor_loss_fn(self.actor, self.critic, batch.obs, taus_k)
                 gradient_step(self.actor_opt, actor_loss)
-            soft_update(self.critic, self.critic_targ, c.polyak)
-            soft_update(self.actor, self.actor_targ, c.polyak)
+            update_targets(self, c.polyak)
             out["actor_loss"] = actor_loss.detach()
         return out
 
@@ -293,25 +371,3 @@ class DDACVaR:
         taus_t = taus_t.reshape(1, -1).expand(obs_t.shape[0], -1)  # (n, m)
         z = self.critic(obs_t, act_t, taus_t)  # (n, m)
         return z.cpu().numpy() / self.config.reward_scale
-
-    def state_dict(self) -> dict:
-        """Everything needed to resume: networks, targets, optimisers, generator, counter."""
-        return {
-            "config": asdict(self.config),
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_targ": self.actor_targ.state_dict(),
-            "critic_targ": self.critic_targ.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "n_updates": self.n_updates,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` saved."""
-        for name in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt", "critic_opt"):
-            module: nn.Module = getattr(self, name)
-            module.load_state_dict(state[name])
-        self.generator.set_state(state["generator"])
-        self.n_updates = int(state["n_updates"])

@@ -28,45 +28,24 @@ behaviour model is :class:`~thesis_rl.agents.ddacvar.DDACVaR` with α = 1 traine
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
 from ..nets import VAE, IQNCritic, PerturbationActor
 from ..replay import Batch
-from ..risk import Distortion
-from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
-from .ddacvar import DISTORTIONS, actor_taus, iqn_critic_loss, iqn_td_target, uniform_taus
+from .base import Checkpointed, critic_step, update_targets
+from .common import default_device, frozen, gradient_step, make_adam, make_target
+from .ddacvar import RiskActorCriticConfig, actor_taus, critic_loss_at, uniform_taus
 
 
 @dataclass(frozen=True)
-class ODDACVaRConfig:
-    """Hyperparameters of O-DDACVaR; each field names the source of its default."""
+class ODDACVaRConfig(RiskActorCriticConfig):
+    """Hyperparameters of O-DDACVaR; each field names the source of its default (those it shares
+    with DDACVaR, from α to the critic's learning rate: :class:`~thesis_rl.agents.ddacvar.
+    RiskActorCriticConfig`; O-RAAC's halfcheetah settings agree with them)."""
 
-    alpha: float = 1.0
-    """CVaR level of the actor's objective; 1 is the risk-neutral "Mean" agent (thesis)."""
-    distortion: str = "cvar"
-    """Risk distortion of the actor: cvar, wang, cpw or power (finished thesis §3.5)."""
-    eta: float | None = None
-    """Parameter of wang/cpw/power; None uses −0.75 / 0.71 / −2 (O-RAAC defaults)."""
-    gamma: float = 0.99
-    """Discount factor (O-RAAC halfcheetah)."""
-    batch_size: int = 128
-    """Minibatch size (O-RAAC halfcheetah)."""
-    n_taus: int = 32
-    """N: levels τ_i of the online critic in the TD loss (thesis, O-RAAC)."""
-    n_tau_primes: int = 32
-    """N': levels τ'_j of the target critic in the TD loss (thesis, O-RAAC)."""
-    n_actor_taus: int = 8
-    """K: levels τ_k of the actor's distorted expectation (thesis, O-RAAC)."""
-    kappa: float = 1.0
-    """Huber threshold κ of the quantile-Huber loss (thesis, O-RAAC)."""
-    actor_lr: float = 1e-4
-    """Adam learning rate of the perturbation actor (O-RAAC)."""
-    critic_lr: float = 1e-3
-    """Adam learning rate of the critic (O-RAAC)."""
     vae_lr: float = 1e-3
     """Adam learning rate of the VAE (O-RAAC and BCQ: Adam's default)."""
     polyak: float = 0.005
@@ -98,38 +77,17 @@ class ODDACVaRConfig:
     """Rewards are multiplied by this inside the critic's target (1 = thesis and O-RAAC)."""
 
     def __post_init__(self):
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
-        if self.distortion not in DISTORTIONS:
-            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
-        if self.distortion == "cvar" and self.eta is not None:
-            raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
-        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        super().__post_init__()
         if not isinstance(self.vae_pretrain_updates, int) or self.vae_pretrain_updates < 0:
             raise ValueError(
                 "vae_pretrain_updates must be an integer ≥ 0 (0 = train the VAE jointly), "
                 f"got {self.vae_pretrain_updates!r}"
             )
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
         if not 0.0 <= self.perturbation <= 2.0:
             raise ValueError(f"perturbation λ must lie in [0, 2], got {self.perturbation}")
-        if self.kappa < 0 or self.kl_weight < 0:
-            raise ValueError(f"kappa and kl_weight must be ≥ 0, got {self.kappa}, {self.kl_weight}")
+        if self.kl_weight < 0:
+            raise ValueError(f"kl_weight must be ≥ 0, got {self.kl_weight}")
         object.__setattr__(self, "vae_hidden", tuple(self.vae_hidden))
-        object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
-        _ = self.risk  # builds the Distortion, which checks eta
-
-    @property
-    def risk(self) -> Distortion:
-        """The actor's distortion as a :class:`thesis_rl.risk.Distortion`."""
-        if self.distortion == "cvar":
-            return Distortion("cvar", alpha=self.alpha)
-        return Distortion(self.distortion, eta=self.eta)
 
 
 # --- the behaviour model -------------------------------------------------------------------------
@@ -226,10 +184,13 @@ def perturbation_actor_loss(
 # --- the agent -----------------------------------------------------------------------------------
 
 
-class ODDACVaR:
+class ODDACVaR(Checkpointed):
     """Networks, targets, optimisers, generator and VAE state of one O-DDACVaR learner."""
 
     kind = "oddacvar"
+    checkpointed = (
+        "actor", "critic", "vae", "actor_targ", "critic_targ", "actor_opt", "critic_opt", "vae_opt",
+    )  # fmt: skip
 
     def __init__(
         self, obs_dim: int, act_dim: int, config: ODDACVaRConfig, seed: int = 0, device=None
@@ -283,23 +244,19 @@ class ODDACVaR:
         taus = uniform_taus(b, c.n_taus, g, self.device)  # (B, N)
         tau_primes = uniform_taus(b, c.n_tau_primes, g, self.device)  # (B, N')
         next_act = behaviour_target_action(self.actor_targ, self.vae, batch.next_obs, g)  # (B, A)
-        target = iqn_td_target(
-            self.critic_targ, self.actor_targ, batch, tau_primes, c.gamma,
-            reward_scale=c.reward_scale, next_act=next_act,
-        )  # fmt: skip  # (B, N')
-        critic_loss = iqn_critic_loss(self.critic, batch, taus, target, c.kappa)
-        gradient_step(self.critic_opt, critic_loss)
-        self.n_updates += 1
+        critic_loss = critic_loss_at(
+            self.critic, self.critic_targ, batch, taus, tau_primes, next_act, c.gamma,
+            c.reward_scale, c.kappa,
+        )  # fmt: skip
         out["critic_loss"] = critic_loss.item()
-        if self.n_updates % c.policy_delay == 0:
+        if critic_step(self, critic_loss, c.policy_delay):
             taus_k = actor_taus(b, c.n_actor_taus, self.risk, g, self.device)  # (B, K)
             with frozen(self.critic):  # the actor's loss only trains the actor
                 actor_loss = perturbation_actor_loss(
                     self.actor, self.critic, self.vae, batch.obs, taus_k, g
                 )
                 gradient_step(self.actor_opt, actor_loss)
-            soft_update(self.critic, self.critic_targ, c.polyak)
-            soft_update(self.actor, self.actor_targ, c.polyak)
+            update_targets(self, c.polyak)
             out["actor_loss"] = actor_loss.item()
         return out
 
@@ -329,30 +286,18 @@ class ODDACVaR:
     def state_dict(self) -> dict:
         """Everything needed to resume: networks, targets, optimisers, generator, VAE state."""
         return {
-            "config": asdict(self.config),
-            **{name: getattr(self, name).state_dict() for name in _MODULES},
-            "generator": self.generator.get_state(),
+            **super().state_dict(),
             "stopper": self.stopper.state_dict(),
             "vae_trainable": self.vae_trainable,
-            "n_updates": self.n_updates,
             "n_vae_updates": self.n_vae_updates,
         }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` saved."""
-        for name in _MODULES:
-            module: nn.Module = getattr(self, name)
-            module.load_state_dict(state[name])
-        self.generator.set_state(state["generator"])
+        super().load_state_dict(state)
         self.stopper.load_state_dict(state["stopper"])
         self.vae_trainable = True
         self.vae.requires_grad_(True)
         if not state["vae_trainable"]:
             self.freeze_vae()
-        self.n_updates = int(state["n_updates"])
         self.n_vae_updates = int(state["n_vae_updates"])
-
-
-_MODULES = (
-    "actor", "critic", "vae", "actor_targ", "critic_targ", "actor_opt", "critic_opt", "vae_opt",
-)  # fmt: skip
