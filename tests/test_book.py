@@ -230,3 +230,25 @@ def test_the_books_configuration_renders_a_glued_value_and_fails_on_a_missing_ke
     status, _ = _tiny_book(tmp_path / "missing", "demo-missing")
     assert status != 0, "a glue key no cell glued must fail the book's build"
     assert "No key 'demo-missing' found in glue data" in capsys.readouterr().err
+
+
+def test_docstrings_cite_the_papers_they_name_from_the_bibliography():
+    from thesis_rl.book.docstrings import CITATIONS, cite, normalise
+
+    assert cite("(Fu et al. 2020)") == "(:cite:t:`fu2020d4rl`)"
+    assert cite("Dabney et al. 2018b, eq. 10") == ":cite:t:`dabney2018qr`, eq. 10"
+    assert cite("IQN (Dabney et al. (2018a))") == "IQN (:cite:t:`dabney2018iqn`)"
+    assert cite("Bäuerle & Ott 2011; Lim and Malik (2022)") == (
+        ":cite:t:`bauerle2011avar`; :cite:t:`lim2022risk`"
+    )
+    assert cite("``Fu et al. 2020`` and Wang 20001") == "``Fu et al. 2020`` and Wang 20001"
+    assert normalise(["TD3 (Fujimoto et al. 2018): |u|"]) == [
+        "TD3 (:cite:t:`fujimoto2018td3`): \\|u\\|"
+    ]
+    keys = set(_bib_keys())
+    assert {key for _, key in CITATIONS} <= keys, "every cited key is in references.bib"
+
+
+def test_the_api_reference_links_the_papers_its_docstrings_name(site):
+    page = _parse(site / "api" / "thesis_rl.agents.ddpg.html")
+    assert any(h.startswith("../references.html#") for h in page.links)
