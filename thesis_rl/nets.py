@@ -114,6 +114,7 @@ class ScalarCritic(nn.Module):
         return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
 
 
+@speed.layerwise
 class Actor(nn.Module):
     """Deterministic policy μ(x) = max_action · tanh(f(x))."""
 

@@ -161,22 +161,6 @@ class Run:
         return self.load_json("summary.json")
 
 
-def run_parallel(
-    fn: Callable[[Any], Any],
-    items: list,
-    workers: int = 2,
-    progress: bool = False,
-    desc: str = "runs",
-) -> list:
-    """``[fn(item) for item in items]`` as one grid of :func:`thesis_rl.executors.run_grid` on the
-    executor ``$THESIS_RL_EXECUTOR`` names (default: ``workers`` local processes; 1: this process),
-    with an optional bar counting finished items. ``fn`` and the items must be picklable, and a
-    script calling this needs the usual ``if __name__ == "__main__":`` guard (notebooks do not)."""
-    from .executors import run_grid
-
-    return run_grid(fn, items, workers=workers, progress=progress, desc=desc)
-
-
 # --- one trainer per run folder ------------------------------------------------------------------
 
 #: The lock file inside a run folder while a process trains it (:func:`run_lock`).

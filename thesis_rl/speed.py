@@ -445,14 +445,23 @@ def actor_layers(actor: nn.Module, x: torch.Tensor) -> torch.Tensor:
     return actor.max_action * torch.tanh(x)
 
 
+#: The actor classes whose forward pass is :func:`actor_layers` exactly (:func:`layerwise`).
+LAYERWISE: set[type] = set()
+
+
+def layerwise(cls: type) -> type:
+    """Mark the actor class ``cls`` (its instances, not its subclasses') as computed by
+    :func:`actor_layers`: the networks register here, so that this module needs none of them."""
+    LAYERWISE.add(cls)
+    return cls
+
+
 @kernel("noise_free_action")
 @torch.no_grad()
 def _noise_free_action(actor: nn.Module, obs, device: torch.device):
     """μ(x) by :func:`actor_layers` for a plain :class:`~thesis_rl.nets.Actor` (a subclass with a
     forward of its own goes to the formula)."""
-    from .nets import Actor
-
-    if type(actor) is not Actor:
+    if type(actor) not in LAYERWISE:
         return NotImplemented
     obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=device)
     return actor_layers(actor, obs_t.reshape(-1, obs_t.shape[-1])).cpu().numpy()
