@@ -88,7 +88,7 @@ def smoke_batch(smoke_cache: Path) -> Path:
     """The figure batch at profile smoke, run once per session in a fresh project root whose
     notebooks, README and results are the checkout's (links) and whose outputs are new: the
     executed chapters (figures as outputs) and the figures. Returns that root."""
-    from thesis_rl import figures
+    from thesis_rl.app import batch
     from thesis_rl.paths import project_root
 
     checkout = project_root()
@@ -99,7 +99,7 @@ def smoke_batch(smoke_cache: Path) -> Path:
     with pytest.MonkeyPatch.context() as mp:
         for key, value in smoke_root(smoke_cache, root).items():
             mp.setenv(key, value)
-        assert figures.run_batch(profile="smoke") == 0
+        assert batch.run_batch(profile="smoke") == 0
     return root
 
 
@@ -122,7 +122,7 @@ def pytest_runtest_setup(item: pytest.Item):
     if not _is_nbval_cell(item):
         return (yield)
     cache = item.config.stash[_CACHE]
-    from thesis_rl.figures import environment
+    from thesis_rl.app.batch import environment
 
     with environment(smoke_root(cache, cache / "nbval-root")):
         return (yield)

@@ -414,7 +414,7 @@ def measure_compile_grid(seeds: str = "0-4", compiled_first: bool = False) -> di
             env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(Path(root) / "inductor")}
             results = Path(root) / "results.json"
             cmd = [
-                sys.executable, "-c", "import sys; from thesis_rl.cli import main; sys.exit(main())",
+                sys.executable, "-c", "import sys; from thesis_rl.app.cli import main; sys.exit(main())",
                 "car", "--profile", "quick", "--case", "draft:0.2", "--seeds", seeds,
                 "--workers", "2", "--runs", str(Path(root) / "runs"), "--out", str(results),
                 "--selection", "final",

@@ -33,7 +33,7 @@
 # Chapter 06 trains the agents on the dataset and reads their results. Networks and losses live in
 # `thesis_rl.nets` and `thesis_rl.agents.offline`, the dataset's generator in
 # `thesis_rl.offline.generate`, the training loop in `thesis_rl.offline.loop`, this chapter's
-# figures in `thesis_rl.offline.batch_rl` and its one-state task in `thesis_rl.toys.batch_rl`. The
+# figures in `thesis_rl.offline.plots` and its one-state task in `thesis_rl.toys.extrapolation`. The
 # dataset and the VAE are cached under `datasets/` and `runs/`.
 
 # %% tags=["parameters"]
@@ -59,12 +59,12 @@ from thesis_rl.agents.offline import (
 )
 from thesis_rl.display import show_source, show_table
 from thesis_rl.nets import VAE, PerturbationActor
-from thesis_rl.offline import batch_rl as br
 from thesis_rl.offline import generate, loop
 from thesis_rl.offline import halfcheetah as hc
+from thesis_rl.offline import plots as offline_plots
 from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
-from thesis_rl.toys import batch_rl as toy
+from thesis_rl.toys import extrapolation
 
 torch.set_num_threads(1)  # the VAE trains single-threaded, as every run of the grid does
 speed_setup()
@@ -88,7 +88,7 @@ SPREAD_STATES = {"smoke": 100, "quick": 2000, "full": 5000}[PROFILE]
 # arrow means "is an input of"; each box names the loss its network is trained on.
 
 # %%
-fig = br.plot_oddacvar_diagram()
+fig = offline_plots.plot_oddacvar_diagram()
 _ = save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 
 # %% [markdown]
@@ -110,15 +110,15 @@ _ = save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 # dataset was logged by a narrow behaviour policy around $a = -0.6$:
 
 # %%
-display(show_source(toy.bandit_dataset))
+display(show_source(extrapolation.bandit_dataset))
 GAMMA_TOY = 0.9
 TOY = dict(behaviour_mean=-0.6, behaviour_std=0.05)
-toy_data = toy.bandit_dataset(n=2000, **TOY, seed=SEED)
+toy_data = extrapolation.bandit_dataset(n=2000, **TOY, seed=SEED)
 print(
     f"{len(toy_data)} transitions; actions {toy_data.actions.mean():.3f} ± "
     f"{toy_data.actions.std():.3f}; exact value of the data's action: "
-    f"{toy.bandit_value(TOY['behaviour_mean'], GAMMA_TOY):.2f}, of the best action: "
-    f"{toy.bandit_value(0.0, GAMMA_TOY):.2f}"
+    f"{extrapolation.bandit_value(TOY['behaviour_mean'], GAMMA_TOY):.2f}, of the best action: "
+    f"{extrapolation.bandit_value(0.0, GAMMA_TOY):.2f}"
 )
 
 # %% [markdown]
@@ -131,7 +131,7 @@ print(
 # action's value, and the exact value.
 
 # %%
-display(show_source(toy.extrapolation_study))
+display(show_source(extrapolation.extrapolation_study))
 small = dict(gamma=GAMMA_TOY, critic_hidden=64, actor_hidden=(64, 64))
 toy_agents = {
     "DDACVaR-no-VAE": lambda s: DDACVaR(1, 1, DDACVaRConfig(**small), seed=s, device="cpu"),
@@ -141,7 +141,9 @@ toy_agents = {
 }
 studies = {
     label: [
-        toy.extrapolation_study(make(s), toy_data, TOY_UPDATES, max(TOY_UPDATES // 40, 1), s)
+        extrapolation.extrapolation_study(
+            make(s), toy_data, TOY_UPDATES, max(TOY_UPDATES // 40, 1), s
+        )
         for s in range(SEED, SEED + TOY_SEEDS)
     ]
     for label, make in toy_agents.items()
@@ -158,7 +160,7 @@ show_table(
 colors = {
     "DDACVaR-no-VAE": hc.AGENT_COLORS["DDACVaR-no-VAE"], "O-DDACVaR": hc.AGENT_COLORS["Mean"],
 }  # fmt: skip
-fig = toy.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
+fig = extrapolation.plot_extrapolation_toy(studies, GAMMA_TOY, **TOY, colors=colors)
 _ = save_figure(fig, "offline-extrapolation-toy", profile=PROFILE)
 
 # %% [markdown]
@@ -214,7 +216,7 @@ _ = save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
 behaviour = generate.load_behaviour_agent(
     generate.finished_behaviour_run(PROFILE, root=runs_root(PROFILE))
 )
-spread = br.behaviour_action_spread(behaviour.sample_act, BASE, SPREAD_STATES, seed=SEED)
+spread = offline_plots.behaviour_action_spread(behaviour.sample_act, BASE, SPREAD_STATES, seed=SEED)
 print("behaviour policy's std of the actions in a state, per coordinate (mean over states):")
 print(np.round(spread.mean(axis=0), 3), "- overall", round(float(spread.mean()), 3))
 print(
@@ -290,7 +292,7 @@ print(
 )
 
 # %%
-fig = br.plot_vae_training(vae_run.metrics())
+fig = offline_plots.plot_vae_training(vae_run.metrics())
 _ = save_figure(fig, "vae-training", profile=PROFILE)
 
 # %% [markdown]
@@ -322,13 +324,13 @@ _ = save_figure(fig, "vae-training", profile=PROFILE)
 
 # %%
 vae = loop.load_vae(vae_run, BASE.obs_dim, BASE.act_dim)
-data_actions, decoded, mode = br.decoded_actions(vae, BASE, DECODE_STATES, SEED)
+data_actions, decoded, mode = offline_plots.decoded_actions(vae, BASE, DECODE_STATES, SEED)
 print("mean |D(s, 0) − a| per coordinate:", np.round(np.abs(mode - data_actions).mean(axis=0), 3))
 print("std of a − D(s, 0) per coordinate:", np.round((data_actions - mode).std(axis=0), 3))
 print("std of D(s, z) − D(s, 0) per coordinate:", np.round((decoded - mode).std(axis=0), 4))
 
 # %%
-fig = br.plot_decoded_actions(data_actions, decoded, mode)
+fig = offline_plots.plot_decoded_actions(data_actions, decoded, mode)
 _ = save_figure(fig, "vae-decoded-actions", profile=PROFILE)
 
 # %% [markdown]
@@ -424,7 +426,10 @@ show_source(ODDACVaR.update)
 # %%
 # NBVAL_CHECK_OUTPUT
 print("toy dataset:", len(toy_data), "transitions, behaviour", TOY)
-print("exact values:", toy.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist())
+print(
+    "exact values:",
+    extrapolation.bandit_value(np.array([-0.6, 0.0, 1.0]), GAMMA_TOY).round(3).tolist(),
+)
 print(
     "dataset:",
     DATA_ID,

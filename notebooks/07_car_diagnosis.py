@@ -45,9 +45,7 @@ import torch
 from IPython.display import Markdown, display
 
 from thesis_rl.agents import static
-from thesis_rl.car import checks, grid, plots, records
-from thesis_rl.car import critic_study as cs
-from thesis_rl.car import diagnosis as dg
+from thesis_rl.car import checks, critic_study, diagnosis, grid, plots, records
 from thesis_rl.car.loop import load_agent
 from thesis_rl.display import show_source
 from thesis_rl.envs.car import full_throttle, safe_policy
@@ -101,8 +99,8 @@ show_source(static.shortfall_actor_loss, static.StaticCVaR.update)
 # reading, all exact.
 
 # %%
-READINGS = dg.objective_readings(RISK_CASE, GAMMA)
-display(Markdown(dg.objective_readings_table(READINGS, GAMMA)))
+READINGS = diagnosis.objective_readings(RISK_CASE, GAMMA)
+display(Markdown(diagnosis.objective_readings_table(READINGS, GAMMA)))
 
 # %% [markdown]
 # Every reading ranks the cruise first, yet under the state-wise reading both plans are resting
@@ -113,10 +111,10 @@ display(Markdown(dg.objective_readings_table(READINGS, GAMMA)))
 # shortfall $\mathbb{E}[(b - G)^+]$ its actor minimises:
 
 # %%
-MARGINS = dg.shortfall_margins(RISK_CASE, GAMMA, (-40.0, -30.0, -20.0, -10.0, 0.0, 20.0))
-display(Markdown(dg.shortfall_table(MARGINS)))
+MARGINS = diagnosis.shortfall_margins(RISK_CASE, GAMMA, (-40.0, -30.0, -20.0, -10.0, 0.0, 20.0))
+display(Markdown(diagnosis.shortfall_table(MARGINS)))
 SAFE_VALUE = float(
-    dg.discounted_return_distribution(safe_policy(RISK_CASE), RISK_CASE, GAMMA)[0][0]
+    diagnosis.discounted_return_distribution(safe_policy(RISK_CASE), RISK_CASE, GAMMA)[0][0]
 )
 AT_BEST = min(MARGINS, key=lambda m: abs(m["b"] - SAFE_VALUE))
 display(Markdown(
@@ -139,12 +137,14 @@ display(Markdown(
 # %%
 OBJECTIVE_TARGETS = tuple(t for t in checks.PROJECT_TARGETS if t.objective != "thesis")
 display(Markdown(checks.summary_table(RESULTS, targets=OBJECTIVE_TARGETS)))
-display(Markdown(dg.objective_runs_table({"nested": RUNS["nested"], "static": RUNS["static"]})))
+display(
+    Markdown(diagnosis.objective_runs_table({"nested": RUNS["nested"], "static": RUNS["static"]}))
+)
 
 # %%
 NESTED = records.select(RESULTS["records"], objective="nested", selection="final")
 STATIC = records.select(RESULTS["records"], objective="static", selection="final")
-B_FINAL = dg.final_thresholds(RUNS["static"])
+B_FINAL = diagnosis.final_thresholds(RUNS["static"])
 display(Markdown(
     f"The iterated target ends as {checks.seed_outcomes(NESTED)}. The static agent ends as "
     f"{checks.seed_outcomes(STATIC)} (both presets). Its final thresholds are "
@@ -176,15 +176,15 @@ display(Markdown(
 # gain means a one-step deviation improves it at that state.
 
 # %%
-show_source(dg.one_step_deviations)
+show_source(diagnosis.one_step_deviations)
 
 # %%
-RESTING = dg.resting_points({
+RESTING = diagnosis.resting_points({
     "full throttle, P = 0.2": (full_throttle, RISK_CASE),
     "the cruise, P = 0.2": (safe_policy(RISK_CASE), RISK_CASE),
     "full throttle, P = 1": (full_throttle, CERTAIN),
 })  # fmt: skip
-display(Markdown(dg.resting_points_table(RESTING)))
+display(Markdown(diagnosis.resting_points_table(RESTING)))
 
 # %% [markdown]
 # Along both plans at $P = 0.2$ no single-step change gains: once the later steps speed anyway,
@@ -199,8 +199,8 @@ display(Markdown(dg.resting_points_table(RESTING)))
 # and the exact mean and CVaR of its return at four levels:
 
 # %%
-LANDSCAPE = dg.plan_landscape(RISK_CASE)
-display(Markdown(dg.landscape_table(LANDSCAPE)))
+LANDSCAPE = diagnosis.plan_landscape(RISK_CASE)
+display(Markdown(diagnosis.landscape_table(LANDSCAPE)))
 CV = {r["T"]: r["cvar"][0.1] for r in LANDSCAPE}
 display(Markdown(
     f"From full throttle ($T = 20$, CVaR$_{{0.1}}$ {CV[20]:.1f}) every plan that arrives a little "
@@ -227,7 +227,7 @@ display(Markdown(
 # the profile's budget:
 
 # %%
-STUDY = cs.run_study(RISK_CASE, grid.CAR_AGENT_CONFIG, PROFILE, seed=SEED)
+STUDY = critic_study.run_study(RISK_CASE, grid.CAR_AGENT_CONFIG, PROFILE, seed=SEED)
 BUDGET = grid.budget(PROFILE)
 print(STUDY["budget"])
 print(f"the grid's runs: {BUDGET.total_steps - BUDGET.warmup_steps} updates each")
@@ -249,14 +249,14 @@ print(f"the grid's runs: {BUDGET.total_steps - BUDGET.warmup_steps} updates each
 # backup.
 
 # %%
-show_source(cs.evaluate_throttle)
+show_source(critic_study.evaluate_throttle)
 
 # %%
 fig = plots.plot_throttle_evaluation(STUDY)
 _ = save_figure(fig, "car-critic-evaluation", profile=PROFILE)
 
 # %%
-display(Markdown(cs.evaluation_table(STUDY)))
+display(Markdown(critic_study.evaluation_table(STUDY)))
 
 # %% [markdown]
 # **The speed cliff.** The second replay holds one transition from each of many uniformly drawn
@@ -272,14 +272,14 @@ display(Markdown(cs.evaluation_table(STUDY)))
 # law and not only its lowest fifth.
 
 # %%
-show_source(cs.cliff_values)
+show_source(critic_study.cliff_values)
 
 # %%
 fig = plots.plot_cliff(STUDY)
 _ = save_figure(fig, "car-critic-cliff", profile=PROFILE)
 
 # %%
-display(Markdown(cs.cliff_table(STUDY)))
+display(Markdown(critic_study.cliff_table(STUDY)))
 
 # %% [markdown]
 # **The cliff without bootstrapping.** Can this critic hold a step in its lower tail at all? The
@@ -290,10 +290,10 @@ display(Markdown(cs.cliff_table(STUDY)))
 # trained once with $\kappa = 1$ and once with $\kappa = 0.01$, far below the scaled fine.
 
 # %%
-show_source(cs.immediate_values)
+show_source(critic_study.immediate_values)
 
 # %%
-display(Markdown(cs.immediate_table(STUDY)))
+display(Markdown(critic_study.immediate_table(STUDY)))
 
 # %% [markdown]
 # **A plan that is never fined.** The fourth experiment evaluates, on the same coverage replay, a
@@ -304,10 +304,10 @@ display(Markdown(cs.immediate_table(STUDY)))
 # the fines of *other* state–action pairs do to the value of this one.
 
 # %%
-show_source(cs.cruise_study)
+show_source(critic_study.cruise_study)
 
 # %%
-display(Markdown(cs.cruise_table(STUDY)))
+display(Markdown(critic_study.cruise_table(STUDY)))
 
 # %% [markdown]
 # **What the four experiments say** (read at profile `quick`; the numbers are in the tables).
@@ -349,19 +349,19 @@ display(Markdown(cs.cruise_table(STUDY)))
 # take it.
 
 # %%
-show_source(dg.critic_deviations)
+show_source(diagnosis.critic_deviations)
 
 # %%
 CASES = [("draft", 1.0, "Mean"), ("draft", 1.0, "CVaR"), ("draft", 0.2, "CVaR")]
 AGENTS = {run.path.name: load_agent(run, device="cpu") for key in CASES for run in GROUPS[key]}
-display(Markdown(dg.critic_deviation_table(GROUPS, AGENTS, CASES)))
+display(Markdown(diagnosis.critic_deviation_table(GROUPS, AGENTS, CASES)))
 
 # %% [markdown]
 # Where do the agents that never arrive go? Each $P = 1$ agent's final policy rolled out for the
 # whole time limit, with the number of training episodes its run completed:
 
 # %%
-display(Markdown(dg.where_table(GROUPS[CASES[0]] + GROUPS[CASES[1]], AGENTS)))
+display(Markdown(diagnosis.where_table(GROUPS[CASES[0]] + GROUPS[CASES[1]], AGENTS)))
 
 # %% [markdown]
 # **What the grid's agents show** (read at profile `quick`).
@@ -411,7 +411,7 @@ display(Markdown(checks.cruise_table(RESULTS)))
 # $P = 1$:
 
 # %%
-display(Markdown(dg.cruise_resting_table(dg.cruise_resting_points(CERTAIN))))
+display(Markdown(diagnosis.cruise_resting_table(diagnosis.cruise_resting_points(CERTAIN))))
 
 # %% [markdown]
 # For most set speeds no one-step deviation gains anything, even judged by the exact law. After
@@ -440,7 +440,7 @@ display(Markdown(dg.cruise_resting_table(dg.cruise_resting_points(CERTAIN))))
 
 # %%
 # NBVAL_CHECK_OUTPUT
-for row in dg.discount_effect(RISK_CASE):
+for row in diagnosis.discount_effect(RISK_CASE):
     print(f"γ = {row['gamma']}: discounted CVaR_0.1 of full throttle {row['throttle']:.1f}, "
           f"of the cruise {row['safe']:.1f}")  # fmt: skip
 print("readings (plan, static, iterated):",

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from thesis_rl import book, figures
+from thesis_rl.app import batch, book
 
 
 class _Page(HTMLParser):
@@ -52,17 +52,17 @@ def site(smoke_batch, smoke_cache) -> Path:
 
 def test_the_book_builds_and_its_index_links_every_chapter(site):
     index = _parse(site / "index.html")
-    for nb in figures.chapter_notebooks():
+    for nb in batch.chapter_notebooks():
         assert (site / f"{nb.stem}.html").exists(), f"no page for {nb.name}"
         assert f"{nb.stem}.html" in index.links, f"the landing page does not link {nb.stem}"
     assert "results/index.html" in index.links and "api/index.html" in index.links
 
 
-@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("nb", batch.chapter_notebooks(), ids=lambda p: p.stem)
 def test_each_chapter_page_shows_its_figures_and_maths(site, nb):
     path = site / f"{nb.stem}.html"
     text, page = path.read_text(), _parse(path)
-    slugs = figures.slugs_for(nb.stem)
+    slugs = batch.slugs_for(nb.stem)
     assert len(page.images) >= len(slugs)
     for slug in slugs:  # each saved figure is shown once, with its slug under it
         assert text.count(f'<p class="figure-caption"><code>{slug}</code>') == 1, slug

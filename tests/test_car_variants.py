@@ -6,10 +6,10 @@ import pytest
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.static import StaticCVaRConfig
+from thesis_rl.app.cli import main
 from thesis_rl.car import variants as cv
 from thesis_rl.car.grid import CAR_AGENT_CONFIG, budget, car_grid
 from thesis_rl.car.loop import CarRunConfig
-from thesis_rl.cli import main
 
 
 def test_overrides_are_typed_by_the_fields_default():

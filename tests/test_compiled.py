@@ -136,7 +136,7 @@ def test_a_compiled_run_resumes_to_the_same_metrics(tmp_path, twins):
 def test_figures_compile_reaches_the_chapters_and_no_further(monkeypatch):
     import os
 
-    from thesis_rl import figures
+    from thesis_rl.app import batch
 
     monkeypatch.delenv("THESIS_RL_COMPILE", raising=False)
     seen = []
@@ -145,7 +145,7 @@ def test_figures_compile_reaches_the_chapters_and_no_further(monkeypatch):
         seen.append(os.environ.get("THESIS_RL_COMPILE"))
         return 0
 
-    monkeypatch.setattr(figures, "_run_chapters", run_chapters)
-    assert figures.run_batch("smoke", compile=True) == 0
-    assert figures.run_batch("smoke") == 0
+    monkeypatch.setattr(batch, "_run_chapters", run_chapters)
+    assert batch.run_batch("smoke", compile=True) == 0
+    assert batch.run_batch("smoke") == 0
     assert seen == ["1", None] and "THESIS_RL_COMPILE" not in os.environ

@@ -19,8 +19,8 @@ import torch
 
 import thesis_rl
 from thesis_rl import executors
+from thesis_rl.app.cli import main
 from thesis_rl.car import variants as cv
-from thesis_rl.cli import main
 from thesis_rl.executors import ExecutorError, GridError, executor_from, run_grid
 from thesis_rl.runs import LOCK, LOCK_STALE_S, RunLocked, run_lock, run_path
 
@@ -198,7 +198,7 @@ def test_a_bad_executor_fails_within_seconds_without_writing_runs(tmp_path, monk
     runs = tmp_path / "runs"
     start = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-m", "thesis_rl.cli", *CAR_ARGS, "--executor", "nope", "--runs", str(runs),
+        [sys.executable, "-m", "thesis_rl.app.cli", *CAR_ARGS, "--executor", "nope", "--runs", str(runs),
          "--out", str(tmp_path / "out.json")],
         capture_output=True, text=True, env=_env(), timeout=60,
     )  # fmt: skip
@@ -256,7 +256,7 @@ def test_the_preflight_refuses_workers_that_do_not_see_the_runs_or_run_other_cod
 def test_the_figure_batch_hands_its_executor_and_device_to_every_chapter(
     tmp_path, ray_cluster, monkeypatch, capsys
 ):
-    from thesis_rl import figures
+    from thesis_rl.app import batch
 
     env = executors.batch_environment("local", workers=3, device="cpu")
     assert env == {
@@ -272,7 +272,7 @@ def test_the_figure_batch_hands_its_executor_and_device_to_every_chapter(
         seen.update({k: os.environ.get(k) for k in env})
         return 0
 
-    monkeypatch.setattr(figures, "_run_chapters", chapters)
+    monkeypatch.setattr(batch, "_run_chapters", chapters)
     argv = ["figures", "--profile", "smoke", "--workers", "3", "--device", "cpu", "--quiet"]
     assert main(argv) == 0
     assert seen == env and os.environ["THESIS_RL_DEVICE"] == "cpu"  # (the tests' own setting)

@@ -7,8 +7,9 @@ import json
 import matplotlib.pyplot as plt
 import pytest
 
-from thesis_rl import _io, figures, paths, plots, runs
-from thesis_rl.cli import main
+from thesis_rl import _io, paths, plots, runs
+from thesis_rl.app import batch
+from thesis_rl.app.cli import main
 
 
 @pytest.fixture
@@ -57,9 +58,9 @@ def test_figures_dir_by_profile(root):
 def registered(monkeypatch):
     from thesis_rl import figure_registry
 
-    spec = figures.FigureSpec("test-figure", None, "99_test", "a test figure")
-    monkeypatch.setattr(figure_registry, "FIGURES", (*figures.FIGURES, spec))
-    monkeypatch.setattr(figures, "FIGURES", (*figures.FIGURES, spec))
+    spec = batch.FigureSpec("test-figure", None, "99_test", "a test figure")
+    monkeypatch.setattr(figure_registry, "FIGURES", (*batch.FIGURES, spec))
+    monkeypatch.setattr(batch, "FIGURES", (*batch.FIGURES, spec))
     return spec
 
 
@@ -90,20 +91,20 @@ def test_save_figure_refuses_unregistered_slug(root):
 
 
 def test_figure_registry_is_consistent():
-    slugs = [s.slug for s in figures.FIGURES]
+    slugs = [s.slug for s in batch.FIGURES]
     assert len(slugs) == len(set(slugs)), "duplicate figure slugs"
-    stems = {nb.stem for nb in figures.chapter_notebooks()}
-    for spec in figures.FIGURES:
+    stems = {nb.stem for nb in batch.chapter_notebooks()}
+    for spec in batch.FIGURES:
         assert spec.slug == spec.slug.lower() and " " not in spec.slug
         assert spec.notebook in stems, f"{spec.slug}: notebook {spec.notebook} does not exist"
         assert spec.caption
 
 
 def test_write_index_lists_every_figure(root, registered):
-    index = figures.write_index("quick")
+    index = batch.write_index("quick")
     text = index.read_text()
     assert index == root / "figures" / "INDEX.md"
-    for spec in figures.FIGURES:
+    for spec in batch.FIGURES:
         assert f"`{spec.slug}`" in text
 
 
@@ -151,7 +152,7 @@ def test_summary_of_unfinished_run_raises(root):
 
 def test_cli_list_prints_every_slug(capsys):
     assert main(["figures", "--list"]) == 0
-    assert capsys.readouterr().out.split() == [s.slug for s in figures.FIGURES]
+    assert capsys.readouterr().out.split() == [s.slug for s in batch.FIGURES]
 
 
 def test_cli_unknown_slug_fails_clearly(capsys):

@@ -22,7 +22,7 @@ def test_ruff_check_passes():
 
 
 def test_ruff_format_check_passes():
-    # the notebooks' .py side only: the paired .ipynb is written by thesis_rl.notebooks from it
+    # the notebooks' .py side only: the paired .ipynb is written by thesis_rl.app.notebooks from it
     root = project_root()
     notebooks = sorted(p.relative_to(root).as_posix() for p in (root / "notebooks").glob("*.py"))
     result = _ruff(

@@ -13,11 +13,11 @@ import re
 import jupytext
 import pytest
 
-from thesis_rl import figures, notebooks
+from thesis_rl.app import batch, notebooks
 from thesis_rl.paths import figures_dir
 
-CHAPTERS = sorted(figures.notebooks_dir().glob("[0-9][0-9]_*.py"))
-IPYNBS = sorted(figures.notebooks_dir().glob("[0-9][0-9]_*.ipynb"))
+CHAPTERS = sorted(batch.notebooks_dir().glob("[0-9][0-9]_*.py"))
+IPYNBS = sorted(batch.notebooks_dir().glob("[0-9][0-9]_*.ipynb"))
 
 
 def test_there_are_chapters():
@@ -60,7 +60,7 @@ def test_title_and_final_check_cell(py):
     assert last.cell_type == "code" and last.source.startswith(f"# {notebooks.CHECK_MARKER}")
     recorded = jupytext.read(py.with_suffix(".ipynb")).cells[-1]
     assert recorded.outputs, (
-        f"{py.name}: check cell output not recorded; re-run thesis_rl.notebooks"
+        f"{py.name}: check cell output not recorded; re-run thesis_rl.app.notebooks"
     )
 
 
@@ -68,7 +68,7 @@ def test_title_and_final_check_cell(py):
 def test_overview_names_the_chapter_figures(py):
     nb = jupytext.read(py)
     text = "\n".join(c.source for c in nb.cells if c.cell_type == "markdown")
-    for slug in figures.slugs_for(py.stem):
+    for slug in batch.slugs_for(py.stem):
         assert f"`{slug}`" in text, f"{py.name} does not name its figure `{slug}` in its prose"
         assert f'"{slug}"' in "\n".join(c.source for c in nb.cells if c.cell_type == "code")
 
@@ -78,23 +78,23 @@ def test_smoke_batch_produces_every_listed_figure(smoke_batch, smoke_batch_root)
     figures that run made can satisfy this."""
     out = figures_dir("smoke")
     assert out == smoke_batch / "build" / "figures"
-    for spec in figures.FIGURES:
+    for spec in batch.FIGURES:
         for ext in ("pdf", "png"):
             assert (out / f"{spec.slug}.{ext}").exists(), (
                 f"smoke batch did not make {spec.slug}.{ext}"
             )
     assert (out / "INDEX.md").exists()
-    executed = figures.executed_dir("smoke")
+    executed = batch.executed_dir("smoke")
     assert sorted(p.name for p in executed.glob("*.ipynb")) == [p.name for p in IPYNBS]
 
 
 def test_executed_chapters_carry_each_saved_figure_once(smoke_batch, smoke_batch_root):
-    for path in sorted(figures.executed_dir("smoke").glob("*.ipynb")):
+    for path in sorted(batch.executed_dir("smoke").glob("*.ipynb")):
         nb = json.loads(path.read_text())
         images = [
             o for c in nb["cells"] for o in c.get("outputs", []) if "image/png" in o.get("data", {})
         ]
-        slugs = figures.slugs_for(path.stem)
+        slugs = batch.slugs_for(path.stem)
         assert len(images) >= len(slugs), f"{path.name}: {len(images)} images, {len(slugs)} figures"
         html = "".join(
             "".join(o["data"]["text/html"])
@@ -133,7 +133,7 @@ def test_batch_names_the_failing_notebook_cell_and_error(tmp_path, monkeypatch, 
         "language": "python",
     }
     jupytext.write(nb, tmp_path / "notebooks" / "01_broken.ipynb")
-    assert figures.run_batch(profile="smoke") == 1
+    assert batch.run_batch(profile="smoke") == 1
     err = capsys.readouterr().err
     assert "01_broken.ipynb" in err
     assert 'the cell starting `raise ValueError("the cell that fails")`' in err

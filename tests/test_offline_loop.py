@@ -263,7 +263,7 @@ def test_checkpoint_interval_must_be_a_multiple_of_the_evaluations(cheetah_data,
 
 def test_decoded_actions_are_seeded_and_drawn_without_replacement(cheetah_data):
     from thesis_rl.nets import VAE
-    from thesis_rl.offline.batch_rl import decoded_actions
+    from thesis_rl.offline.plots import decoded_actions
 
     torch.manual_seed(0)
     vae = VAE(17, 6, hidden=(16, 16))

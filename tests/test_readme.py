@@ -7,8 +7,8 @@ import shutil
 
 import pytest
 
-from thesis_rl import figures, report
-from thesis_rl.cli import main
+from thesis_rl.app import batch, report
+from thesis_rl.app.cli import main
 from thesis_rl.paths import project_root
 from thesis_rl.stats import mean_std_text
 
@@ -150,6 +150,6 @@ def test_cli_checks_and_rewrites_the_table(tmp_path, monkeypatch, capsys):
 
 def test_the_figure_index_lists_every_figure():
     index = (ROOT / "figures" / "INDEX.md").read_text(encoding="utf-8")
-    for spec in figures.FIGURES:
+    for spec in batch.FIGURES:
         assert f"[`{spec.slug}`]({spec.slug}.png)" in index, f"figures/INDEX.md lacks {spec.slug}"
     assert "(figures/INDEX.md)" in README.read_text(encoding="utf-8")

@@ -24,10 +24,10 @@ from thesis_rl.envs.car import (
 from thesis_rl.nets import Actor
 from thesis_rl.risk import Distortion, distorted_expectation
 from thesis_rl.risk import cvar_of_quantile_fn as cvar_quantile
-from thesis_rl.toys import batch_rl as batch
 from thesis_rl.toys import cvar as cvar_examples
 from thesis_rl.toys import ddpg_iqn as demos
 from thesis_rl.toys import distributional as dist
+from thesis_rl.toys import extrapolation
 
 torch.set_num_threads(1)
 
@@ -449,9 +449,9 @@ def test_bad_chain_input_raises_a_clear_error():
 
 
 def test_bandit_values_and_dataset():
-    assert batch.bandit_value(0.0, 0.9) == pytest.approx(10.0)
-    assert batch.bandit_value(1.0, 0.5) == pytest.approx(-2.0)
-    data = batch.bandit_dataset(n=500, behaviour_mean=-0.6, behaviour_std=0.05, seed=1)
+    assert extrapolation.bandit_value(0.0, 0.9) == pytest.approx(10.0)
+    assert extrapolation.bandit_value(1.0, 0.5) == pytest.approx(-2.0)
+    data = extrapolation.bandit_dataset(n=500, behaviour_mean=-0.6, behaviour_std=0.05, seed=1)
     assert len(data) == 500 and data.obs_dim == 1 and data.act_dim == 1
     assert abs(float(data.actions.mean()) + 0.6) < 0.01 and float(data.actions.std()) < 0.06
     assert np.all(data.observations == 0) and np.all(data.terminals == 0)
@@ -465,9 +465,11 @@ def test_extrapolation_study_logs_the_policy_and_the_exact_value_of_its_action()
         seed=0,
         device="cpu",
     )
-    out = batch.extrapolation_study(agent, batch.bandit_dataset(n=200), updates=20, log_every=10)
+    out = extrapolation.extrapolation_study(
+        agent, extrapolation.bandit_dataset(n=200), updates=20, log_every=10
+    )
     np.testing.assert_array_equal(out["update"], [10, 20])
-    np.testing.assert_allclose(out["true"], batch.bandit_value(out["action"], 0.9))
+    np.testing.assert_allclose(out["true"], extrapolation.bandit_value(out["action"], 0.9))
     assert np.all(np.isfinite(out["estimate"]))
 
 

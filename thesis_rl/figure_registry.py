@@ -3,7 +3,7 @@
 Every figure is listed once in :data:`FIGURES`: its stable slug, the thesis figure it reproduces
 (draft numbering, finished-thesis number in brackets, or ``None`` for figures the thesis lacks), the
 notebook whose cell produces it, and a caption. :func:`thesis_rl.plots.save_figure` refuses
-unregistered slugs, the batch (:mod:`thesis_rl.figures`) checks that every registered slug was
+unregistered slugs, the batch (:mod:`thesis_rl.app.batch`) checks that every registered slug was
 produced, and ``figures/INDEX.md`` is written from this list.
 """
 

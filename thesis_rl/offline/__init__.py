@@ -5,8 +5,8 @@
 - :mod:`thesis_rl.offline.generate`: the medium HalfCheetah dataset generated here;
 - :mod:`thesis_rl.offline.loop`: the offline training loop (O-DDACVaR and the plain offline baseline),
   the VAE pretraining run, evaluation on the risky HalfCheetah, checkpoints and the run grid;
-- :mod:`thesis_rl.offline.batch_rl`: chapter 05's figures (its one-state example is in
-  :mod:`thesis_rl.toys.batch_rl`);
+- :mod:`thesis_rl.offline.plots`: chapter 05's figures (its one-state example is in
+  :mod:`thesis_rl.toys.extrapolation`);
 - :mod:`thesis_rl.offline.halfcheetah`: chapter 06's grid, results file, checks and figures.
 
 The wing imports the core only (budgets in :mod:`thesis_rl.budgets`, run folders and the grid's

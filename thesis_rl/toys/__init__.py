@@ -7,7 +7,7 @@
 - :mod:`thesis_rl.toys.ddpg_iqn`: the demos of chapter 03 (the deterministic policy gradient on a
   hand-made critic, OU noise, policy evaluation with the IQN critic, distorted expectations, target
   smoothing);
-- :mod:`thesis_rl.toys.batch_rl`: chapter 05's one-state task, where an off-policy critic's
+- :mod:`thesis_rl.toys.extrapolation`: chapter 05's one-state task, where an off-policy critic's
   extrapolation error can be measured against exact values.
 
 The examples use the core (and chapter 05's the offline wing's dataset sampler); the core imports

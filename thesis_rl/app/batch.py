@@ -11,12 +11,12 @@ import sys
 import time
 from pathlib import Path
 
-from ._io import atomic_write_text
-from .figure_registry import FIGURES as FIGURES
-from .figure_registry import FigureSpec as FigureSpec
-from .figure_registry import figure_spec as figure_spec
-from .figure_registry import slugs_for as slugs_for
-from .paths import build_dir, check_profile, figures_dir, project_root
+from .._io import atomic_write_text
+from ..figure_registry import FIGURES as FIGURES
+from ..figure_registry import FigureSpec as FigureSpec
+from ..figure_registry import figure_spec as figure_spec
+from ..figure_registry import slugs_for as slugs_for
+from ..paths import build_dir, check_profile, figures_dir, project_root
 
 
 def notebooks_dir() -> Path:
@@ -138,8 +138,8 @@ def run_batch(
     variables (:func:`thesis_rl.executors.batch_environment`, checked before the first chapter).
     ``compile``: the Car grids train compiled runs (``$THESIS_RL_COMPILE``,
     :func:`thesis_rl.car.grid.car_grid`)."""
-    from .executors import batch_environment
-    from .paths import datasets_dir, runs_dir, runs_root
+    from ..executors import batch_environment
+    from ..paths import datasets_dir, runs_dir, runs_root
 
     check_profile(profile)
     wanted = set(only or [])

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .executors import EXECUTORS
-from .paths import PROFILES
+from ..executors import EXECUTORS
+from ..paths import PROFILES
 
 
 def _executor_options(args: argparse.Namespace) -> dict:
@@ -17,15 +17,15 @@ def _executor_options(args: argparse.Namespace) -> dict:
 
 
 def _figures(args: argparse.Namespace) -> int:
-    from . import figures
-    from .executors import ExecutorError
+    from ..executors import ExecutorError
+    from . import batch
 
     if args.list:
-        for spec in figures.FIGURES:
+        for spec in batch.FIGURES:
             print(spec.slug)
         return 0
     try:
-        return figures.run_batch(
+        return batch.run_batch(
             profile=args.profile,
             only=args.only,
             keep_going=args.keep_going,
@@ -43,10 +43,10 @@ def _figures(args: argparse.Namespace) -> int:
 
 
 def _car(args: argparse.Namespace) -> int:
-    from .agents.ddacvar import DDACVaRConfig
-    from .car import variants as cv
-    from .car.loop import CarRunConfig
-    from .executors import ExecutorError, GridError, executor_from, run_device
+    from ..agents.ddacvar import DDACVaRConfig
+    from ..car import variants as cv
+    from ..car.loop import CarRunConfig
+    from ..executors import ExecutorError, GridError, executor_from, run_device
 
     try:
         cases = [cv.parse_case(c) for c in args.case]
@@ -94,9 +94,9 @@ def _car(args: argparse.Namespace) -> int:
 
 
 def _dataset_generate(args: argparse.Namespace) -> int:
-    from .executors import ExecutorError
-    from .offline import generate as gen
-    from .runs import NonFiniteLossError
+    from ..executors import ExecutorError
+    from ..offline import generate as gen
+    from ..runs import NonFiniteLossError
 
     try:
         made = gen.submit_medium_dataset(
@@ -107,7 +107,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
     except (ValueError, ExecutorError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
         print(f"thesis-rl dataset generate: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, ValueError | ExecutorError) else 1
-    from .offline.datasets import load_minari
+    from ..offline.datasets import load_minari
 
     _print_report(load_minari(dataset.id, root=args.datasets))
     behaviour = dataset.storage.metadata.get("thesis_rl", {}).get("behaviour", {})
@@ -123,7 +123,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
 
 
 def _print_report(data, speed_limit: float = 4.0) -> None:
-    from .offline.datasets import dataset_report
+    from ..offline.datasets import dataset_report
 
     r = dataset_report(data, speed_limit=speed_limit)
     print(f"dataset       {data.metadata.get('dataset_id') or data.metadata.get('name')}")
@@ -137,7 +137,7 @@ def _print_report(data, speed_limit: float = 4.0) -> None:
 
 
 def _dataset_info(args: argparse.Namespace) -> int:
-    from .offline.datasets import DatasetError, load_dataset
+    from ..offline.datasets import DatasetError, load_dataset
 
     try:
         data = load_dataset(args.source)

@@ -1,4 +1,4 @@
-"""Sphinx configuration of the companion's book; :func:`thesis_rl.book.build_book` copies it into the
+"""Sphinx configuration of the companion's book; :func:`thesis_rl.app.book.build_book` copies it into the
 staged source folder. The notebooks are rendered from the executed copies: nothing is executed."""
 
 project = "thesis_rl"
@@ -9,8 +9,8 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.napoleon",
     "sphinx.ext.viewcode",
-    "thesis_rl.book.offline_math",
-    "thesis_rl.book.docstrings",
+    "thesis_rl.app.book.offline_math",
+    "thesis_rl.app.book.docstrings",
 ]
 root_doc = "index"
 exclude_patterns = ["_build", "**.ipynb_checkpoints"]

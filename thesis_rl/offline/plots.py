@@ -2,7 +2,7 @@
 and the spread of the behaviour policy's actions in a state.
 
 Each plotting function returns a matplotlib Figure and writes nothing. The chapter's one-state
-example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.batch_rl`.
+example of extrapolation error is a worked example, in :mod:`thesis_rl.toys.extrapolation`.
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ import copy
 import os
 from pathlib import Path
 
-from ._io import atomic_write_text
-from .figures import KERNEL_ARGUMENTS
+from .._io import atomic_write_text
+from .batch import KERNEL_ARGUMENTS
 
 CHECK_MARKER = "NBVAL_CHECK_OUTPUT"
 
@@ -73,10 +73,10 @@ def inputs_match(py_path: str | os.PathLike) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m thesis_rl.notebooks [--no-record] FILE.py ...``: re-pair the given chapters."""
+    """``python -m thesis_rl.app.notebooks [--no-record] FILE.py ...``: re-pair the given chapters."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m thesis_rl.notebooks", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m thesis_rl.app.notebooks", description=__doc__)
     p.add_argument("files", nargs="+", type=Path)
     p.add_argument("--no-record", action="store_true", help="do not execute; write inputs only")
     args = p.parse_args(argv)

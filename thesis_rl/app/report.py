@@ -31,9 +31,9 @@ from thesis_rl.offline.halfcheetah import load_results as load_halfcheetah_resul
 from thesis_rl.offline.halfcheetah import results_path as halfcheetah_results_path
 from thesis_rl.offline.halfcheetah import summary_rows as halfcheetah_summary_rows
 
-from ._io import atomic_write_text
-from .paths import project_root
-from .stats import mean_std_text
+from .._io import atomic_write_text
+from ..paths import project_root
+from ..stats import mean_std_text
 
 #: The marker comments around the generated section of README.md (everything between is replaced).
 START = "<!-- results: generated from results/*.json by `thesis-rl readme`; do not edit by hand -->"

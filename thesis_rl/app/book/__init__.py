@@ -15,16 +15,21 @@ import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
-from .._io import atomic_write_text
-from ..display import markdown_table
-from ..paths import build_dir, check_profile, project_root
+from ..._io import atomic_write_text
+from ...display import markdown_table
+from ...paths import build_dir, check_profile, project_root
 
 HERE = Path(__file__).resolve().parent
 #: Modules of the package that the API reference leaves out: the command line, the batch and the book.
-NOT_DOCUMENTED = ("thesis_rl.cli", "thesis_rl.book", "thesis_rl.notebooks", "thesis_rl._io")
+NOT_DOCUMENTED = (
+    "thesis_rl.app.cli",
+    "thesis_rl.app.book",
+    "thesis_rl.app.notebooks",
+    "thesis_rl._io",
+)
 #: The chapters' wings: documented beside the core so that every function a chapter shows links
 #: to its highlighted source.
-WINGS = ("thesis_rl.car", "thesis_rl.offline", "thesis_rl.toys", "thesis_rl.figures")
+WINGS = ("thesis_rl.car", "thesis_rl.offline", "thesis_rl.toys", "thesis_rl.app.batch")
 #: Cells the reader does not need: the parameters cell and the one papermill injects.
 HIDDEN_TAGS = ("parameters", "injected-parameters")
 
@@ -44,7 +49,7 @@ def book_dir(profile: str) -> Path:
 def executed_chapters(profile: str) -> list[Path]:
     """The executed copy of every chapter at ``profile``, in chapter order; a clear error naming
     the command that makes them when any is missing or was executed at another profile."""
-    from ..figures import chapter_notebooks, executed_dir
+    from ..batch import chapter_notebooks, executed_dir
 
     folder = executed_dir(profile)
     command = f"thesis-rl figures --profile {profile}"
