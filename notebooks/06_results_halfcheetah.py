@@ -48,10 +48,10 @@ from IPython.display import Markdown, display
 from thesis_rl.agents.bc import bc_loss
 from thesis_rl.budgets import halfcheetah_budget
 from thesis_rl.display import show_source, show_table
+from thesis_rl.envs.relabel import relabel_rewards
 from thesis_rl.envs.risky import RiskyVelocity, penalty_draws
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
-from thesis_rl.offline.datasets import relabel_rewards
 from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
 from thesis_rl.risk import cvar

@@ -9,20 +9,18 @@ import numpy as np
 import pytest
 
 import thesis_rl  # noqa: F401  (registers the envs)
+from thesis_rl.envs.relabel import relabel_rewards, resimulate
 from thesis_rl.envs.risky import RISKY_HALF_CHEETAH_ID
 from thesis_rl.offline.datasets import (
     D4RL_REF_SCORES,
-    DatasetError,
-    OfflineDataset,
     dataset_report,
     infer_env_name,
     load_d4rl,
     load_dataset,
     load_minari,
     normalized_score,
-    relabel_rewards,
-    resimulate,
 )
+from thesis_rl.offline_data import DatasetError, OfflineDataset
 
 
 def record_episode(env_id, seed, steps, scale=1.0):

@@ -12,7 +12,7 @@ from thesis_rl.agents.bc import BC, BCConfig, bc_loss
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaR, ODDACVaRConfig
 from thesis_rl.offline import loop
-from thesis_rl.offline.datasets import OfflineDataset
+from thesis_rl.offline_data import OfflineDataset
 from thesis_rl.runs import (
     NonFiniteLossError,
     TrainingInterrupted,

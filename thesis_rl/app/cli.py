@@ -137,7 +137,8 @@ def _print_report(data, speed_limit: float = 4.0) -> None:
 
 
 def _dataset_info(args: argparse.Namespace) -> int:
-    from ..offline.datasets import DatasetError, load_dataset
+    from ..offline.datasets import load_dataset
+    from ..offline_data import DatasetError
 
     try:
         data = load_dataset(args.source)

@@ -11,7 +11,7 @@ the episode, and is not fined on top).
 
 All fines come from one function, :func:`penalty_draws`, which draws exactly one uniform per step
 whether the step is risky or not. The random stream therefore does not depend on the policy, and the
-env wrappers here and the relabelling of offline datasets (``thesis_rl.offline.datasets.relabel_rewards``),
+env wrappers here and the relabelling of offline datasets (``thesis_rl.envs.relabel.relabel_rewards``),
 which both draw from :func:`penalty_rng`, share one law: an episode stepped after ``reset(seed=s)`` and
 the same transitions relabelled with ``seed=s`` receive the same fines.
 """

@@ -1,7 +1,7 @@
 """Chapters 05–06's wing: training from a fixed dataset, and the HalfCheetah results.
 
-- :mod:`thesis_rl.offline.datasets`: D4RL HDF5 files, local Minari datasets, the thesis's stochastic
-  reward by relabelling, and D4RL-style dataset reports;
+- :mod:`thesis_rl.offline.datasets`: D4RL HDF5 files and local Minari datasets loaded as the core's
+  :class:`~thesis_rl.offline_data.OfflineDataset`, and D4RL-style dataset reports;
 - :mod:`thesis_rl.offline.generate`: the medium HalfCheetah dataset generated here;
 - :mod:`thesis_rl.offline.loop`: the offline training loop (O-DDACVaR and the plain offline baseline),
   the VAE pretraining run, evaluation on the risky HalfCheetah, checkpoints and the run grid;
@@ -9,6 +9,8 @@
   :mod:`thesis_rl.toys.extrapolation`);
 - :mod:`thesis_rl.offline.halfcheetah`: chapter 06's grid, results file, checks and figures.
 
-The wing imports the core only (budgets in :mod:`thesis_rl.budgets`, run folders and the grid's
-processes in :mod:`thesis_rl.runs`, seed summaries in :mod:`thesis_rl.stats`).
+The wing imports the core only (budgets in :mod:`thesis_rl.budgets`, run folders in
+:mod:`thesis_rl.runs`, the dataset form and its sampler in :mod:`thesis_rl.offline_data`, the
+relabelling to the fined task in :mod:`thesis_rl.envs.relabel`, seed summaries in
+:mod:`thesis_rl.stats`).
 """

@@ -1,177 +1,30 @@
-"""Offline datasets: one in-memory form for D4RL files, Minari datasets and the data generated here.
+"""Offline datasets: D4RL files, Minari datasets and the data generated here, loaded as one form.
 
-An :class:`OfflineDataset` is a flat table of N transitions (s, a, r, s', d) that never cross an
-episode boundary, with the episode each transition belongs to and optional per-transition extras
-(the MuJoCo state before the step, the forward velocity of the step) that let rewards be relabelled
-exactly. Every loader returns one, validated: arrays of the right shapes, finite, float32.
+Every loader returns an :class:`~thesis_rl.offline_data.OfflineDataset` (the core's flat table of
+transitions), validated: arrays of the right shapes, finite, float32.
 
 * :func:`load_d4rl` reads a D4RL HDF5 file, :func:`load_minari` a locally installed Minari dataset
   (the project's own generated data lives in ``paths.datasets_dir()`` in Minari's layout), and
   :func:`load_dataset` picks one of the two from its argument.
-* :func:`relabel_rewards` turns the plain env's rewards into the thesis's stochastic ones (a fine for
-  speeding, thesis draft §6.2), drawing the fines as the env wrapper ``envs.risky.RiskyVelocity`` does;
-  where a dataset lacks the forward velocity it re-simulates each transition in MuJoCo, as O-RAAC did.
 * :func:`dataset_report` summarises a dataset as D4RL reports them (returns, normalised score), with
   the share of speeding and of fined steps.
+
+The thesis's stochastic reward on a dataset (relabelling) is beside the fined tasks, in
+:mod:`thesis_rl.envs.relabel`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..envs.risky import check_velocity_args, penalty_rng, velocity_fines
+from ..envs.relabel import resimulate
+from ..offline_data import DatasetError, OfflineDataset
 from ..paths import datasets_dir
-
-
-class DatasetError(ValueError):
-    """A dataset is missing, malformed or does not fit the environment; the message says the remedy."""
-
-
-@dataclass(frozen=True)
-class OfflineDataset:
-    """N transitions as arrays (leading dimension N), ordered by episode.
-
-    ``terminals[i] = 1`` when transition i ends in a true terminal state (no bootstrapping); the end
-    of a truncated episode (a time limit) is not terminal. ``episode_ids[i]`` numbers the episodes
-    0, 1, …; the transitions of one episode are consecutive. ``extras`` holds optional arrays with
-    leading dimension N, for example ``x_velocity`` (the forward speed of each step, from
-    ``info["x_velocity"]``), ``qpos`` and ``qvel`` (the MuJoCo state before the step).
-    ``metadata``: where the data came from (name, env id, source, generation settings).
-    """
-
-    observations: np.ndarray  # (N, obs_dim)
-    actions: np.ndarray  # (N, act_dim)
-    rewards: np.ndarray  # (N,)
-    next_observations: np.ndarray  # (N, obs_dim)
-    terminals: np.ndarray  # (N,)
-    episode_ids: np.ndarray  # (N,)
-    extras: dict[str, np.ndarray] = field(default_factory=dict)
-    metadata: dict[str, Any] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.observations.shape[0])
-
-    @property
-    def obs_dim(self) -> int:
-        """Size of an observation."""
-        return int(self.observations.shape[1])
-
-    @property
-    def act_dim(self) -> int:
-        """Size of an action."""
-        return int(self.actions.shape[1])
-
-    @property
-    def n_episodes(self) -> int:
-        """Number of (possibly partial) episodes the transitions come from."""
-        return int(len(np.unique(self.episode_ids))) if len(self) else 0
-
-    def replace(self, **changes: Any) -> OfflineDataset:
-        """A copy with some fields replaced (e.g. relabelled ``rewards``)."""
-        return dataclasses.replace(self, **changes)
-
-    def validate(self, obs_dim: int | None = None, act_dim: int | None = None) -> OfflineDataset:
-        """Check shapes, lengths, finite values and episode numbering; raise :class:`DatasetError`
-        naming the first problem found, else return the dataset itself."""
-        label = self.metadata.get("name") or self.metadata.get("dataset_id") or "dataset"
-        columns = {
-            "observations": (self.observations, 2),
-            "actions": (self.actions, 2),
-            "rewards": (self.rewards, 1),
-            "next_observations": (self.next_observations, 2),
-            "terminals": (self.terminals, 1),
-            "episode_ids": (self.episode_ids, 1),
-        }
-        for name, (array, ndim) in columns.items():
-            if not isinstance(array, np.ndarray):
-                raise DatasetError(
-                    f"{label}: {name} is a {type(array).__name__}, not a numpy array"
-                )
-            if array.ndim != ndim:
-                want = "(N,)" if ndim == 1 else "(N, dim)"
-                raise DatasetError(f"{label}: {name} has shape {array.shape}, expected {want}")
-            if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
-                raise DatasetError(f"{label}: {name} has non-numeric dtype {array.dtype}")
-        n = len(self.observations)
-        for name, (array, _) in columns.items():
-            if len(array) != n:
-                raise DatasetError(
-                    f"{label}: {name} has {len(array)} rows but observations has {n}; "
-                    "every array needs one row per transition"
-                )
-        for name, array in self.extras.items():
-            if not isinstance(array, np.ndarray) or array.ndim < 1 or len(array) != n:
-                shape = getattr(array, "shape", type(array).__name__)
-                raise DatasetError(
-                    f"{label}: extras[{name!r}] has shape {shape}, expected a leading dimension of {n}"
-                )
-        if n == 0:
-            raise DatasetError(f"{label}: holds no transitions")
-        if self.next_observations.shape != self.observations.shape:
-            raise DatasetError(
-                f"{label}: next_observations has shape {self.next_observations.shape} but "
-                f"observations has {self.observations.shape}"
-            )
-        for what, want, have in (
-            ("observation", obs_dim, self.obs_dim),
-            ("action", act_dim, self.act_dim),
-        ):
-            if want is not None and int(want) != have:
-                raise DatasetError(
-                    f"{label}: {what}s have {have} dimensions but the environment's have {want}; "
-                    "is this dataset from another environment?"
-                )
-        finite = {name: array for name, (array, _) in columns.items() if name != "episode_ids"}
-        finite.update({f"extras[{k!r}]": v for k, v in self.extras.items()})
-        for name, array in finite.items():
-            if np.issubdtype(array.dtype, np.inexact):
-                bad = ~np.isfinite(array)
-                if bad.any():
-                    rows = np.flatnonzero(bad.reshape(n, -1).any(axis=1))
-                    raise DatasetError(
-                        f"{label}: {name} has {int(bad.sum())} non-finite values (NaN or inf), "
-                        f"first at row {int(rows[0])}; clean or regenerate the data"
-                    )
-        if not np.isin(self.terminals, (0, 1)).all():
-            raise DatasetError(f"{label}: terminals must be 0 or 1")
-        ids = self.episode_ids
-        if not np.issubdtype(ids.dtype, np.integer):
-            raise DatasetError(f"{label}: episode_ids has dtype {ids.dtype}, expected integers")
-        steps = np.diff(ids)
-        if ids[0] != 0 or ((steps != 0) & (steps != 1)).any():
-            row = 0 if ids[0] != 0 else int(np.flatnonzero((steps != 0) & (steps != 1))[0]) + 1
-            raise DatasetError(
-                f"{label}: episode_ids must number episodes 0, 1, 2, ... with each episode's "
-                f"transitions consecutive; row {row} has id {int(ids[row])}"
-            )
-        return self
-
-    def episode_returns(self) -> np.ndarray:
-        """The undiscounted return of each episode (E,) float64: the sum of its transitions' rewards."""
-        return np.bincount(
-            self.episode_ids, weights=self.rewards.astype(np.float64), minlength=self.n_episodes
-        )
-
-    def episode_lengths(self) -> np.ndarray:
-        """The number of transitions of each episode (E,) int64."""
-        return np.bincount(self.episode_ids, minlength=self.n_episodes).astype(np.int64)
-
-    def to_float32(self) -> OfflineDataset:
-        """A copy with float32 observations, actions, rewards, next observations and terminals and
-        int64 episode ids; extras keep their dtypes (a float64 MuJoCo state re-simulates exactly)."""
-        f32 = {
-            name: np.asarray(getattr(self, name), dtype=np.float32)
-            for name in ("observations", "actions", "rewards", "next_observations", "terminals")
-        }
-        return self.replace(**f32, episode_ids=np.asarray(self.episode_ids, dtype=np.int64))
-
 
 # --------------------------------------------------------------------------------------------------
 # References and remedies
@@ -636,146 +489,6 @@ def load_dataset(source: str | os.PathLike, **kwargs: Any) -> OfflineDataset:
     if str(source).lower().endswith((".hdf5", ".h5")):
         return load_d4rl(source, **kwargs)
     return load_minari(str(source), **kwargs)
-
-
-# --------------------------------------------------------------------------------------------------
-# Re-simulation and the stochastic reward
-# --------------------------------------------------------------------------------------------------
-
-
-def resimulate(
-    dataset: OfflineDataset, env_id: str = "HalfCheetah-v5", progress: bool = False
-) -> dict[str, Any]:
-    """Step each transition's action in MuJoCo from its state, as O-RAAC relabelled D4RL data.
-
-    The state is ``extras["qpos"]``, ``extras["qvel"]`` when present, else for HalfCheetah the
-    observation alone: qpos = [0, obs[:8]], qvel = obs[8:17] (the x position never affects the
-    dynamics; float32 observations reproduce ``x_velocity`` to about 1e-6). Transitions are stepped
-    in dataset order, so MuJoCo's solver warm start follows the recorded episodes. Returns
-    ``x_velocity`` and ``reward_forward`` (N,) float64 and ``state_from`` ("qpos/qvel" or
-    "observations").
-    """
-    import gymnasium
-    from tqdm import tqdm
-
-    env = gymnasium.make(env_id).unwrapped
-    try:
-        env.reset(seed=0)
-        nq, nv = env.model.nq, env.model.nv
-        n = len(dataset)
-        if "qpos" in dataset.extras and "qvel" in dataset.extras:
-            qpos = np.asarray(dataset.extras["qpos"], dtype=np.float64)
-            qvel = np.asarray(dataset.extras["qvel"], dtype=np.float64)
-            if qpos.shape != (n, nq) or qvel.shape != (n, nv):
-                raise DatasetError(
-                    f"extras qpos {qpos.shape} and qvel {qvel.shape} do not fit {env_id} "
-                    f"(nq = {nq}, nv = {nv}); re-simulate in the env the data came from"
-                )
-            state_from = "qpos/qvel"
-        elif type(env).__name__ == "HalfCheetahEnv" and dataset.obs_dim == nq - 1 + nv:
-            obs = dataset.observations.astype(np.float64)
-            qpos = np.concatenate([np.zeros((n, 1)), obs[:, : nq - 1]], axis=1)  # (N, nq)
-            qvel = obs[:, nq - 1 :]  # (N, nv)
-            state_from = "observations"
-        else:
-            raise DatasetError(
-                f"cannot re-simulate in {env_id}: the dataset has no extras qpos/qvel and its "
-                f"{dataset.obs_dim}-dim observations are not a HalfCheetah state; use data with "
-                "infos qpos/qvel or x_velocity"
-            )
-        if dataset.act_dim != int(np.prod(env.action_space.shape)):
-            raise DatasetError(
-                f"the dataset's actions have {dataset.act_dim} dimensions, {env_id}'s "
-                f"{int(np.prod(env.action_space.shape))}"
-            )
-        x_velocity = np.empty(n)
-        reward_forward = np.empty(n)
-        for i in tqdm(
-            range(n), disable=not progress, desc="re-simulating", unit="step", miniters=10_000
-        ):
-            env.set_state(qpos[i], qvel[i])
-            *_, info = env.step(dataset.actions[i])
-            x_velocity[i] = info["x_velocity"]
-            reward_forward[i] = info["reward_forward"]
-    finally:
-        env.close()
-    return {"x_velocity": x_velocity, "reward_forward": reward_forward, "state_from": state_from}
-
-
-def _forward_reward_weight(env_id: str) -> float:
-    """The weight of the forward reward of a gymnasium MuJoCo env (1 for the v5 defaults)."""
-    import gymnasium
-
-    env = gymnasium.make(env_id).unwrapped
-    try:
-        return float(getattr(env, "_forward_reward_weight", 1.0))
-    finally:
-        env.close()
-
-
-def relabel_rewards(
-    dataset: OfflineDataset,
-    variant: str = "thesis",
-    penalty_prob: float = 0.05,
-    penalty: float | None = None,
-    speed_limit: float = 4.0,
-    seed: int = 0,
-    env_id: str = "HalfCheetah-v5",
-    progress: bool = False,
-) -> OfflineDataset:
-    """The thesis's stochastic reward on a dataset of the plain env's rewards (thesis draft §6.2).
-
-    A transition is speeding when its forward velocity exceeds ``speed_limit``: from
-    ``extras["x_velocity"]`` when present, otherwise by :func:`resimulate` in ``env_id``. Fines are
-    drawn by ``envs.risky.penalty_draws`` from ``penalty_rng(seed)``, one uniform per transition in
-    dataset order, so the transitions of an episode stepped in ``thesis_rl/RiskyHalfCheetah-v0`` after
-    ``reset(seed=seed)`` get the fines that episode got. "thesis": the fine (default -100) is added;
-    "oraac": the fine (default -70) is added and the forward reward removed. Adds extras
-    ``speeding``, ``fined``, ``penalty`` (the reward change), ``x_velocity`` if re-simulated; records
-    the settings in ``metadata["relabel"]``.
-    """
-    variant, penalty_prob, penalty, speed_limit = check_velocity_args(
-        variant, penalty_prob, penalty, speed_limit
-    )
-    rng = penalty_rng(seed)
-    if "relabel" in dataset.metadata:
-        raise DatasetError(
-            f"the dataset is already relabelled ({dataset.metadata['relabel']}); relabel the "
-            "dataset as loaded, whose rewards are the plain env's"
-        )
-    dataset.validate()
-    extras = dict(dataset.extras)
-    if "x_velocity" in extras:
-        x_velocity = np.asarray(extras["x_velocity"], dtype=np.float64).reshape(len(dataset))
-        if "reward_forward" in extras:
-            reward_forward = np.asarray(extras["reward_forward"], dtype=np.float64)
-        elif variant == "oraac":
-            reward_forward = _forward_reward_weight(env_id) * x_velocity
-        else:
-            reward_forward = np.zeros(len(dataset))  # unused by the thesis variant
-        speed_from = "x_velocity"
-    else:
-        sim = resimulate(dataset, env_id, progress=progress)
-        x_velocity, reward_forward = sim["x_velocity"], sim["reward_forward"]
-        extras["x_velocity"] = x_velocity
-        speed_from = f"re-simulated in {env_id} from {sim['state_from']}"
-    out = velocity_fines(
-        x_velocity, reward_forward, rng, variant, penalty_prob, penalty, speed_limit
-    )
-    rewards = (dataset.rewards.astype(np.float64) + out["penalty"]).astype(np.float32)
-    extras.update(
-        speeding=out["speeding"], fined=out["fined"], penalty=out["penalty"].astype(np.float32)
-    )
-    relabel = {
-        "variant": variant,
-        "penalty_prob": penalty_prob,
-        "penalty": penalty,
-        "speed_limit": speed_limit,
-        "seed": int(seed),
-        "speed_from": speed_from,
-    }
-    metadata = {**dataset.metadata, "relabel": relabel}
-    return dataset.replace(rewards=rewards, extras=extras, metadata=metadata).validate()
 
 
 def dataset_report(

@@ -114,7 +114,7 @@ def halfcheetah_grid(
 def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple[str, Any, dict]:
     """The profile's generated medium dataset: made (or reused) under ``datasets/``, as one task on
     the grids' executor (:func:`~.generate.submit_medium_dataset`), loaded here as an
-    :class:`~thesis_rl.offline.datasets.OfflineDataset` (plain rewards) and reported as D4RL does.
+    :class:`~thesis_rl.offline_data.OfflineDataset` (plain rewards) and reported as D4RL does.
     Returns (dataset id, dataset, report)."""
     from .datasets import dataset_report
     from .generate import submit_medium_dataset

@@ -41,11 +41,10 @@ from ..agents.common import speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
-from ..draws import integers
 from ..executors import train_runs
 from ..nets import VAE
+from ..offline_data import DatasetSampler, OfflineDataset
 from ..quantile import quantile_midpoints
-from ..replay import Batch
 from ..risk import cvar
 from ..runs import (
     NonFiniteLossError,
@@ -55,7 +54,6 @@ from ..runs import (
     get_run,
     register_hash_layout,
 )
-from .datasets import OfflineDataset
 
 #: The agents by name, each with the config type it takes (:func:`build_agent` picks the agent
 #: class): O-DDACVaR (VAE + perturbation actor + IQN critic); DDACVaR without a behaviour model (its
@@ -198,7 +196,7 @@ def training_dataset(
     config: OfflineRunConfig, base: OfflineDataset | None = None
 ) -> OfflineDataset:
     """The dataset of ``config`` with its rewards relabelled by the run's stochastic fine."""
-    from .datasets import relabel_rewards
+    from ..envs.relabel import relabel_rewards
 
     if base is None:
         base, _ = load_base_dataset(config.dataset)
@@ -219,43 +217,6 @@ def with_fingerprint(
             f"{config.dataset_hash}: the dataset changed; rebuild the configs from it"
         )
     return dataclasses.replace(config, dataset_hash=fp)
-
-
-class DatasetSampler:
-    """Uniform minibatches of a fixed dataset, with its own seeded generator (checkpointed)."""
-
-    def __init__(self, dataset: OfflineDataset, seed: int, device="cpu"):
-        def t(a):
-            return torch.as_tensor(np.asarray(a, np.float32), device=device)
-
-        self.obs, self.act = t(dataset.observations), t(dataset.actions)
-        self.rew, self.next_obs = t(dataset.rewards).reshape(-1), t(dataset.next_observations)
-        self.done = t(dataset.terminals).reshape(-1)
-        self.size = len(dataset)
-        if self.size == 0:
-            raise ValueError("cannot sample from an empty dataset")
-        self.generator = torch.Generator()  # on the CPU: the same minibatches on any device
-        self.generator.manual_seed(seed)
-
-    def sample(self, batch_size: int) -> Batch:
-        """A minibatch of ``batch_size`` transitions drawn uniformly with replacement."""
-        idx = integers(self.size, (batch_size,), self.generator, self.obs.device)  # (B,)
-        return Batch(
-            self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.done[idx]
-        )
-
-    def state_dict(self) -> dict:
-        """The generator's state (the data itself is the dataset's)."""
-        return {"generator": self.generator.get_state(), "size": self.size}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore a state saved by :meth:`state_dict`."""
-        if state["size"] != self.size:
-            raise ValueError(
-                f"the checkpoint sampled a dataset of {state['size']} transitions, this one has "
-                f"{self.size}: resume with the same dataset"
-            )
-        self.generator.set_state(state["generator"])
 
 
 # --- the VAE, trained once per dataset and seed -------------------------------------------------------

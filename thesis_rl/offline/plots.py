@@ -11,8 +11,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from ..offline_data import OfflineDataset
 from ..plots import COLORS
-from .datasets import OfflineDataset
 
 
 def decoded_actions(

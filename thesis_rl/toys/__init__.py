@@ -10,6 +10,6 @@
 - :mod:`thesis_rl.toys.extrapolation`: chapter 05's one-state task, where an off-policy critic's
   extrapolation error can be measured against exact values.
 
-The examples use the core (and chapter 05's the offline wing's dataset sampler); the core imports
-none of them, so the files the chapters teach from hold only what the thesis defines.
+The examples use the core alone (chapter 05's its fixed dataset and sampler,
+:mod:`thesis_rl.offline_data`); the core imports none of them, so the files the chapters teach from hold only what the thesis defines.
 """

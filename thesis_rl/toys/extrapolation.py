@@ -18,8 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from ..offline.datasets import OfflineDataset
-from ..offline.loop import DatasetSampler
+from ..offline_data import DatasetSampler, OfflineDataset
 from ..plots import COLORS
 
 
