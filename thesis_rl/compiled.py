@@ -27,12 +27,14 @@ compiled, but whole runs only 1.04–1.09× and a ten-run grid not faster (``doc
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Callable
 
 import torch
 
-from .agents.common import smoothed_target_action
+from .agents.common import frozen, gradient_step, smoothed_target_action, soft_update
+from .agents.ddacvar import DDACVaR, actor_taus, uniform_taus
 from .draws import normal
 from .nets import IQNCritic, IQNHead
 from .quantile import quantile_td_loss
@@ -124,7 +126,6 @@ def check_compiler(device) -> None:
                 "torch ship with); or train with compile=False"
             ) from err
         return
-    import shutil
 
     from torch._inductor import config as inductor_config
 
@@ -141,8 +142,6 @@ def check_compiler(device) -> None:
 def supports(agent) -> bool:
     """True for the agents whose update this module compiles: the thesis's DDACVaR itself (not
     this project's options, the static objective or DDPG, whose updates differ)."""
-    from .agents.ddacvar import DDACVaR
-
     return type(agent) is DDACVaR
 
 
@@ -156,8 +155,6 @@ def compiled_update(agent) -> Callable[[Batch], dict[str, torch.Tensor]]:
             "train this agent with compile=False"
         )
     check_compiler(agent.device)
-    from .agents.common import frozen, gradient_step, soft_update
-    from .agents.ddacvar import actor_taus, uniform_taus
 
     c = agent.config
     scalars = dict(

@@ -11,7 +11,7 @@ import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from IPython.display import Code
+from IPython.display import Code, Markdown
 
 
 def source_location(obj: Callable | type) -> tuple[str, str, int]:
@@ -91,6 +91,4 @@ def markdown_table(
 
 def show_table(rows: Sequence[Sequence[Any]], header: Sequence[str], align: str | None = None):
     """:func:`markdown_table` rendered as a Markdown display object (for a notebook cell)."""
-    from IPython.display import Markdown
-
     return Markdown(markdown_table(rows, header, align))

@@ -33,6 +33,7 @@ import dataclasses
 import functools
 import hashlib
 import math
+import multiprocessing
 import os
 import pickle
 import shutil
@@ -42,12 +43,17 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
+from tqdm import tqdm
+
 from ._io import atomic_write_text
 from .paths import datasets_dir, runs_dir
+from .runs import find_run, run_lock, run_path
 
 EXECUTORS = ("local", "ray", "submitit")
 #: The variable naming the executor when a grid is not given one.
@@ -178,8 +184,6 @@ def executor_from(executor: str | None = None, workers: int = 2, **options: Any)
 def run_device(device: Any = None) -> str:
     """The device of a grid's runs: ``device``, else ``$THESIS_RL_DEVICE``, else ``cpu`` (the
     chapters' recorded results are CPU results; a GPU is asked for, never assumed)."""
-    import torch
-
     value = device if device is not None else (os.environ.get(DEVICE_ENV) or "cpu")
     try:
         dev = torch.device(value)
@@ -212,7 +216,6 @@ def _run_task(task: _Task, portable: bool = True) -> tuple:
             os.environ.update(task.env)
         if task.expected is not None:
             _check_answers([_preflight_task(task.tokens or {})], task.tokens or {}, task.expected)
-        from .runs import run_lock
 
         with run_lock(task.lock) if task.lock else contextlib.nullcontext():
             return ("ok", task.fn(task.item))
@@ -239,8 +242,6 @@ def code_fingerprint() -> str:
 
 def _preflight_task(tokens: dict[str, str]) -> dict:
     """On a worker: what it sees of the shared folders, and which code and torch it runs."""
-    import torch
-
     seen = {}
     for path, token in tokens.items():
         try:
@@ -258,8 +259,6 @@ def _preflight_task(tokens: dict[str, str]) -> dict:
 
 def _expected() -> dict:
     """What every worker must run: this process's code and torch."""
-    import torch
-
     return {
         "code": code_fingerprint(),
         "package": str(Path(__file__).resolve().parent),
@@ -345,8 +344,6 @@ class _Local:
             for i, task in enumerate(tasks):
                 yield i, _run_task(task, portable=False)
             return
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(min(self.ex.workers, len(tasks)), mp_context=ctx) as pool:
@@ -575,7 +572,6 @@ def run_grid(
     backend = _connected(ex, shared)
     out: list = [None] * len(items)
     failures: list[Failure] = []
-    from tqdm import tqdm
 
     with contextlib.ExitStack() as stack:
         env = tokens = expected = None
@@ -657,8 +653,6 @@ def grid_executor(
     device = run_device(device)
     if device.startswith("cuda"):
         if ex.name == "local":
-            import torch
-
             if not torch.cuda.is_available():
                 raise ValueError(
                     f"device {device} asked for (--device, or ${DEVICE_ENV}), but torch sees no GPU"
@@ -689,8 +683,6 @@ def train_runs(
     calls ``train(config, progress=False, root=root, device=device)`` while holding the lock of
     the config's run folder. ``kind``: the run kind (default: each config's ``kind``); ``device``:
     :func:`run_device`. Remote workers must see ``root`` and, if it exists, the datasets folder."""
-    from .runs import find_run, run_path
-
     ex, device = grid_executor(executor, workers, device, **options)
     base = Path(root).absolute() if root is not None else runs_dir()
     todo: dict[Path, Any] = {}
@@ -724,8 +716,6 @@ def batch_environment(
     if device is not None:
         env[DEVICE_ENV] = run_device(device)
         if env[DEVICE_ENV].startswith("cuda") and ex.name == "local":
-            import torch
-
             if not torch.cuda.is_available():
                 raise ValueError(f"--device {device}: torch sees no GPU on this machine")
     env.update({OPTION_ENV[k]: str(v) for k, v in ex.options.items() if v is not None})

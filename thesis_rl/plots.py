@@ -8,6 +8,8 @@ from pathlib import Path
 
 import matplotlib as mpl
 import matplotlib.pyplot as plt
+from IPython import get_ipython
+from IPython.display import HTML, display
 
 from ._io import atomic_write
 from .figure_registry import figure_spec
@@ -83,10 +85,6 @@ def save_figure(fig: plt.Figure, slug: str, *, profile: str) -> list[Path]:
 
 def _inline_kernel() -> bool:
     """True inside an IPython kernel whose figures are images in the cell's output (inline)."""
-    try:
-        from IPython import get_ipython
-    except ImportError:
-        return False
     shell = get_ipython()
     return shell is not None and hasattr(shell, "kernel") and "inline" in mpl.get_backend()
 
@@ -96,7 +94,6 @@ def show_in_notebook(fig: plt.Figure, spec) -> None:
     then close it so the inline backend does not show it a second time. Elsewhere: nothing."""
     if not _inline_kernel():
         return
-    from IPython.display import HTML, display
 
     thesis = f", thesis figure {spec.thesis}" if spec.thesis else ""
     display(fig)

@@ -23,6 +23,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from ._io import atomic_write, atomic_write_json, atomic_write_text
 from .paths import runs_dir
 
@@ -140,14 +142,10 @@ class Run:
 
     def save_torch(self, name: str, obj: Any) -> Path:
         """``torch.save`` an artefact atomically (a checkpoint is never half-written)."""
-        import torch
-
         return atomic_write(self.path / name, lambda tmp: torch.save(obj, tmp))
 
     def load_torch(self, name: str, map_location: Any = "cpu") -> Any:
         """``torch.load`` an artefact written by :meth:`save_torch`."""
-        import torch
-
         return torch.load(self.path / name, map_location=map_location, weights_only=False)
 
     def finish(self, summary: Mapping[str, Any]) -> None:

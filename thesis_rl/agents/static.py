@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from ..draws import uniform
+from ..envs.car import ThresholdPolicy
 from ..nets import Actor, IQNCritic
 from ..replay import Batch
 from .common import frozen, gradient_step, soft_update
@@ -236,8 +237,6 @@ class StaticCVaR(DDACVaR):
     def evaluation_policy(self):
         """The noise-free policy to evaluate: a :class:`~thesis_rl.envs.car.ThresholdPolicy` that
         starts at b and tracks c."""
-        from ..envs.car import ThresholdPolicy
-
         return ThresholdPolicy(self.act, self.threshold, self.config.gamma)
 
     def update_threshold(self, start_obs: np.ndarray) -> float:

@@ -11,12 +11,24 @@ import sys
 import time
 from pathlib import Path
 
+import papermill as pm
+from papermill.exceptions import PapermillExecutionError
+
 from .._io import atomic_write_text
+from ..executors import batch_environment
 from ..figure_registry import FIGURES as FIGURES
 from ..figure_registry import FigureSpec as FigureSpec
 from ..figure_registry import figure_spec as figure_spec
 from ..figure_registry import slugs_for as slugs_for
-from ..paths import build_dir, check_profile, figures_dir, project_root
+from ..paths import (
+    build_dir,
+    check_profile,
+    datasets_dir,
+    figures_dir,
+    project_root,
+    runs_dir,
+    runs_root,
+)
 
 
 def notebooks_dir() -> Path:
@@ -84,9 +96,6 @@ def run_notebook(
 
     ``progress``: show papermill's bar over the chapter's cells and forward what the chapter writes
     to stderr (the progress bars of its training runs) to this process's stderr as it comes."""
-    import papermill as pm
-    from papermill.exceptions import PapermillExecutionError
-
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / nb_path.name
     params = {"PROFILE": profile}
@@ -138,9 +147,6 @@ def run_batch(
     variables (:func:`thesis_rl.executors.batch_environment`, checked before the first chapter).
     ``compile``: the Car grids train compiled runs (``$THESIS_RL_COMPILE``,
     :func:`thesis_rl.car.grid.car_grid`)."""
-    from ..executors import batch_environment
-    from ..paths import datasets_dir, runs_dir, runs_root
-
     check_profile(profile)
     wanted = set(only or [])
     for slug in wanted:

@@ -8,9 +8,14 @@ in the executed copies under ``build/notebooks/`` that ``thesis-rl figures`` wri
 
 from __future__ import annotations
 
+import argparse
 import copy
 import os
 from pathlib import Path
+
+import jupytext
+import nbclient
+from jupytext.compare import compare_notebooks
 
 from .._io import atomic_write_text
 from .batch import KERNEL_ARGUMENTS
@@ -19,8 +24,6 @@ CHECK_MARKER = "NBVAL_CHECK_OUTPUT"
 
 
 def _execute_smoke(nb, cwd: Path, timeout: int):
-    import nbclient
-
     env_backup = {k: os.environ.get(k) for k in ("MPLBACKEND", "THESIS_RL_PROFILE")}
     os.environ["MPLBACKEND"] = "Agg"
     os.environ["THESIS_RL_PROFILE"] = "smoke"
@@ -41,8 +44,6 @@ def _execute_smoke(nb, cwd: Path, timeout: int):
 
 def sync(py_path: str | os.PathLike, record: bool = True, timeout: int = 600) -> Path:
     """Write the paired ``.ipynb`` of ``py_path``: same inputs, check-cell outputs recorded at smoke."""
-    import jupytext
-
     py_path = Path(py_path)
     if py_path.suffix != ".py":
         raise ValueError(f"expected a jupytext .py chapter, got {py_path}")
@@ -63,9 +64,6 @@ def sync(py_path: str | os.PathLike, record: bool = True, timeout: int = 600) ->
 
 def inputs_match(py_path: str | os.PathLike) -> None:
     """Raise ``AssertionError`` (jupytext's comparison) if the pair's inputs differ."""
-    import jupytext
-    from jupytext.compare import compare_notebooks
-
     py_path = Path(py_path)
     nb_py = jupytext.read(py_path)
     nb_ipynb = jupytext.read(py_path.with_suffix(".ipynb"))
@@ -74,8 +72,6 @@ def inputs_match(py_path: str | os.PathLike) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m thesis_rl.app.notebooks [--no-record] FILE.py ...``: re-pair the given chapters."""
-    import argparse
-
     p = argparse.ArgumentParser(prog="python -m thesis_rl.app.notebooks", description=__doc__)
     p.add_argument("files", nargs="+", type=Path)
     p.add_argument("--no-record", action="store_true", help="do not execute; write inputs only")

@@ -46,6 +46,7 @@ from ..nets import IQNCritic
 from ..quantile import quantile_function
 from ..replay import ReplayBuffer
 from ..risk import Distortion
+from .diagnosis import discounted_return_distribution
 
 
 def budget(profile: str) -> CriticStudyBudget:
@@ -87,8 +88,6 @@ def evaluate_throttle(
 
 def exact_throttle_quantiles(params: CarParams, gamma: float, levels: np.ndarray) -> np.ndarray:
     """Quantiles at ``levels`` of the exact law of Σ_t γ^t r_t from x0 under full throttle."""
-    from .diagnosis import discounted_return_distribution
-
     values, probs, _ = discounted_return_distribution(full_throttle, params, gamma)
     return quantile_function(values, probs, np.asarray(levels, dtype=float))
 

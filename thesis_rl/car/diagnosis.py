@@ -39,8 +39,9 @@ from ..envs.car import (
     trajectory,
 )
 from ..quantile import quantile_function, quantile_midpoints
+from .evaluate import critic_quantiles_at_start
 from .grid import ALPHA
-from .records import run_params
+from .records import agent_name, run_alpha, run_params
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -124,8 +125,6 @@ def critic_quantile_data(agent, params: CarParams, n_levels: int = 200) -> dict:
     W1 = ∫_0^1 |Z(x0, μ(x0); τ) − F^{-1}(τ)| dτ by the midpoint rule (thesis eq. 4.8), with F the
     law of the discounted return (γ of the agent), the quantity the critic is trained on.
     """
-    from .evaluate import critic_quantiles_at_start
-
     gamma = float(agent.config.gamma)
     values, probs, exact = discounted_return_distribution(agent.act, params, gamma)
     taus = quantile_midpoints(n_levels)  # (n_levels,)
@@ -499,8 +498,6 @@ def critic_deviation_table(
 def where_table(runs: Sequence, agents: Mapping[str, Any]) -> str:
     """Where each run's final policy is when its episode ends: agent | seed | arrival | position
     after the time limit | training episodes the run completed."""
-    from .records import agent_name, run_alpha
-
     body = []
     for run in runs:
         final = run.summary()["final"]

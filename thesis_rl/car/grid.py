@@ -20,6 +20,8 @@ from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import ddacvar_config
 from ..budgets import CarBudget, car_budget
 from ..envs.car import CarParams, car_params
+from ..paths import runs_root
+from .loop import CarRunConfig, run_car_grid
 
 #: The CVaR level of every reported statistic and of the CVaR agent (thesis).
 ALPHA = 0.1
@@ -120,8 +122,6 @@ def car_grid(
     (``thesis-rl figures --compile`` sets it) and applies it to the thesis's agent only (this
     project's options stay eager), so eager unless asked.
     """
-    from .loop import CarRunConfig
-
     if compile is None:
         compile = compile_requested() and (
             agent_config is None or type(agent_config) is DDACVaRConfig
@@ -205,9 +205,6 @@ def train_chapter_runs(profile: str, seed: int = 0, progress: bool = True) -> di
     """Train (or fetch from the run cache, :func:`thesis_rl.paths.runs_root`) every run of
     :func:`chapter_grids` at ``profile``, the profile's workers side by side; returns the finished
     runs under the same names, in the same order."""
-    from ..paths import runs_root
-    from .loop import run_car_grid
-
     grids = chapter_grids(profile, seed)
     flat = [c for configs in grids.values() for c in configs]
     runs = iter(run_car_grid(flat, budget(profile).workers, runs_root(profile), progress))

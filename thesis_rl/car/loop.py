@@ -29,11 +29,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ..agents.common import OUNoise, first_nonfinite, loss_floats, speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.ddpg import DDPGConfig
 from ..agents.factory import build_agent, config_from_data
+from ..compiled import compile_seconds, compiled_update
 from ..envs.car import CarEnv, car_params
 from ..executors import train_runs
 from ..replay import ReplayBuffer
@@ -225,8 +227,6 @@ def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=
     update runs compiled (:func:`thesis_rl.compiled.compiled_update`)."""
     agent = build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
     if config.compile:
-        from ..compiled import compiled_update
-
         agent.update = compiled_update(agent)
     return agent
 
@@ -461,9 +461,6 @@ def _train(config, progress, root, checkpoint_every, interrupt_after, device) ->
         resumed_at = loop.step
     else:
         run.write_metrics([])
-    from tqdm import tqdm
-
-    from ..compiled import compile_seconds
 
     start, episodes_here, compiled_before = time.perf_counter(), 0, compile_seconds()
     with tqdm(

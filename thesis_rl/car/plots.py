@@ -18,8 +18,12 @@ import numpy as np
 
 from ..envs.car import CarParams, frontier, plan_policy, trajectory
 from ..plots import COLORS
+from ..risk import cvar
 from ..stats import align_metric, mean_std_over_seeds
+from .checks import THESIS_REPORTED, exact_optimum
+from .diagnosis import discounted_plan_cvar
 from .grid import ALPHA, case_params
+from .records import agent_points, final_returns, run_params
 
 AGENT_COLORS = {
     "Mean": COLORS["risk_neutral"],
@@ -205,8 +209,6 @@ def plot_return_histogram(
 ) -> plt.Figure:
     """Histograms of the final policies' evaluation returns per agent (bars side by side on the
     return lattice), with each agent's mean (solid) and CVaR_α (dashed)."""
-    from ..risk import cvar
-
     fig, ax = plt.subplots()
     arrays = [np.asarray(r, dtype=float).reshape(-1) for r in returns.values()]
     bins = histogram_bins(arrays)
@@ -381,9 +383,6 @@ def case_trajectory_figure(
     """Both agents' final policies in one case (mean ± std over seeds; ``groups`` from
     :func:`thesis_rl.car.records.group_runs`, ``agents``: run name → agent) with the exact optima
     dashed: one plan where the two objectives agree, the mean- and the CVaR-optimal plan where not."""
-    from .checks import exact_optimum
-    from .records import run_params
-
     params = case_params(preset, prob)
     trajs = {
         agent: [trajectory(agents[r.path.name].act, run_params(r))
@@ -424,9 +423,6 @@ def risk_training_figure(
     """One training metric of both agents in one case (mean ± 1 std over seeds), with the value of
     the mean-optimal and the CVaR-optimal plans dashed: their undiscounted statistic for the
     evaluations, their discounted CVaR_0.1 (what an exact critic reports) for ``critic_cvar``."""
-    from .checks import exact_optimum
-    from .diagnosis import discounted_plan_cvar
-
     if metric not in TRAINING_METRICS:
         raise ValueError(f"metric must be one of {sorted(TRAINING_METRICS)}, got {metric!r}")
     ylabel, title, stat = TRAINING_METRICS[metric]
@@ -452,8 +448,6 @@ def case_histogram_figure(
 ) -> plt.Figure:
     """The final policies' returns of both agents in one case, pooled over seeds, each run rolled
     out on its own final evaluation's number of episodes (:func:`thesis_rl.car.records.final_returns`)."""
-    from .records import final_returns
-
     returns, n_seeds, n_episodes = {}, 0, 0
     for agent, alpha in (("Mean", 1.0), ("CVaR", ALPHA)):
         runs = groups.get((preset, prob, agent), [])
@@ -472,9 +466,6 @@ def frontier_figure(
     """The exact frontier of one preset at P = 0.2 with the final policies of every objective (the
     thesis's agents, the iterated target, the static agent), the thesis's reported points, and the
     static optimum over all policies as a dotted level."""
-    from .checks import THESIS_REPORTED
-    from .records import agent_points
-
     points = agent_points(results, preset, 0.2)
     for objective in ("nested", "static"):
         cvar_points = agent_points(results, preset, 0.2, objective=objective)["CVaR"]

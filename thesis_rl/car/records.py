@@ -30,6 +30,7 @@ from .grid import (
     STATIC_RUN,
     budget,
 )
+from .loop import CarRunConfig
 
 #: How a record's policy was chosen: the run's last policy, or the thesis's selected checkpoint.
 SELECTIONS = ("final", "best")
@@ -67,8 +68,6 @@ def run_objective(config: Mapping[str, Any]) -> str:
 def run_recipe(config: Mapping[str, Any]) -> str:
     """Which settings a run used besides its objective: "thesis" (:data:`CAR_AGENT_CONFIG` and
     the grid's run fields), "cruise" (the P = 1 option, :data:`CRUISE_AGENT`), else "variant"."""
-    from .loop import CarRunConfig
-
     agent_cfg = flat_settings(config.get("agent_config") or {})  # every option named
     for name in ("alpha", "objective", "target"):  # the objective has its own field
         agent_cfg.pop(name, None)

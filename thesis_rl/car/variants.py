@@ -25,10 +25,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..agents.factory import (
+    config_fields,  # the DDACVaR configs: every class's fields
+    ddacvar_config,
+)
 from ..display import markdown_table
 from ..paths import runs_root
 from .checks import checks_table, reproduction_checks
 from .grid import ALPHA, CAR_AGENT_CONFIG, GRID_FIELDS, STATIC_AGENT, STATIC_RUN, budget, car_grid
+from .loop import run_car_grid
 from .records import agent_name, results_from_runs, write_results
 
 #: The agents by name, as the chapter calls them: their actor's CVaR level.
@@ -78,8 +83,6 @@ def parse_overrides(items: Sequence[str], cls: type) -> dict[str, Any]:
     Values are read as Python literals and checked against the type of the field's default:
     ``search_candidates=16``, ``kappa=0.01``, ``target=nested``, ``actor_hidden=64,64``.
     """
-    from ..agents.factory import config_fields  # the DDACVaR configs: every class's fields
-
     fields = {n: f for n, f in config_fields(cls).items() if n not in _GRID_FIELDS | _BUDGET_FIELDS}
     out: dict[str, Any] = {}
     for item in items:
@@ -167,8 +170,6 @@ class Variant:
 
     def configs(self) -> list:
         """The runs: the chapter's grid for these cases × agents × seeds, changed as asked."""
-        from ..agents.factory import ddacvar_config
-
         cases = list(self.cases)
         bad = [a for a in self.agents if a not in AGENT_ALPHAS]
         if bad or not self.agents:
@@ -221,8 +222,6 @@ def run_variant(
     """Train the variant's runs (reusing finished ones) and return their results; write them to
     ``out`` (atomically) when given. ``root``: the run cache (default: the chapter's);
     ``executor``, ``device`` and the executor's ``options``: see :func:`~.loop.run_car_grid`."""
-    from .loop import run_car_grid
-
     configs = variant.configs()
     root = runs_root(variant.profile) if root is None else root
     runs = run_car_grid(

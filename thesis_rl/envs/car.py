@@ -33,6 +33,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from thesis_rl.risk import cvar
+
 __all__ = [
     "PRESETS",
     "CarParams",
@@ -481,7 +483,6 @@ def exact_stats(values: Any, probs: Any, alpha: float) -> tuple[float, float]:
     if not (isinstance(alpha, (int, float, np.floating)) and 0.0 < float(alpha) <= 1.0):
         raise ValueError(f"exact_stats: alpha must lie in (0, 1], got {alpha!r}")
     # Imported here so that `import thesis_rl` (which registers the env) does not pull in torch.
-    from thesis_rl.risk import cvar
 
     mean = float(np.dot(values, probs))
     # risk.cvar is exact on atoms: the atom that straddles alpha enters with its part below alpha.

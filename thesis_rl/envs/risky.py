@@ -19,11 +19,17 @@ the same transitions relabelled with ``seed=s`` receive the same fines.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium
+import mujoco
 import numpy as np
+from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
+from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
+from tqdm import tqdm
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -46,8 +52,6 @@ _SILENCED_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
 
 def _mujoco_warning(message: str) -> None:
     if not any(message.startswith(m) for m in _SILENCED_MUJOCO_WARNINGS):
-        import warnings
-
         warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
 
 
@@ -55,8 +59,6 @@ def route_mujoco_warnings() -> None:
     """Send MuJoCo's warnings to Python's ``warnings`` (instead of printing them and appending them to
     ``MUJOCO_LOG.TXT`` in the working folder), dropping the deprecation notice about gymnasium's model
     files that every env construction prints. A handler the user installed is left alone."""
-    import mujoco
-
     if mujoco.get_mju_user_warning() is None:
         mujoco.set_mju_user_warning(_mujoco_warning)
 
@@ -303,8 +305,6 @@ def make_risky_half_cheetah(
     **half_cheetah_kwargs: Any,
 ) -> RiskyVelocity:
     """HalfCheetah-v5 (its keyword arguments pass through) inside :class:`RiskyVelocity`."""
-    from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
-
     # Check first, so that bad settings fail before MuJoCo compiles a model.
     check_velocity_args(variant, penalty_prob, penalty, speed_limit)
     return RiskyVelocity(
@@ -319,8 +319,6 @@ def make_risky_walker2d(
     **walker_kwargs: Any,
 ) -> RiskyPose:
     """Walker2d-v5 (its keyword arguments pass through) inside :class:`RiskyPose`."""
-    from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
-
     check_penalty(penalty_prob, penalty)
     return RiskyPose(Walker2dEnv(**walker_kwargs), penalty_prob, penalty, robust_angle_range)
 
@@ -332,8 +330,6 @@ def make_risky_hopper(
     **hopper_kwargs: Any,
 ) -> RiskyPose:
     """Hopper-v5 (its keyword arguments pass through) inside :class:`RiskyPose`."""
-    from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
-
     check_penalty(penalty_prob, penalty)
     return RiskyPose(HopperEnv(**hopper_kwargs), penalty_prob, penalty, robust_angle_range)
 
@@ -391,7 +387,6 @@ def rollout_risky(
     ):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     episode_seed(seed, 0)  # checks the seed
-    from tqdm import tqdm
 
     n = int(n_episodes)
     returns = np.zeros(n)

@@ -20,7 +20,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+import gymnasium
+import h5py
 import numpy as np
+from minari import MinariDataset
 
 from ..envs.relabel import resimulate
 from ..offline_data import DatasetError, OfflineDataset
@@ -78,8 +81,6 @@ def infer_env_name(metadata: dict[str, Any]) -> str | None:
 
 def _env_dims(env_id: str) -> tuple[int, int, int | None]:
     """(obs_dim, act_dim, time limit) of a registered gymnasium env."""
-    import gymnasium
-
     try:
         spec = gymnasium.spec(env_id)
     except gymnasium.error.Error as e:
@@ -174,8 +175,6 @@ def _column(array: np.ndarray, name: str, file: Path) -> np.ndarray:
 
 def _read_d4rl(file: Path) -> dict[str, Any]:
     """The raw arrays of a D4RL file; h5py's errors come back as DatasetError naming the file."""
-    import h5py
-
     try:
         with h5py.File(file, "r") as f:
             missing = [k for k in D4RL_KEYS if not isinstance(f.get(k), h5py.Dataset)]
@@ -366,8 +365,6 @@ def _read_minari(data: Path) -> tuple[list[Any], dict[str, Any], str | None]:
         raise DatasetError(incomplete % "its data file main_data.hdf5 is missing")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local read: never reach for a hub
     try:
-        from minari import MinariDataset
-
         minari_dataset = MinariDataset(data)
         episodes = list(minari_dataset.iterate_episodes())
         env_spec = minari_dataset.env_spec

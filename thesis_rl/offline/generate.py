@@ -48,16 +48,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import minari
 import numpy as np
+from minari.data_collector import EpisodeBuffer
+from minari.dataset.minari_dataset import parse_dataset_id
+from tqdm import tqdm
 
 from .._io import atomic_write_json
-from ..agents.common import torch_threads
+from ..agents.common import speed_setup, torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
 from ..agents.sac import SAC, SACConfig
 from ..budgets import halfcheetah_budget
-from ..paths import check_profile, datasets_dir
+from ..executors import grid_executor, run_one
+from ..paths import check_profile, datasets_dir, runs_dir
 from ..replay import ReplayBuffer
-from ..runs import Run, canonical_config, config_hash, find_run, get_run, run_path
+from ..runs import (
+    NonFiniteLossError,
+    Run,
+    TrainingInterrupted,
+    canonical_config,
+    config_hash,
+    find_run,
+    get_run,
+    run_path,
+)
 from .datasets import D4RL_REF_SCORES
 
 ENV_ID = "HalfCheetah-v5"
@@ -257,8 +272,6 @@ def behaviour_config(profile: str, seed: int = 0) -> BehaviourConfig:
 def make_env(env_id: str, episode_steps: int):
     """``gymnasium.make(env_id)`` with a time limit of ``episode_steps``, checked to have a flat
     observation and actions in [−1, 1] (the range of the package's tanh actors)."""
-    import gymnasium as gym
-
     try:
         env = gym.make(env_id, max_episode_steps=episode_steps)
     except gym.error.Error as exc:
@@ -398,8 +411,6 @@ def evaluate_gym_policy(
 
 
 def _check_finite(losses: dict[str, float], step: int, n_updates: int) -> None:
-    from ..runs import NonFiniteLossError
-
     for name, value in losses.items():
         if not math.isfinite(value):
             raise NonFiniteLossError(
@@ -562,11 +573,6 @@ def _in_range(value: float, target: tuple[float, float]) -> bool:
 
 
 def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_after) -> Run:
-    from tqdm import tqdm
-
-    from ..agents.common import speed_setup
-    from ..runs import TrainingInterrupted
-
     speed_setup()
     c = config
     run = get_run(c.kind, c.run_key(), root)
@@ -697,9 +703,6 @@ def rollout_episodes(
     Minari ``EpisodeBuffer``s in this module's info convention. Episode e resets with a seed from
     (seed, e) and draws its noise from another; the last episode is cut short (truncated) if
     ``n_transitions`` is not a multiple of the episode length."""
-    from minari.data_collector import EpisodeBuffer
-    from tqdm import tqdm
-
     if not isinstance(n_transitions, int) or n_transitions < 1:
         raise ValueError(f"n_transitions must be a positive integer, got {n_transitions!r}")
     if not isinstance(episode_steps, int) or episode_steps < 1:
@@ -784,16 +787,12 @@ def _minari_root(path: Path) -> Iterator[None]:
 
 def dataset_path(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
     """Where the dataset ``dataset_id`` lives (Minari's layout: ``root/<namespace>/<name>-vN``)."""
-    from minari.dataset.minari_dataset import parse_dataset_id
-
     parse_dataset_id(dataset_id)  # a malformed id fails here, with Minari's message
     return Path(root or datasets_dir()) / dataset_id
 
 
 def load_generated_dataset(dataset_id: str, root: str | os.PathLike | None = None):
     """The complete Minari dataset ``dataset_id`` under ``root`` (default ``datasets/``)."""
-    import minari
-
     path = dataset_path(dataset_id, root)
     if not (path / "data" / "metadata.json").exists():
         raise FileNotFoundError(
@@ -825,10 +824,6 @@ def write_minari_dataset(
     the stored env spec; ``ref_scores``: (random, expert) returns for Minari's normalised score;
     ``algorithm`` and ``how`` describe the behaviour policy in Minari's own fields.
     """
-    import gymnasium as gym
-    import minari
-    from tqdm import tqdm
-
     final = dataset_path(dataset_id, root)
     root = Path(root or datasets_dir())
     root.mkdir(parents=True, exist_ok=True)
@@ -983,9 +978,6 @@ def submit_medium_dataset(
     """:func:`generate_medium_dataset` as one task of :func:`thesis_rl.executors.run_one` on
     ``executor`` (default ``$THESIS_RL_EXECUTOR``, else in this process), holding the behaviour
     run's lock; returns the dataset's id. Remote workers must see both folders."""
-    from ..executors import grid_executor, run_one
-    from ..paths import runs_dir
-
     ex, _ = grid_executor(executor, **options)  # the behaviour agent's device: $THESIS_RL_DEVICE
     folders = (Path(root or datasets_dir()).absolute(), Path(runs_root or runs_dir()).absolute())
     config = behaviour_config(profile, seed)

@@ -34,10 +34,12 @@ from ..budgets import halfcheetah_budget
 from ..display import markdown_table
 from ..paths import check_profile, results_dir, runs_root
 from ..plots import COLORS
+from ..risk import cvar
 from ..runs import canonical_config
-from ..stats import mean_std_text
-from .generate import dataset_id
-from .loop import OfflineRunConfig, with_fingerprint
+from ..stats import align_metric, mean_std_over_seeds, mean_std_text
+from .datasets import dataset_report
+from .generate import dataset_id, submit_medium_dataset
+from .loop import OfflineRunConfig, load_base_dataset, with_fingerprint
 
 #: The CVaR level of the CVaR agent and of every reported statistic (thesis).
 ALPHA = 0.1
@@ -116,10 +118,6 @@ def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple
     the grids' executor (:func:`~.generate.submit_medium_dataset`), loaded here as an
     :class:`~thesis_rl.offline_data.OfflineDataset` (plain rewards) and reported as D4RL does.
     Returns (dataset id, dataset, report)."""
-    from .datasets import dataset_report
-    from .generate import submit_medium_dataset
-    from .loop import load_base_dataset
-
     made_id = submit_medium_dataset(
         profile, seed=seed, runs_root=runs_root(profile), progress=progress
     )
@@ -364,8 +362,6 @@ def plot_training_curves(
     """A metric against gradient updates per agent: mean ± 1 sample std over seeds (each seed held
     at its last evaluation), with horizontal reference lines ``(y, label, colour)`` (dotted) and,
     for a metric that cannot be negative such as a count, the bands clipped at ``floor``."""
-    from ..stats import align_metric, mean_std_over_seeds
-
     fig, ax = plt.subplots(figsize=(7.0, 3.8))
     grid = np.linspace(0.0, float(total_updates), 200)  # (G,)
     for y, text, color in hlines:
@@ -402,8 +398,6 @@ def plot_final_histogram(returns: Mapping[str, np.ndarray], alpha: float = ALPHA
     """Histograms of the final policies' returns, pooled over each agent's seeds: the two O-DDACVaR
     agents in the left panel, the baselines (:data:`BASELINES`) each in a panel of its own scale,
     each with its pooled mean (solid) and pooled CVaR_α (dashed) in the legend below it."""
-    from ..risk import cvar
-
     arrays = {k: np.asarray(v, dtype=float).reshape(-1) for k, v in returns.items()}
     panels = [[k for k in arrays if k not in BASELINES]] + [[k] for k in arrays if k in BASELINES]
     panels = [p for p in panels if p]
@@ -475,8 +469,6 @@ def plot_critic_estimates(
     states against gradient updates (mean ± 1 sample std over seeds), the discounted return its final
     policy obtains in 1000-step episodes (dotted), and the approach V(1 − exp(−n/T)) that the soft
     targets' time constant T predicts for a critic starting at 0 (dashed)."""
-    from ..stats import align_metric, mean_std_over_seeds
-
     labels = [k for k in groups if k in values]
     fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.4), squeeze=False)
     for ax, label in zip(axes[0], labels, strict=True):

@@ -35,12 +35,15 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ..agents.bc import BCConfig
-from ..agents.common import speed_setup, torch_threads
+from ..agents.common import gradient_step, make_adam, speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
+from ..envs.relabel import relabel_rewards
+from ..envs.risky import rollout_risky
 from ..executors import train_runs
 from ..nets import VAE
 from ..offline_data import DatasetSampler, OfflineDataset
@@ -54,6 +57,7 @@ from ..runs import (
     get_run,
     register_hash_layout,
 )
+from .datasets import load_dataset
 
 #: The agents by name, each with the config type it takes (:func:`build_agent` picks the agent
 #: class): O-DDACVaR (VAE + perturbation actor + IQN critic); DDACVaR without a behaviour model (its
@@ -182,8 +186,6 @@ _LOADED: dict[tuple, tuple[OfflineDataset, str]] = {}
 
 def load_base_dataset(source: str) -> tuple[OfflineDataset, str]:
     """The dataset ``source`` (a Minari id or a D4RL path) and its fingerprint, loaded once per process."""
-    from .datasets import load_dataset
-
     key = ("base", source)
     if key not in _LOADED:
         data = load_dataset(source)
@@ -196,8 +198,6 @@ def training_dataset(
     config: OfflineRunConfig, base: OfflineDataset | None = None
 ) -> OfflineDataset:
     """The dataset of ``config`` with its rewards relabelled by the run's stochastic fine."""
-    from ..envs.relabel import relabel_rewards
-
     if base is None:
         base, _ = load_base_dataset(config.dataset)
     return relabel_rewards(
@@ -277,8 +277,6 @@ def train_vae(
 
 
 def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
-    from tqdm import tqdm
-
     speed_setup()
     if dataset is None:
         dataset, _ = load_base_dataset(config.dataset)
@@ -291,7 +289,6 @@ def _train_vae(config: VAERunConfig, dataset, root, progress, device) -> Run:
     run = get_run("vae", config, root)
     torch.manual_seed(config.seed)
     vae = VAE(dataset.obs_dim, dataset.act_dim, config.latent_dim, config.vae_hidden).to(device)
-    from ..agents.common import gradient_step, make_adam
 
     opt = make_adam(vae.parameters(), config.vae_lr)
     gen = torch.Generator()  # on the CPU: the same draws on any device
@@ -350,8 +347,6 @@ def evaluate_offline(
     estimate at their start states. ``detailed`` adds the returns themselves and, with
     ``config.value_episodes > 0``, the critic's estimate beside the discounted return of 1000-step
     episodes from their start states."""
-    from ..envs.risky import rollout_risky
-
     gamma = config.agent_config.gamma
     out = rollout_risky(
         agent.act, n_episodes, config.episode_steps, seed, env_id=RISKY_ENV,
@@ -455,8 +450,6 @@ def train_offline(
 
 
 def _train(config, base, root, progress, checkpoint_every, interrupt_after, device) -> Run:
-    from tqdm import tqdm
-
     speed_setup()
     device = torch.device(device) if device is not None else torch.device("cpu")
     data = training_dataset(config, base)

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from matplotlib.ticker import NullFormatter
 from scipy.special import ndtr
 from torch import nn
 
@@ -27,9 +29,10 @@ from ..agents.ddacvar import DDACVaRConfig, iqn_critic_loss, iqn_td_target, unif
 from ..agents.ddpg import q_actor_loss
 from ..envs.car import BatchedCar, CarParams, car_step
 from ..nets import IQNCritic
-from ..quantile import quantile_function
+from ..plots import COLORS
+from ..quantile import quantile_function, quantile_midpoints
 from ..replay import ReplayBuffer
-from ..risk import as_distortion, distorted_expectation, sample_taus
+from ..risk import as_distortion, distorted_expectation, distortion_weight, sample_taus
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -436,10 +439,6 @@ def plot_dpg_quadratic_critic(
     """Figure ``dpg-quadratic-critic``: the quadratic critic over (v, a) at x = 1 with its argmax,
     the actor before and after ``len(run["objective"]) - 1`` DPG steps (arrows: ∇_a Q at μ(x)), and
     the actions at three probe states converging to their argmax."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-
     n_steps = len(run["probe_actions"]) - 1
     v_grid = np.asarray(v_grid)
     fig, (ax_q, ax_p) = plt.subplots(1, 2, figsize=(8.4, 3.3))
@@ -482,8 +481,6 @@ def plot_ou_noise(
 ):
     """Figure ``ou-noise``: two OU paths per episode of ``episodes`` and the spread over all paths
     ``paths`` (E, steps, n_paths) against the closed form (dashed)."""
-    import matplotlib.pyplot as plt
-
     k_steps = np.arange(1, paths.shape[1] + 1)
     spread = paths.std(axis=2)  # (E, steps)
     fig, (ax_path, ax_std) = plt.subplots(1, 2, figsize=(8.0, 3.2), sharey=False)
@@ -511,10 +508,6 @@ def plot_iqn_car_quantiles(
 ):
     """Figure ``iqn-car-quantiles``: per policy, the IQN critic's quantile function at the start
     state against the exact one, ``curves[name] = (learned, exact)``; the lowest ``alpha`` shaded."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-
     fig, axes = plt.subplots(1, len(curves), figsize=(11.0, 3.3), sharey=True)
     for ax, (name, (learned, exact)) in zip(axes, curves.items(), strict=True):
         ax.plot(levels, exact, color=COLORS["exact"], label=r"exact $F^{-1}_{Z^\mu(x_0)}$")
@@ -533,12 +526,6 @@ def plot_iqn_car_quantiles(
 def plot_actor_tau_samples(pooled: Mapping[str, np.ndarray], distortions: Sequence):
     """Figure ``actor-tau-samples``: the pooled actor levels of each distortion as a histogram,
     beside the distortion's density g'(u)."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-    from ..quantile import quantile_midpoints
-    from ..risk import distortion_weight
-
     fig, axes = plt.subplots(1, len(distortions), figsize=(11.0, 2.6), sharex=True)
     u_grid = quantile_midpoints(400)
     bins = np.linspace(0, 1, 41)
@@ -566,11 +553,6 @@ def plot_risk_estimate_samples(
 ):
     """Figure ``risk-estimate-samples``: the K = 8 estimates of full throttle's CVaR_0.1 (eq. 3.12)
     against the exact value and the safe policy's 20, and each distortion's spread against K."""
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
-
-    from ..plots import COLORS
-
     fig, (ax_h, ax_s) = plt.subplots(1, 2, figsize=(8.4, 3.2))
     edges = -10.0 + 2.5 * (np.arange(-21, 14) - 0.5)  # K = 8 averages of atoms 20 apart
     ax_h.hist(

@@ -8,6 +8,7 @@ myst-nb into ``build/book/<profile>/html`` without executing anything: the outpu
 
 from __future__ import annotations
 
+import importlib
 import json
 import pkgutil
 import re
@@ -15,9 +16,14 @@ import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
+from sphinx.cmd.build import build_main
+
+import thesis_rl
+
 from ..._io import atomic_write_text
 from ...display import markdown_table
 from ...paths import build_dir, check_profile, project_root
+from ..batch import chapter_notebooks, executed_dir
 
 HERE = Path(__file__).resolve().parent
 #: Modules of the package that the API reference leaves out: the command line, the batch and the book.
@@ -49,8 +55,6 @@ def book_dir(profile: str) -> Path:
 def executed_chapters(profile: str) -> list[Path]:
     """The executed copy of every chapter at ``profile``, in chapter order; a clear error naming
     the command that makes them when any is missing or was executed at another profile."""
-    from ..batch import chapter_notebooks, executed_dir
-
     folder = executed_dir(profile)
     command = f"thesis-rl figures --profile {profile}"
     chapters = chapter_notebooks()
@@ -79,8 +83,6 @@ def _executed_profile(path: Path) -> str | None:
 def source_link_target(obj_path: str) -> str:
     """The book's page of highlighted source for ``thesis_rl.mod.sub.Qual.name``, with its anchor
     (the module pages of ``sphinx.ext.viewcode``)."""
-    import importlib
-
     parts = obj_path.split(".")
     for i in range(len(parts) - 1, 0, -1):
         module = ".".join(parts[:i])
@@ -202,8 +204,6 @@ def _fmt(value) -> str:
 
 def documented_modules() -> tuple[list[str], list[str]]:
     """The package's modules for the API reference: (core, wings), each sorted."""
-    import thesis_rl
-
     names = [m.name for m in pkgutil.walk_packages(thesis_rl.__path__, "thesis_rl.")]
     names = [n for n in names if not n.startswith(NOT_DOCUMENTED)]
     wings = [n for n in names if n.startswith(WINGS)]
@@ -250,8 +250,6 @@ def stage(profile: str, source: Path) -> Path:
 def build_book(profile: str = "quick", out: str | Path | None = None, quiet: bool = True) -> Path:
     """Build the book of ``profile`` from its executed chapters and return its ``index.html``.
     Warnings are errors. ``out``: the site's folder (default ``build/book/<profile>/html``)."""
-    from sphinx.cmd.build import build_main
-
     base = book_dir(profile)
     source = stage(profile, base / "source")
     html = Path(out).expanduser().resolve() if out else base / "html"
