@@ -63,15 +63,8 @@ from thesis_rl.agents.ddacvar import (
 from thesis_rl.agents.ddpg import q_actor_loss, q_critic_loss, q_td_target
 from thesis_rl.car.loop import CarRunConfig
 from thesis_rl.display import show_source
-from thesis_rl.envs.car import (
-    car_params,
-    exact_stats,
-    full_throttle,
-    policy_return_distribution,
-    rollout_policy,
-    safe_policy,
-    trajectory,
-)
+from thesis_rl.envs.car import car_params, full_throttle, rollout_policy, safe_policy
+from thesis_rl.envs.car_exact import exact_stats, policy_return_distribution, trajectory
 from thesis_rl.nets import Actor, IQNCritic
 from thesis_rl.plots import save_figure, use_style
 from thesis_rl.quantile import quantile_function, quantile_midpoints

@@ -63,14 +63,8 @@ from thesis_rl.car.diagnosis import (
 from thesis_rl.car.evaluate import critic_cvar_at_start
 from thesis_rl.car.loop import load_agent
 from thesis_rl.display import show_source
-from thesis_rl.envs.car import (
-    exact_stats,
-    frontier,
-    full_throttle,
-    return_distribution,
-    safe_policy,
-    static_cvar_optimum,
-)
+from thesis_rl.envs.car import full_throttle, safe_policy
+from thesis_rl.envs.car_exact import exact_stats, frontier, return_distribution, static_cvar_optimum
 from thesis_rl.paths import project_root
 from thesis_rl.plots import save_figure, use_style
 

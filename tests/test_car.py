@@ -15,18 +15,20 @@ from thesis_rl.envs.car import (
     BatchedCar,
     CarEnv,
     CarParams,
-    arrival_frontier,
     car_params,
-    exact_stats,
-    frontier,
     full_throttle,
-    min_speeding,
-    optimal_plan,
     plan_policy,
-    policy_return_distribution,
-    return_distribution,
     rollout_policy,
     safe_policy,
+)
+from thesis_rl.envs.car_exact import (
+    arrival_frontier,
+    exact_stats,
+    frontier,
+    min_speeding,
+    optimal_plan,
+    policy_return_distribution,
+    return_distribution,
     trajectory,
 )
 

@@ -19,16 +19,8 @@ from thesis_rl.car import grid as cg  # noqa: E402
 from thesis_rl.car import plots as cp  # noqa: E402
 from thesis_rl.car import records as crec  # noqa: E402
 from thesis_rl.car.loop import CarRunConfig  # noqa: E402
-from thesis_rl.envs.car import (  # noqa: E402
-    car_params,
-    frontier,
-    full_throttle,
-    optimal_plan,
-    plan_policy,
-    return_distribution,
-    safe_policy,
-    trajectory,
-)
+from thesis_rl.envs.car import car_params, full_throttle, plan_policy, safe_policy
+from thesis_rl.envs.car_exact import frontier, optimal_plan, return_distribution, trajectory
 from thesis_rl.runs import config_hash, get_run  # noqa: E402
 
 GAMMA = 0.99

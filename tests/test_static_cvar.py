@@ -24,10 +24,12 @@ from thesis_rl.envs.car import (
     ThresholdPolicy,
     car_params,
     full_throttle,
-    optimal_plan,
-    policy_return_distribution,
     rollout_policy,
     safe_policy,
+)
+from thesis_rl.envs.car_exact import (
+    optimal_plan,
+    policy_return_distribution,
     static_cvar_optimum,
     threshold_return_distribution,
 )

@@ -13,14 +13,8 @@ from thesis_rl import quantile as q
 from thesis_rl.agents import DDACVaR, OUNoise, ddacvar_config
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.ddpg import q_actor_loss
-from thesis_rl.envs.car import (
-    car_params,
-    car_step,
-    full_throttle,
-    policy_return_distribution,
-    safe_policy,
-    trajectory,
-)
+from thesis_rl.envs.car import car_params, car_step, full_throttle, safe_policy
+from thesis_rl.envs.car_exact import policy_return_distribution, trajectory
 from thesis_rl.nets import Actor
 from thesis_rl.risk import Distortion, distorted_expectation
 from thesis_rl.risk import cvar_of_quantile_fn as cvar_quantile

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..display import markdown_table
-from ..envs.car import optimal_plan
+from ..envs.car_exact import optimal_plan
 from ..stats import mean_std_text
 from .grid import ALPHA, CASES, case_params
 from .records import SELECTIONS, as_results, select

@@ -26,18 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..display import markdown_table
-from ..envs.car import (
-    BatchedCar,
-    CarParams,
-    _reset_policy,
-    exact_stats,
-    full_throttle,
-    min_speeding,
-    plan_policy,
-    return_distribution,
-    safe_policy,
-    trajectory,
-)
+from ..envs.car import BatchedCar, CarParams, _reset_policy, full_throttle, plan_policy, safe_policy
+from ..envs.car_exact import exact_stats, min_speeding, return_distribution, trajectory
 from ..quantile import quantile_function, quantile_midpoints
 from .evaluate import critic_quantiles_at_start
 from .grid import ALPHA

@@ -20,12 +20,10 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import speed
-from ..envs.car import (
-    CarParams,
-    ThresholdPolicy,
+from ..envs.car import CarParams, ThresholdPolicy, rollout_policy
+from ..envs.car_exact import (
     exact_stats,
     policy_return_distribution,
-    rollout_policy,
     threshold_return_distribution,
     trajectory,
 )

@@ -16,7 +16,8 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..envs.car import CarParams, frontier, plan_policy, trajectory
+from ..envs.car import CarParams, plan_policy
+from ..envs.car_exact import frontier, trajectory
 from ..plots import COLORS
 from ..risk import cvar
 from ..stats import align_metric, mean_std_over_seeds

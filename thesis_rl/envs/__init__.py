@@ -1,6 +1,8 @@
 """Environments: the Car task of the thesis and the stochastic-penalty MuJoCo tasks of its offline
 chapter, registered with gymnasium as ``thesis_rl/Car-v0``, ``thesis_rl/RiskyHalfCheetah-v0``,
-``thesis_rl/RiskyWalker2d-v0`` and ``thesis_rl/RiskyHopper-v0``."""
+``thesis_rl/RiskyWalker2d-v0`` and ``thesis_rl/RiskyHopper-v0``. The Car's exact answers are in
+:mod:`thesis_rl.envs.car_exact`, the relabelling of a fixed dataset to the fined task in
+:mod:`thesis_rl.envs.relabel`."""
 
 from __future__ import annotations
 
@@ -12,20 +14,12 @@ from .car import (
     CarEnv,
     CarParams,
     PlanPolicy,
-    arrival_frontier,
     car_params,
     car_step,
-    exact_stats,
-    frontier,
     full_throttle,
-    min_speeding,
-    optimal_plan,
     plan_policy,
-    policy_return_distribution,
-    return_distribution,
     rollout_policy,
     safe_policy,
-    trajectory,
 )
 from .risky import (
     RISKY_HALF_CHEETAH_ID,
@@ -78,25 +72,17 @@ __all__ = [
     "PlanPolicy",
     "RiskyPose",
     "RiskyVelocity",
-    "arrival_frontier",
     "car_params",
     "car_step",
     "episode_seed",
-    "exact_stats",
-    "frontier",
     "full_throttle",
-    "min_speeding",
-    "optimal_plan",
     "penalty_draws",
     "penalty_rng",
     "plan_policy",
-    "policy_return_distribution",
     "register_envs",
-    "return_distribution",
     "rollout_policy",
     "rollout_risky",
     "route_mujoco_warnings",
     "safe_policy",
-    "trajectory",
     "velocity_fines",
 ]
