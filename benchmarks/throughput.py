@@ -4,7 +4,7 @@ Run from the repository root::
 
     python benchmarks/throughput.py            # every case, several repeats (a few minutes)
     python benchmarks/throughput.py --quick    # fewer repeats, under a minute
-    python benchmarks/throughput.py --cases car-ddacvar,vae-halfcheetah --compile --allocator
+    python benchmarks/throughput.py --cases car-ddacvar,vae-halfcheetah
 
 Each case is one registered function (:func:`case`) that builds what it measures and returns a
 step function. The harness builds every case twice, once inside :func:`thesis_rl.speed.reference`
@@ -17,7 +17,8 @@ the peak memory of the tensors it allocates (from the profiler's memory events),
 the achieved step time to the time the FLOPs alone would take at the machine's fp32 matmul rate.
 It prints a table and writes ``benchmarks/results.json`` with the load average before and after.
 
-Not a test: the numbers depend on the machine and on what else runs on it.
+Not a test: the numbers depend on the machine and on what else runs on it. The one-off studies
+(compiled updates, the allocator setting) are ``benchmarks/studies.py``.
 
 To add a case::
 
@@ -325,128 +326,6 @@ def measure(c: Case, repeats: int, quick: bool, gflops: float) -> dict:
     }
 
 
-def measure_compile(repeats: int = 10, steps: int = 200) -> dict:
-    """The Car's DDACVaR update compiled (:mod:`thesis_rl.compiled`) against eager (the optimised
-    kernels): steady-state updates/s, interleaved in this process after both warmed up, the
-    speed-up as the median of the per-repeat ratios; and the compile time of a worker process,
-    in two fresh processes sharing one new inductor cache (cold: nothing cached; warm: the
-    second process finds the first one's code)."""
-    import tempfile
-
-    from thesis_rl import compiled
-
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
-        first = []
-        for _ in range(2):
-            out = subprocess.run(
-                [sys.executable, __file__, "--child-compile", "1"], env=env,
-                capture_output=True, text=True, check=True,
-            )  # fmt: skip
-            first.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    buffer = _random_buffer(2, 1)
-    eager = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu")
-    agent = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu")
-    fns = {"eager": lambda: eager.update(buffer.sample(128))}
-    update = compiled.compiled_update(agent)
-    fns["compiled"] = lambda: update(buffer.sample(128))
-    rates, ratios = {"eager": [], "compiled": []}, []
-    for name in ("eager", "compiled"):
-        _rate(fns[name], 50, False)  # warm-up (and this process's compile)
-    for r in range(repeats):
-        order = ("eager", "compiled") if r % 2 == 0 else ("compiled", "eager")
-        got = {name: _rate(fns[name], steps, False) for name in order}
-        for name, rate in got.items():
-            rates[name].append(rate)
-        ratios.append(got["compiled"] / got["eager"])
-    eager_rate, compiled_rate = (float(np.median(rates[k])) for k in ("eager", "compiled"))
-    cold, warm = first[0]["compile_seconds"], first[1]["compile_seconds"]
-    saving = 1.0 / eager_rate - 1.0 / compiled_rate  # seconds per update
-    return {
-        "note": "DDACVaR Car update (batch 128, N = N' = 32, K = 8), eager optimised vs "
-        "thesis_rl.compiled, one thread, alternating repeats",
-        "eager_updates_per_s": eager_rate,
-        "compiled_updates_per_s": compiled_rate,
-        "eager_spread": [float(min(rates["eager"])), float(max(rates["eager"]))],
-        "compiled_spread": [float(min(rates["compiled"])), float(max(rates["compiled"]))],
-        "speedup": float(np.median(ratios)),
-        "speedup_spread": [float(min(ratios)), float(max(ratios))],
-        "compile_seconds_cold": cold,
-        "compile_seconds_warm": warm,
-        "break_even_updates_cold": cold / saving if saving > 0 else None,
-        "load_average": list(os.getloadavg()),
-    }
-
-
-def _child_compile(_: str) -> None:
-    """One fresh process: the seconds its first compiled updates spend compiling."""
-    from thesis_rl import compiled
-
-    torch.set_num_threads(1)
-    speed_setup()
-    agent, buffer = DDACVaR(2, 1, CAR_AGENT_CONFIG, seed=0, device="cpu"), _random_buffer(2, 1)
-    update = compiled.compiled_update(agent)
-    start = time.perf_counter()
-    for _ in range(2):  # a critic step, then a critic and an actor step
-        update(buffer.sample(128))
-    print(json.dumps({"compile_seconds": compiled.compile_seconds(),
-                      "first_updates_seconds": time.perf_counter() - start}))  # fmt: skip
-
-
-def measure_compile_grid(seeds: str = "0-4", compiled_first: bool = False) -> dict:
-    """End to end: ``thesis-rl car --profile quick --case draft:0.2 --seeds 0-4 --workers 2``
-    (both agents: ten runs on two workers), eager and with ``--compile``, one after the other
-    (``compiled_first``: in that order), each in a fresh process, a fresh runs folder and a fresh
-    inductor cache (each worker compiles cold); wall times, the runs' median time and updates/s,
-    and each run's final policy side by side."""
-    import tempfile
-
-    modes = ("compiled", "eager") if compiled_first else ("eager", "compiled")
-    out: dict = {
-        "note": "ten quick Car runs (draft, P = 0.2, Mean and CVaR, seeds " + seeds + ") on two "
-        f"local workers, {modes[0]} then {modes[1]}, fresh runs folders",
-        "order": list(modes),
-        "load_average_start": list(os.getloadavg()),
-    }
-    finals = {}
-    for mode in modes:
-        with tempfile.TemporaryDirectory() as root:  # its own inductor cache: compiled cold
-            env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(Path(root) / "inductor")}
-            results = Path(root) / "results.json"
-            cmd = [
-                sys.executable, "-c", "import sys; from thesis_rl.app.cli import main; sys.exit(main())",
-                "car", "--profile", "quick", "--case", "draft:0.2", "--seeds", seeds,
-                "--workers", "2", "--runs", str(Path(root) / "runs"), "--out", str(results),
-                "--selection", "final",
-            ] + (["--compile"] if mode == "compiled" else [])  # fmt: skip
-            start = time.perf_counter()
-            done = subprocess.run(cmd, capture_output=True, text=True, env=env)
-            out[f"{mode}_seconds"] = time.perf_counter() - start
-            if done.returncode != 0:
-                raise RuntimeError(f"the {mode} grid failed:\n{done.stderr[-2000:]}")
-            out[f"{mode}_report"] = done.stdout.strip().splitlines()[-4:]
-            summaries = [json.loads(f.read_text()) for f in Path(root).glob("runs/*/summary.json")]
-            out[f"{mode}_runs"] = {
-                "median_train_seconds": float(np.median([x["train_seconds"] for x in summaries])),
-                "median_updates_per_s": float(
-                    np.median([x["updates_per_second"] for x in summaries])
-                ),
-                "compile_seconds": sorted(x.get("compile_seconds", 0.0) for x in summaries),
-            }
-            records = json.loads(results.read_text())["records"]
-            finals[mode] = {
-                f"{r['agent']} seed {r['seed']}": {
-                    k: r[k] for k in ("mean", "cvar_0.1", "speeding_steps", "reached")
-                }
-                for r in records
-                if r["selection"] == "final"
-            }
-    out["finals"] = finals
-    out["speedup"] = out["eager_seconds"] / out["compiled_seconds"]
-    out["load_average_end"] = list(os.getloadavg())
-    return out
-
-
 def measure_device(device: str = "cuda", repeats: int = 5) -> dict:
     """The updates of the thesis's agents on ``device`` (a GPU where one exists; the CPU makes
     the same measurement for comparison), optimised kernels, median updates/s over ``repeats``
@@ -485,90 +364,6 @@ def measure_device(device: str = "cuda", repeats: int = 5) -> dict:
     return out
 
 
-def measure_allocator(repeats: int = 4) -> dict:
-    """The reference Car update in fresh processes with glibc's default allocator settings and with
-    :func:`thesis_rl.speed.keep_freed_memory`, alternating (a process setting, so it cannot
-    be switched inside one process like the implementations)."""
-    rates = {"default": [], "keep_freed_memory": []}
-    for r in range(repeats):
-        order = ("default", "keep_freed_memory") if r % 2 == 0 else ("keep_freed_memory", "default")
-        for name in order:
-            out = subprocess.run(
-                [sys.executable, __file__, "--child-allocator", name],
-                capture_output=True, text=True, check=True,
-            )  # fmt: skip
-            rates[name].append(float(out.stdout.split()[-1]))
-    return {
-        "note": "reference DDACVaR Car update (updates/s), fresh process each, alternating",
-        **{f"{k}_steps_per_s": float(np.median(v)) for k, v in rates.items()},
-        **{f"{k}_spread": [float(min(v)), float(max(v))] for k, v in rates.items()},
-    }
-
-
-def measure_car_run(repeats: int = 2) -> dict:
-    """End to end: one Car run of chapter 04's grid at profile quick (draft preset, P = 0.2, the
-    CVaR agent, seed 0), trained by ``train_car`` in a fresh process into a temporary runs folder,
-    with the reference and with the optimised building blocks, alternating. Also checks that both
-    give the same metrics and final evaluation."""
-    import tempfile
-
-    times = {"reference": [], "optimised": []}
-    digests = set()
-    for r in range(repeats):
-        order = ("reference", "optimised") if r % 2 == 0 else ("optimised", "reference")
-        for name in order:
-            with tempfile.TemporaryDirectory() as root:
-                out = subprocess.run(
-                    [sys.executable, __file__, "--child-car-run", name, "--out", root],
-                    capture_output=True, text=True, check=True,
-                )  # fmt: skip
-            seconds, digest = out.stdout.split()[-2:]
-            times[name].append(float(seconds))
-            digests.add(digest)
-    ref, opt = (float(np.median(times[k])) for k in ("reference", "optimised"))
-    return {
-        "note": "train_car wall time of one quick Car run (draft, P = 0.2, α = 0.1, seed 0)",
-        "reference_seconds": ref,
-        "optimised_seconds": opt,
-        "reference_spread": [min(times["reference"]), max(times["reference"])],
-        "optimised_spread": [min(times["optimised"]), max(times["optimised"])],
-        "speedup": ref / opt,
-        "same_results": len(digests) == 1,
-    }
-
-
-def _child_car_run(name: str, root: str) -> None:
-    import hashlib
-
-    from thesis_rl.car.grid import car_grid
-    from thesis_rl.car.loop import train_car
-
-    config = next(
-        c
-        for c in car_grid("quick", seeds=[0])
-        if (c.preset, c.penalty_prob) == ("draft", 0.2) and c.agent_config.alpha < 1.0
-    )
-    start = time.perf_counter()
-    with speed.reference(name == "reference"):
-        run = train_car(config, progress=False, root=root)
-    seconds = time.perf_counter() - start
-    record = json.dumps([run.metrics(), run.summary()["final"]], sort_keys=True, default=str)
-    print(seconds, hashlib.sha256(record.encode()).hexdigest()[:16])
-
-
-def _child_allocator(name: str) -> None:
-    torch.set_num_threads(1)
-    with speed.reference():
-        speed_setup()  # denormals only: the reference leaves the allocator alone
-        if name == "keep_freed_memory":
-            from thesis_rl.speed import keep_freed_memory
-
-            keep_freed_memory()
-        step = car_ddacvar()
-        _rate(step, 40, True)
-        print(_rate(step, 300, True))
-
-
 def _table(results: dict) -> str:
     lines = [
         f"{'case':24s} {'unit':>9s} {'optimised/s':>12s} {'reference/s':>12s} {'speed-up':>9s} "
@@ -593,35 +388,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
     parser.add_argument("--repeats", type=int, default=None, help="alternating repeats per case")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument(
-        "--compile", action="store_true",
-        help="also time the compiled Car update against eager, and its compile time",
-    )  # fmt: skip
-    parser.add_argument(
-        "--compile-grid", type=int, default=0, metavar="N",
-        help="also time N pairs of ten quick Car runs on two workers, eager and compiled, the order "
-        "alternating from pair to pair (about 12 minutes a pair); the pairs add to those recorded",
-    )  # fmt: skip
-    parser.add_argument("--allocator", action="store_true", help="also time the allocator setting")
-    parser.add_argument(
-        "--car-run", type=int, default=0, metavar="N",
-        help="also time N alternating pairs of a whole quick Car run (about 1 minute each)",
-    )  # fmt: skip
     parser.add_argument("--out", type=Path, default=RESULTS, help="where to write the results")
-    parser.add_argument("--child-allocator", default=None, help=argparse.SUPPRESS)
-    parser.add_argument("--child-car-run", default=None, help=argparse.SUPPRESS)
-    parser.add_argument("--child-compile", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.child_allocator:
-        return _child_allocator(args.child_allocator)
-    if args.child_car_run:
-        return _child_car_run(args.child_car_run, str(args.out))
-    if args.child_compile:
-        return _child_compile(args.child_compile)
     names = list(CASES) if args.cases is None else [n for n in args.cases.split(",") if n]
     unknown = sorted(set(names) - set(CASES))
     if unknown:
         parser.error(f"unknown case(s) {unknown}; the cases are {sorted(CASES)}")
+    if not names:
+        parser.error("no case chosen (the one-off studies are benchmarks/studies.py)")
     if args.quick:
         names = [n for n in names if CASES[n].quick_steps > 0]
     repeats = args.repeats or (3 if args.quick else 7)
@@ -650,47 +424,24 @@ def main(argv: list[str] | None = None) -> None:
     for name in names:
         results["cases"][name] = measure(CASES[name], repeats, args.quick, gflops)
         print(f"{name}: done ({time.time() - started:.0f} s)", file=sys.stderr)
-    if args.compile:
-        results["compile"] = measure_compile()
-    if args.compile_grid:
-        recorded = (
-            json.loads(args.out.read_text()).get("compile_grid", {}) if args.out.exists() else {}
-        )
-        pairs = list(recorded.get("pairs", []))
-        for _ in range(args.compile_grid):
-            pairs.append(measure_compile_grid(compiled_first=len(pairs) % 2 == 1))
-            pairs[-1]["measured"] = time.strftime("%Y-%m-%d %H:%M")
-        ratios = [p["eager_seconds"] / p["compiled_seconds"] for p in pairs]
-        results["compile_grid"] = {
-            "note": "pairs of ten-run grids, eager and compiled; speedup = eager / compiled seconds",
-            "pairs": pairs,
-            "speedups": ratios,
-            "median_speedup": float(np.median(ratios)),
-        }
     if torch.cuda.is_available():  # every run reports the GPU's numbers where there is one
         results["cuda"] = measure_device("cuda", 3 if args.quick else 5)
     else:
         results["cuda"] = {"available": False, "note": "torch sees no GPU on this machine"}
-    if args.allocator:
-        results["allocator"] = measure_allocator()
-    if args.car_run:
-        results["car_run"] = measure_car_run(args.car_run)
     results["load_average_end"] = list(os.getloadavg())
     results["seconds"] = time.time() - started
     print(_table(results))
-    extras = ("compile", "compile_grid", "cuda", "allocator", "car_run")
-    for key in extras:
-        if key in results:
-            results[key]["measured"] = time.strftime("%Y-%m-%d %H:%M")
-            print(key, json.dumps(results[key], indent=1))
+    results["cuda"]["measured"] = time.strftime("%Y-%m-%d %H:%M")
+    print("cuda", json.dumps(results["cuda"], indent=1))
     print(f"load average {results['load_average_start']} → {results['load_average_end']}")
-    if args.out.exists():
-        previous = json.loads(args.out.read_text())
-        if not names:  # only extra studies ran: keep the cases and the machine they were timed on
-            results = {**previous, **{k: results[k] for k in extras if k in results}}
-        else:  # extra studies not repeated this time keep their earlier numbers
-            results.update({k: previous[k] for k in extras if k in previous and k not in results})
-    atomic_write_text(args.out, json.dumps(results, indent=2) + "\n")
+    write_results(results, args.out)
+
+
+def write_results(results: dict, out: Path = RESULTS) -> None:
+    """Write ``results`` into the results file; the studies recorded there that this run did not
+    repeat (``benchmarks/studies.py`` and earlier ones) keep their numbers."""
+    previous = json.loads(out.read_text()) if out.exists() else {}
+    atomic_write_text(out, json.dumps({**previous, **results}, indent=2) + "\n")
 
 
 def _cpu_name() -> str:
