@@ -62,6 +62,7 @@ from thesis_rl.nets import VAE, PerturbationActor
 from thesis_rl.offline import generate, loop
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import plots as offline_plots
+from thesis_rl.offline.behaviour import finished_behaviour_run, load_behaviour_agent
 from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
 from thesis_rl.toys import extrapolation
@@ -213,9 +214,7 @@ _ = save_figure(fig, "halfcheetah-dataset", profile=PROFILE)
 # each of a sample of the data's states and take their standard deviation per coordinate.
 
 # %%
-behaviour = generate.load_behaviour_agent(
-    generate.finished_behaviour_run(PROFILE, root=runs_root(PROFILE))
-)
+behaviour = load_behaviour_agent(finished_behaviour_run(PROFILE, root=runs_root(PROFILE)))
 spread = offline_plots.behaviour_action_spread(behaviour.sample_act, BASE, SPREAD_STATES, seed=SEED)
 print("behaviour policy's std of the actions in a state, per coordinate (mean over states):")
 print(np.round(spread.mean(axis=0), 3), "- overall", round(float(spread.mean()), 3))

@@ -15,22 +15,25 @@ import numpy as np
 import pytest
 import torch
 
-from thesis_rl import cli
 from thesis_rl.agents import DDPG, DDPGConfig
+from thesis_rl.app import cli
 from thesis_rl.budgets import HALFCHEETAH_BUDGETS
+from thesis_rl.offline import behaviour
 from thesis_rl.offline import generate as gen
-from thesis_rl.offline.datasets import D4RL_REF_SCORES, normalized_score
-from thesis_rl.offline.generate import (
+from thesis_rl.offline.behaviour import (
     AGENT_FILE,
     CHECKPOINT,
     BehaviourConfig,
     BehaviourTargetMissed,
-    clean_partial_datasets,
     load_behaviour_agent,
-    load_generated_dataset,
     make_env,
-    rollout_episodes,
     train_behaviour,
+)
+from thesis_rl.offline.datasets import D4RL_REF_SCORES, normalized_score
+from thesis_rl.offline.generate import (
+    clean_partial_datasets,
+    load_generated_dataset,
+    rollout_episodes,
     write_minari_dataset,
 )
 from thesis_rl.runs import NonFiniteLossError, TrainingInterrupted, get_run
@@ -268,7 +271,7 @@ def test_behaviour_run_is_deterministic_and_reused(tmp_path, monkeypatch):
     def boom(*args, **kw):
         raise AssertionError("a finished run must not train again")
 
-    monkeypatch.setattr(gen, "_BehaviourLoop", boom)
+    monkeypatch.setattr(behaviour, "_BehaviourLoop", boom)
     assert train_behaviour(_tiny(), root=tmp_path / "a", progress=False).path == a.path
     agent = load_behaviour_agent(a)
     assert isinstance(agent, DDPG) and agent.n_updates == 500
@@ -286,7 +289,7 @@ def test_resumed_run_ends_like_an_uninterrupted_one(tmp_path):
     assert cut.summary()["updates"] == whole.summary()["updates"]
 
 
-TINY_SAC = gen.SACConfig(batch_size=32, critic_hidden=(16, 16), actor_hidden=(16, 16))
+TINY_SAC = behaviour.SACConfig(batch_size=32, critic_hidden=(16, 16), actor_hidden=(16, 16))
 
 
 def test_a_sac_behaviour_run_samples_its_policy_and_resumes_exactly(tmp_path):
@@ -301,7 +304,7 @@ def test_a_sac_behaviour_run_samples_its_policy_and_resumes_exactly(tmp_path):
     row = whole.metrics()[-1]
     assert {"alpha", "entropy", "behaviour_mean", "eval_mean"} <= row.keys()
     agent = load_behaviour_agent(whole)
-    assert isinstance(agent, gen.SAC)
+    assert isinstance(agent, behaviour.SAC)
     # the dataset's actions are draws of the policy: reproducible per seed, not its mode
     a = rollout_episodes(
         agent.act, "HalfCheetah-v5", 40, 20, 0.0, 0, False, sampler=agent.sample_act
@@ -442,8 +445,8 @@ def test_cli_reports_a_missed_target(monkeypatch, capsys):
         ({"exploration_noise": -0.1}, "exploration_noise must be ≥ 0"),
         ({"behaviour_noise": -0.1}, "behaviour_noise must be ≥ 0"),
         ({"agent": "td3"}, "agent must be a SACConfig .* or a DDPGConfig"),
-        ({"agent": gen.SAC_AGENT, "exploration_noise": 0.1}, "SAC explores and collects by"),
-        ({"agent": gen.SAC_AGENT, "behaviour_noise": 0.1}, "SAC explores and collects by"),
+        ({"agent": behaviour.SAC_AGENT, "exploration_noise": 0.1}, "SAC explores and collects by"),
+        ({"agent": behaviour.SAC_AGENT, "behaviour_noise": 0.1}, "SAC explores and collects by"),
         ({"seed": -1}, "seed must be a non-negative integer"),
         ({"replay_capacity": 10}, "must hold at least one batch"),
         ({"checkpoint_every": 0}, "checkpoint_every must be a positive"),
@@ -474,7 +477,7 @@ def test_bad_envs_and_arguments():
     with pytest.raises(FileNotFoundError, match="has not finished"):
         load_behaviour_agent(get_run(_tiny().kind, _tiny().run_key()))
     with pytest.raises(FileNotFoundError, match="make the dataset first"):
-        gen.finished_behaviour_run("smoke")
+        behaviour.finished_behaviour_run("smoke")
     with pytest.raises(ValueError, match="action_noise must be ≥ 0"):
         gen.generate_medium_dataset("smoke", action_noise=-0.5)
 
@@ -489,7 +492,11 @@ def test_run_key_leaves_out_what_cannot_change_the_result():
     assert _tiny(max_steps=300).run_key() != _tiny(max_steps=900).run_key()  # no target: the length
     assert gen.dataset_id("quick") == "thesis_rl/halfcheetah/medium-200k-v1"
     assert gen.dataset_id("full", 2) == "thesis_rl/halfcheetah/medium-seed2-v1"
-    assert gen.behaviour_config("quick") == gen.behaviour_config("full") == BehaviourConfig()
+    assert (
+        behaviour.behaviour_config("quick")
+        == behaviour.behaviour_config("full")
+        == BehaviourConfig()
+    )
 
 
 def test_cli_dataset_info_reports_a_d4rl_file_and_refuses_a_missing_one(tmp_path, capsys):

@@ -96,6 +96,7 @@ def _car(args: argparse.Namespace) -> int:
 def _dataset_generate(args: argparse.Namespace) -> int:
     from ..executors import ExecutorError
     from ..offline import generate as gen
+    from ..offline.behaviour import BehaviourTargetMissed
     from ..runs import NonFiniteLossError
 
     try:
@@ -104,7 +105,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
             executor=args.executor, **_executor_options(args),
         )  # fmt: skip
         dataset = gen.load_generated_dataset(made, args.datasets)
-    except (ValueError, ExecutorError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
+    except (ValueError, ExecutorError, BehaviourTargetMissed, NonFiniteLossError) as exc:
         print(f"thesis-rl dataset generate: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, ValueError | ExecutorError) else 1
     from ..offline.datasets import load_minari
