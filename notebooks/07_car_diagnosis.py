@@ -307,7 +307,7 @@ display(Markdown(critic_study.immediate_table(STUDY)))
 show_source(critic_study.cruise_study)
 
 # %%
-display(Markdown(critic_study.cruise_table(STUDY)))
+display(Markdown(critic_study.cruise_critic_table(STUDY)))
 
 # %% [markdown]
 # **What the four experiments say** (read at profile `quick`; the numbers are in the tables).
@@ -401,7 +401,7 @@ display(Markdown(diagnosis.where_table(GROUPS[CASES[0]] + GROUPS[CASES[1]], AGEN
 # %%
 CRUISE_TARGETS = tuple(t for t in checks.PROJECT_TARGETS if t.recipe == "cruise")
 display(Markdown(checks.summary_table(RESULTS, targets=CRUISE_TARGETS)))
-display(Markdown(checks.cruise_table(RESULTS)))
+display(Markdown(checks.cruise_recipe_table(RESULTS)))
 
 # %% [markdown]
 # The option removes the fines and the retreats; what remains is the last few hundredths of speed

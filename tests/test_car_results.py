@@ -345,7 +345,7 @@ def test_selection_and_cruise_tables_pair_the_records_by_seed():
         == "| draft, P = 1 | Mean | thesis | thesis | -75.0, -75.0, 5.5 | 10.0, 10.0, 0.0 | 1/2 |"
     )
     assert "| draft, P = 1 | Mean | thesis | cruise | 0.0, 0.0, 0.0 | – | 0/0 |" in table
-    cruise = cc.cruise_table(results).splitlines()
+    cruise = cc.cruise_recipe_table(results).splitlines()
     assert cruise[2] == (
         "| Mean | 0 | T 21, 11 fines, return -160 | T 26, 0 fines, return 10 | "
         "T 27, 0 fines, return 0 | – |"

@@ -215,7 +215,7 @@ def test_study_tables_read_the_study_at_the_named_actions_and_levels():
     assert cliff[2] == "| exact | 247.4 | 247.4 | 260.0 | 240.0 | 240.0 |"
     assert cliff[4].startswith("| critic, polyak 0.05, κ 1, P = 1 | 246.4 |")
     assert cs.immediate_table(study).count("\n") == 3
-    cruise = cs.cruise_table(study).splitlines()
+    cruise = cs.cruise_critic_table(study).splitlines()
     assert cruise[0].startswith("| replay | critic's CVaR_0.1 at (x 1, v 0.95), a = 0 |")
     assert cruise[2] == "| P = 0.2 | 180.0 | 191.5 | -11.5 |"
 

@@ -8,7 +8,7 @@
   per seed, and whether enough seeds meet them;
 - :func:`seed_outcomes`: what the seeds' policies do, counted, so that a table never averages a
   seed that never arrives with seeds that do;
-- :func:`summary_table`, :func:`results_table`, :func:`selection_table`, :func:`cruise_table`:
+- :func:`summary_table`, :func:`results_table`, :func:`selection_table`, :func:`cruise_recipe_table`:
   the chapters' result tables, each a :func:`thesis_rl.display.markdown_table`.
 """
 
@@ -385,7 +385,7 @@ def selection_table(results: Mapping[str, Any] | str | Path) -> str:
     return markdown_table(rows, header)
 
 
-def cruise_table(results: Mapping[str, Any] | str | Path, preset: str = "draft") -> str:
+def cruise_recipe_table(results: Mapping[str, Any] | str | Path, preset: str = "draft") -> str:
     """P = 1 seed by seed: agent | seed | the recipe's final and selected policy | the cruise
     option's final and selected policy (each :func:`arrival_text` with its return)."""
     results = as_results(results)

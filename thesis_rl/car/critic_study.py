@@ -441,7 +441,7 @@ def immediate_table(study: dict) -> str:
     return _action_table(study, study["exact_immediate"], study["immediate"], wanted)
 
 
-def cruise_table(study: dict) -> str:
+def cruise_critic_table(study: dict) -> str:
     """The critic's CVaR_0.1 of the fine-free cruise, trained with and without the fines, against
     the plan's exact value."""
     x, v = study["cruise_state"]
