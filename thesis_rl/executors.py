@@ -24,6 +24,9 @@ every failure. A bar counts finished tasks whatever the executor.
 
 Which executor trained a run never enters its config: a run's folder and numbers are the same
 everywhere (the tests train one grid with each executor and compare).
+
+One job, one file: the three executors share one interface, the preflight and the task wrapper,
+and read best side by side, hence its length.
 """
 
 from __future__ import annotations
