@@ -81,7 +81,7 @@ def frontier_table(points: Sequence[Mapping[str, float]]) -> str:
 
 
 def static_optimum_table(optimum: Mapping[str, Any]) -> str:
-    """The rows of :func:`thesis_rl.envs.car.static_cvar_optimum`: threshold b | the least
+    """The rows of :func:`thesis_rl.envs.car_exact.static_cvar_optimum`: threshold b | the least
     shortfall E[(b − G)^+] over all policies | the Rockafellar–Uryasev value b − shortfall/α."""
     rows = [(f"{r['b']:.0f}", f"{r['shortfall']:.3f}", f"{r['ru']:.2f}") for r in optimum["table"]]
     header = ("threshold b", "min shortfall E[(b − G)^+]", "b − shortfall/α")
@@ -327,7 +327,7 @@ def summary_table(
     """One row per target: case | exact optimum | thesis | this project | target met. The exact
     optimum is the plan the agent's objective prefers (the CVaR-optimal plan for both CVaR agents:
     the static optimum over history-dependent policies is the same plan,
-    :func:`thesis_rl.envs.car.static_cvar_optimum`); this project is :func:`seed_outcomes` of the
+    :func:`thesis_rl.envs.car_exact.static_cvar_optimum`); this project is :func:`seed_outcomes` of the
     records the target reads."""
     results = as_results(results)
     checks = reproduction_checks(results, None, min_fraction, targets)

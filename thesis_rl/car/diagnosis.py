@@ -379,7 +379,7 @@ def plan_landscape(
     params: CarParams, levels: Sequence[float] = (0.2, 0.1, 0.05, 0.01), max_arrival: int = 27
 ) -> list[dict[str, Any]]:
     """For each arrival step T up to ``max_arrival``: the fewest speeding transitions n with which a
-    plan arrives then (:func:`thesis_rl.envs.car.min_speeding`), and the exact mean and CVaR at
+    plan arrives then (:func:`thesis_rl.envs.car_exact.min_speeding`), and the exact mean and CVaR at
     each of ``levels`` of that plan's (undiscounted) return."""
     out = []
     for arrival, n_fast in sorted(min_speeding(params).items()):

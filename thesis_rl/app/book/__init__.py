@@ -33,9 +33,10 @@ NOT_DOCUMENTED = (
     "thesis_rl.app.notebooks",
     "thesis_rl._io",
 )
-#: The chapters' wings: documented beside the core so that every function a chapter shows links
-#: to its highlighted source.
-WINGS = ("thesis_rl.car", "thesis_rl.offline", "thesis_rl.toys", "thesis_rl.app.batch")
+#: The chapters' wings and the application: documented beside the core so that every function a
+#: chapter shows links to its highlighted source.
+WINGS = ("thesis_rl.car", "thesis_rl.offline", "thesis_rl.toys")
+APPLICATION = ("thesis_rl.app",)
 #: Cells the reader does not need: the parameters cell and the one papermill injects.
 HIDDEN_TAGS = ("parameters", "injected-parameters")
 
@@ -202,26 +203,34 @@ def _fmt(value) -> str:
     return "–" if value is None else str(value)
 
 
-def documented_modules() -> tuple[list[str], list[str]]:
-    """The package's modules for the API reference: (core, wings), each sorted."""
+def documented_modules() -> tuple[list[str], list[str], list[str]]:
+    """The package's modules for the API reference by layer: (core, wings, application), each
+    sorted."""
     names = [m.name for m in pkgutil.walk_packages(thesis_rl.__path__, "thesis_rl.")]
-    names = [n for n in names if not n.startswith(NOT_DOCUMENTED)]
-    wings = [n for n in names if n.startswith(WINGS)]
-    core = [n for n in names if n not in wings]
-    return sorted(core), sorted(wings)
+
+    def within(name: str, packages: tuple[str, ...]) -> bool:
+        return any(name == p or name.startswith(p + ".") for p in packages)
+
+    names = [n for n in names if not within(n, NOT_DOCUMENTED)]
+    wings = [n for n in names if within(n, WINGS)]
+    app = [n for n in names if within(n, APPLICATION)]
+    core = [n for n in names if n not in wings and n not in app]
+    return sorted(core), sorted(wings), sorted(app)
 
 
 def api_pages() -> dict[str, str]:
-    """The API reference: one page per module, from its docstrings, under a core and a wings list."""
-    core, wings = documented_modules()
+    """The API reference: one page per module, from its docstrings, listed by layer."""
+    core, wings, app = documented_modules()
     pages = {}
-    for name in core + wings:
+    for name in core + wings + app:
         pages[f"api/{name}.md"] = f"# `{name}`\n\n```{{eval-rst}}\n.. automodule:: {name}\n```\n"
     pages["api/index.md"] = (
-        "# API reference\n\nThe core package, which the chapters teach from, and the chapters' "
-        "wings built on it. Every page links to its highlighted source.\n\n"
+        "# API reference\n\nThe core package, which the chapters teach from, the chapters' "
+        "wings built on it, and the application above both. Every page links to its highlighted "
+        "source.\n\n"
         "```{toctree}\n:caption: Core\n:maxdepth: 1\n\n" + "\n".join(core) + "\n```\n\n"
-        "```{toctree}\n:caption: Chapter wings\n:maxdepth: 1\n\n" + "\n".join(wings) + "\n```\n"
+        "```{toctree}\n:caption: Chapter wings\n:maxdepth: 1\n\n" + "\n".join(wings) + "\n```\n\n"
+        "```{toctree}\n:caption: Application\n:maxdepth: 1\n\n" + "\n".join(app) + "\n```\n"
     )
     return pages
 
