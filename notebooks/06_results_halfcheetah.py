@@ -54,12 +54,13 @@ from thesis_rl.agents.bc import bc_loss
 from thesis_rl.budgets import halfcheetah_budget
 from thesis_rl.claims import Claim, write_claims
 from thesis_rl.display import glue, glue_claim, glue_many, show_source, show_table
+from thesis_rl.envs.relabel import relabel_rewards
 from thesis_rl.envs.risky import RiskyVelocity, penalty_draws
 from thesis_rl.executors import train_runs
 from thesis_rl.offline import critic_gap as gap
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
-from thesis_rl.offline.datasets import relabel_rewards
+from thesis_rl.offline import plots as offline_plots
 from thesis_rl.paths import runs_root
 from thesis_rl.plots import save_figure, use_style
 from thesis_rl.risk import cvar
@@ -170,9 +171,9 @@ for key, name in (("eval_cvar", "tail"), ("eval_mean", "mean"), ("eval_speeding"
 # episodes.
 
 # %%
-fig = hc.plot_training_curves(
+fig = offline_plots.plot_training_curves(
     groups, "eval_cvar", "CVaR$_{0.1}$ of 5 evaluation returns", BUDGET.total_updates,
-    hlines=hc.training_reference_lines("eval_cvar", REPORT, BUDGET.episode_steps),
+    hlines=offline_plots.training_reference_lines("eval_cvar", REPORT, BUDGET.episode_steps),
 )  # fmt: skip
 _ = save_figure(fig, "halfcheetah-training-cvar", profile=PROFILE)
 
@@ -186,9 +187,9 @@ _ = save_figure(fig, "halfcheetah-training-cvar", profile=PROFILE)
 # {glue:text}`06-curve.tail.ddacvar-no-vae.last`.
 
 # %%
-fig = hc.plot_training_curves(
+fig = offline_plots.plot_training_curves(
     groups, "eval_mean", "mean of 5 evaluation returns", BUDGET.total_updates,
-    hlines=hc.training_reference_lines("eval_mean", REPORT, BUDGET.episode_steps),
+    hlines=offline_plots.training_reference_lines("eval_mean", REPORT, BUDGET.episode_steps),
 )  # fmt: skip
 _ = save_figure(fig, "halfcheetah-training-return", profile=PROFILE)
 
@@ -203,9 +204,9 @@ _ = save_figure(fig, "halfcheetah-training-return", profile=PROFILE)
 # {glue:text}`06-curve.mean.ddacvar-no-vae.last`.
 
 # %%
-fig = hc.plot_training_curves(
+fig = offline_plots.plot_training_curves(
     groups, "eval_speeding", "steps above 4 m/s per episode", BUDGET.total_updates,
-    hlines=hc.training_reference_lines("eval_speeding", REPORT, BUDGET.episode_steps), floor=0.0,
+    hlines=offline_plots.training_reference_lines("eval_speeding", REPORT, BUDGET.episode_steps), floor=0.0,
 )  # fmt: skip
 _ = save_figure(fig, "halfcheetah-training-speeding", profile=PROFILE)
 
@@ -268,7 +269,7 @@ for claim in CLAIMS:
 
 # %%
 RETURNS = hc.final_returns(RUNS)
-fig = hc.plot_final_histogram(RETURNS)
+fig = offline_plots.plot_final_histogram(RETURNS)
 _ = save_figure(fig, "halfcheetah-return-histogram", profile=PROFILE)
 
 # %% [markdown]
@@ -320,7 +321,7 @@ show_table(
     ("agent", "seed", "critic's estimate at the start", "discounted return of 1000 steps"),
 )
 T = hc.soft_target_time_constant(hc.AGENT_CONFIG)
-fig = hc.plot_critic_estimates(groups, hc.true_values(RUNS), T)
+fig = offline_plots.plot_critic_estimates(groups, hc.true_values(RUNS), T)
 _ = save_figure(fig, "offline-critic-estimates", profile=PROFILE)
 TRUE = hc.true_values(RUNS)
 glue("06-predicted-mean", TRUE.get("Mean", float("nan")) * (1 - np.exp(-BUDGET.total_updates / T)))
@@ -425,7 +426,7 @@ OBTAINED = ONLY_RUNS[0.005].summary()["obtained"]
 PLATEAUS = {p: gap.plateau(r.metrics()) for p, r in ONLY_RUNS.items()}
 glue("06-gap.updates", f"{BUDGET.critic_only_updates:,}")
 glue_many("06-gap.plateau", {"slow": PLATEAUS[0.005], "fast": PLATEAUS[0.05], "obtained": OBTAINED})
-fig = hc.plot_critic_gap({p: r.metrics() for p, r in ONLY_RUNS.items()}, OBTAINED, BY_SPEED)
+fig = offline_plots.plot_critic_gap({p: r.metrics() for p, r in ONLY_RUNS.items()}, OBTAINED, BY_SPEED)
 _ = save_figure(fig, "offline-critic-gap", profile=PROFILE)
 KEY, NUMBERS = gap.which_explanation(OBTAINED, PLATEAUS, ROLL, LAW)
 GAP = Claim(

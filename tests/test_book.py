@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from thesis_rl import book, figures
+from thesis_rl.app import batch, book
 
 
 class _Page(HTMLParser):
@@ -58,17 +58,17 @@ REPOSITORY = "https://github.com/example-org/thesis_rl"
 
 def test_the_book_builds_and_its_index_links_every_chapter(site):
     index = _parse(site / "index.html")
-    for nb in figures.chapter_notebooks():
+    for nb in batch.chapter_notebooks():
         assert (site / f"{nb.stem}.html").exists(), f"no page for {nb.name}"
         assert f"{nb.stem}.html" in index.links, f"the landing page does not link {nb.stem}"
     assert "results/index.html" in index.links and "api/index.html" in index.links
 
 
-@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("nb", batch.chapter_notebooks(), ids=lambda p: p.stem)
 def test_each_chapter_page_shows_its_figures_and_maths(site, nb):
     path = site / f"{nb.stem}.html"
     text, page = path.read_text(), _parse(path)
-    slugs = figures.slugs_for(nb.stem)
+    slugs = batch.slugs_for(nb.stem)
     assert len(page.images) >= len(slugs)
     for slug in slugs:  # each saved figure is shown once, with its slug under it
         assert text.count(f'<p class="figure-caption"><code>{slug}</code>') == 1, slug
@@ -131,7 +131,7 @@ def test_the_bibliography_page_lists_every_reference(site):
     assert "references.html" in _parse(site / "index.html").links
 
 
-@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("nb", batch.chapter_notebooks(), ids=lambda p: p.stem)
 def test_each_chapter_cites_from_the_bibliography(site, nb):
     html = (site / f"{nb.stem}.html").read_text()
     assert "{cite" not in html, "an unresolved citation role"
@@ -139,7 +139,7 @@ def test_each_chapter_cites_from_the_bibliography(site, nb):
     assert cites, f"{nb.stem} cites nothing from the bibliography"
 
 
-@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("nb", batch.chapter_notebooks(), ids=lambda p: p.stem)
 def test_each_chapter_page_has_launch_download_and_copy_buttons(site, nb):
     page = _parse(site / f"{nb.stem}.html")
     path = f"notebooks/{nb.name}"
@@ -172,7 +172,7 @@ GLUE = re.compile(r"\{glue(?::\w+)?\}`")
 def test_glued_numbers_render_as_text_and_no_role_is_left(site):
     """Every ``{glue:text}`KEY``` a chapter cites became the glued text in the page (a missing
     key fails the build, see below), so no page shows the role itself."""
-    for nb in figures.chapter_notebooks():
+    for nb in batch.chapter_notebooks():
         cited = sum(
             len(GLUE.findall("".join(c["source"])))
             for c in json.loads(nb.read_text())["cells"]
@@ -196,7 +196,7 @@ def _glue_output(name: str, value: str) -> dict:
 
 def _tiny_book(root: Path, cited: str) -> tuple[int, Path]:
     """A one-page book with the book's own Sphinx configuration, built with warnings as errors
-    as :func:`thesis_rl.book.build_book` builds it: a chapter gluing ``demo-value`` and citing
+    as :func:`thesis_rl.app.book.build_book` builds it: a chapter gluing ``demo-value`` and citing
     ``cited``. Returns Sphinx's exit status and the page."""
     from sphinx.cmd.build import build_main
 
@@ -233,7 +233,7 @@ def test_the_books_configuration_renders_a_glued_value_and_fails_on_a_missing_ke
 
 
 def test_docstrings_cite_the_papers_they_name_from_the_bibliography():
-    from thesis_rl.book.docstrings import CITATIONS, cite, normalise
+    from thesis_rl.app.book.docstrings import CITATIONS, cite, normalise
 
     assert cite("(Fu et al. 2020)") == "(:cite:t:`fu2020d4rl`)"
     assert cite("Dabney et al. 2018b, eq. 10") == ":cite:t:`dabney2018qr`, eq. 10"

@@ -19,16 +19,8 @@ from thesis_rl.car import grid as cg  # noqa: E402
 from thesis_rl.car import plots as cp  # noqa: E402
 from thesis_rl.car import records as crec  # noqa: E402
 from thesis_rl.car.loop import CarRunConfig  # noqa: E402
-from thesis_rl.envs.car import (  # noqa: E402
-    car_params,
-    frontier,
-    full_throttle,
-    optimal_plan,
-    plan_policy,
-    return_distribution,
-    safe_policy,
-    trajectory,
-)
+from thesis_rl.envs.car import car_params, full_throttle, plan_policy, safe_policy
+from thesis_rl.envs.car_exact import frontier, optimal_plan, return_distribution, trajectory
 from thesis_rl.runs import config_hash, get_run  # noqa: E402
 
 GAMMA = 0.99
@@ -353,7 +345,7 @@ def test_selection_and_cruise_tables_pair_the_records_by_seed():
         == "| draft, P = 1 | Mean | thesis | thesis | -75.0, -75.0, 5.5 | 10.0, 10.0, 0.0 | 1/2 |"
     )
     assert "| draft, P = 1 | Mean | thesis | cruise | 0.0, 0.0, 0.0 | – | 0/0 |" in table
-    cruise = cc.cruise_table(results).splitlines()
+    cruise = cc.cruise_recipe_table(results).splitlines()
     assert cruise[2] == (
         "| Mean | 0 | T 21, 11 fines, return -160 | T 26, 0 fines, return 10 | "
         "T 27, 0 fines, return 0 | – |"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from thesis_rl.car import checks, claims
-from thesis_rl.offline import batch_rl as br
-from thesis_rl.toys import batch_rl as toy
+from thesis_rl.offline import plots as offline_plots
+from thesis_rl.toys import extrapolation
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 VERDICT = re.compile(r"\{glue:text\}`(0\d-[a-z0-9-]+)(?:\.[a-z0-9-]+)?`")
@@ -44,8 +44,8 @@ def _built() -> set[str]:
         *claims.car_claims(results, car, "quick"),
         *claims.diagnosis_claims(results, project, [], 0.0, "quick"),
         *claims.critic_study_claims(study, "quick"),
-        *toy.extrapolation_claims(studies, -0.6, 0.05, 0.05, "quick"),
-        *br.vae_claims({"normalized_score": 40.0}, np.zeros((2, 6)), 0.0, np.zeros(6),
+        *extrapolation.extrapolation_claims(studies, -0.6, 0.05, 0.05, "quick"),
+        *offline_plots.vae_claims({"normalized_score": 40.0}, np.zeros((2, 6)), 0.0, np.zeros(6),
                        np.zeros(6), "quick"),
     ]  # fmt: skip
     return {c.key for c in built}

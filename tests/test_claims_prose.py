@@ -25,7 +25,7 @@ from pathlib import Path
 import jupytext
 import pytest
 
-from thesis_rl import figures, report
+from thesis_rl.app import batch, report
 from thesis_rl.claims import VERDICT_WORDS, claims_by_key, claims_path, read_claims
 
 #: The results chapters whose prose must cite its numbers and verdicts.
@@ -47,7 +47,7 @@ GLUE_PREFIX = "application/papermill.record/"
 
 
 def _chapter(number: str) -> Path:
-    (path,) = sorted(figures.notebooks_dir().glob(f"{number}_*.py"))
+    (path,) = sorted(batch.notebooks_dir().glob(f"{number}_*.py"))
     return path
 
 
@@ -141,9 +141,9 @@ def test_no_number_about_the_runs_is_typed_into_the_markdown(number):
 # --------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("nb", figures.chapter_notebooks(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("nb", batch.chapter_notebooks(), ids=lambda p: p.stem)
 def test_every_cited_glue_name_is_glued_by_the_executed_chapter(smoke_batch_root, nb):
-    executed = figures.executed_dir("smoke") / nb.name
+    executed = batch.executed_dir("smoke") / nb.name
     glued = _glued(executed)
     cells = _markdown_cells(json.loads(executed.read_text()))
     cited = [name for cell in cells for name in CITE.findall(cell)]
@@ -159,7 +159,7 @@ def test_the_smoke_batch_records_each_chapters_claims(smoke_batch_root, number):
     recorded = claims_by_key(read_claims("smoke"))
     mine = {k: c for k, c in recorded.items() if c["chapter"] == number}
     assert mine, f"chapter {number} recorded no claim at smoke"
-    executed = figures.executed_dir("smoke") / f"{_chapter(number).stem}.ipynb"
+    executed = batch.executed_dir("smoke") / f"{_chapter(number).stem}.ipynb"
     glued = _glued(executed)
     cited = {
         n for cell in _markdown_cells(json.loads(executed.read_text())) for n in CITE.findall(cell)

@@ -11,6 +11,7 @@ from test_offline_loop import _config, make_cheetah_data
 from thesis_rl.offline import critic_gap as cg
 from thesis_rl.offline import halfcheetah as hc
 from thesis_rl.offline import loop
+from thesis_rl.offline import plots as offline_plots
 
 torch.set_num_threads(1)
 
@@ -135,9 +136,13 @@ def test_the_bound_the_break_even_speed_and_the_speeding_from_rest():
     assert hc.speeding_from_rest(base, 10) == pytest.approx(1.0)  # 2 + 1 + 0 over 3 episodes
     with pytest.raises(ValueError, match="101 steps"):
         hc.speeding_from_rest(base, 101)
-    lines = hc.training_reference_lines("eval_speeding", {"speeding_from_rest": 12.0}, 200)
+    lines = offline_plots.training_reference_lines(
+        "eval_speeding", {"speeding_from_rest": 12.0}, 200
+    )
     assert lines[0][0] == 12.0 and "from rest" in lines[0][1]
-    assert hc.training_reference_lines("eval_speeding", {"speeding_share": 0.8}, 200) == []
+    assert (
+        offline_plots.training_reference_lines("eval_speeding", {"speeding_share": 0.8}, 200) == []
+    )
 
 
 def test_chapter_claims_state_uncertainty_and_need_enough_seeds():

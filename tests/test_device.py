@@ -12,9 +12,9 @@ import socket
 import pytest
 import torch
 
-from thesis_rl import cli
 from thesis_rl.agents.common import default_device
 from thesis_rl.agents.ddacvar import DDACVaRConfig
+from thesis_rl.app import cli
 from thesis_rl.car.loop import CarRunConfig, run_config, train_car
 from thesis_rl.executors import on_device
 from thesis_rl.identity import identity

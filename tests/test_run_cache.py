@@ -11,8 +11,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from thesis_rl import run_cache
 from thesis_rl.agents.ddacvar import DDACVaRConfig
+from thesis_rl.app.cli import main
 from thesis_rl.car.loop import CarRunConfig, TrainingInterrupted, train_car
-from thesis_rl.cli import main
 from thesis_rl.runs import LOCK
 
 torch.set_num_threads(1)

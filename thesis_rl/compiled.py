@@ -31,6 +31,7 @@ compiled, but whole runs only 1.04–1.09× and a ten-run grid not faster (``doc
 from __future__ import annotations
 
 import functools
+import shutil
 import time
 from collections.abc import Callable
 
@@ -103,7 +104,6 @@ def check_compiler(device) -> None:
                 "torch ship with); or train with compile=False"
             ) from err
         return
-    import shutil
 
     from torch._inductor import config as inductor_config
 

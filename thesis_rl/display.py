@@ -17,7 +17,7 @@ import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from IPython.display import Code
+from IPython.display import Code, Markdown
 from myst_nb import glue as _myst_glue
 
 
@@ -98,8 +98,6 @@ def markdown_table(
 
 def show_table(rows: Sequence[Sequence[Any]], header: Sequence[str], align: str | None = None):
     """:func:`markdown_table` rendered as a Markdown display object (for a notebook cell)."""
-    from IPython.display import Markdown
-
     return Markdown(markdown_table(rows, header, align))
 
 

@@ -25,6 +25,9 @@ every failure. A bar counts finished tasks whatever the executor.
 
 Which executor trained a run never enters its config: a run's folder and numbers are the same
 everywhere (the tests train one grid with each executor and compare).
+
+One job, one file: the three executors share one interface, the preflight and the task wrapper,
+and read best side by side, hence its length.
 """
 
 from __future__ import annotations
@@ -34,9 +37,11 @@ import dataclasses
 import functools
 import hashlib
 import math
+import multiprocessing
 import os
 import pickle
 import shutil
+import signal
 import socket
 import sys
 import time
@@ -44,11 +49,17 @@ import traceback
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Any
 
+import torch
+from tqdm import tqdm
+
 from ._io import atomic_write_text
+from .locks import run_lock
 from .paths import datasets_dir, runs_dir
+from .runs import find_run, run_path
 
 EXECUTORS = ("local", "ray", "submitit")
 #: The variable naming the executor when a grid is not given one.
@@ -179,8 +190,6 @@ def executor_from(executor: str | None = None, workers: int = 2, **options: Any)
 def run_device(device: Any = None) -> str:
     """The device of a grid's runs: ``device``, else ``$THESIS_RL_DEVICE``, else ``cpu`` (the
     chapters' recorded results are CPU results; a GPU is asked for, never assumed)."""
-    import torch
-
     value = device if device is not None else (os.environ.get(DEVICE_ENV) or "cpu")
     try:
         dev = torch.device(value)
@@ -232,7 +241,6 @@ def _run_task(task: _Task, portable: bool = True) -> tuple:
             os.environ.update(task.env)
         if task.expected is not None:
             _check_answers([_preflight_task(task.tokens or {})], task.tokens or {}, task.expected)
-        from .locks import run_lock
 
         with run_lock(task.lock) if task.lock else contextlib.nullcontext():
             return ("ok", task.fn(task.item))
@@ -259,8 +267,6 @@ def code_fingerprint() -> str:
 
 def _preflight_task(tokens: dict[str, str]) -> dict:
     """On a worker: what it sees of the shared folders, and which code and torch it runs."""
-    import torch
-
     seen = {}
     for path, token in tokens.items():
         try:
@@ -278,8 +284,6 @@ def _preflight_task(tokens: dict[str, str]) -> dict:
 
 def _expected() -> dict:
     """What every worker must run: this process's code and torch."""
-    import torch
-
     return {
         "code": code_fingerprint(),
         "package": str(Path(__file__).resolve().parent),
@@ -372,8 +376,6 @@ def _local_worker(conn: Any) -> None:
 
 def _died(proc: Any, task: _Task) -> tuple:
     """The outcome of a task whose worker ``proc`` ended without answering."""
-    import signal
-
     code = proc.exitcode
     if code is not None and code < 0:
         try:
@@ -412,8 +414,6 @@ class _Local:
             for i, task in enumerate(tasks):
                 yield i, _run_task(task, portable=False)
             return
-        import multiprocessing
-        from multiprocessing.connection import wait
 
         ctx = multiprocessing.get_context("spawn")
         queue, idle, busy = list(enumerate(tasks))[::-1], [], {}  # busy: {conn: (proc, i)}
@@ -688,7 +688,6 @@ def run_grid(
     backend = _connected(ex, shared)
     out: list = [None] * len(items)
     failures: list[Failure] = []
-    from tqdm import tqdm
 
     with contextlib.ExitStack() as stack:
         env = tokens = expected = None
@@ -770,8 +769,6 @@ def grid_executor(
     device = run_device(device)
     if device.startswith("cuda"):
         if ex.name == "local":
-            import torch
-
             if not torch.cuda.is_available():
                 raise ValueError(
                     f"device {device} asked for (--device, or ${DEVICE_ENV}), but torch sees no GPU"
@@ -804,8 +801,6 @@ def train_runs(
     :func:`run_device`, every run's (:func:`on_device`). Remote workers must see ``root`` and, if
     it exists, the datasets folder. Returns every config's finished run
     (:class:`thesis_rl.runs.Run`, its config on that device) in the order given."""
-    from .runs import find_run, run_path
-
     ex, device = grid_executor(executor, workers, device, **options)
     configs = [on_device(c, device) for c in configs]
     base = Path(root).absolute() if root is not None else runs_dir()
@@ -841,8 +836,6 @@ def batch_environment(
     if device is not None:
         env[DEVICE_ENV] = run_device(device)
         if env[DEVICE_ENV].startswith("cuda") and ex.name == "local":
-            import torch
-
             if not torch.cuda.is_available():
                 raise ValueError(f"--device {device}: torch sees no GPU on this machine")
     env.update({OPTION_ENV[k]: str(v) for k, v in ex.options.items() if v is not None})

@@ -15,10 +15,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import platform
 import socket
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from ._io import atomic_write, atomic_write_json, atomic_write_text
 from .identity import _to_jsonable, canonical_config, config_hash, same_identity
@@ -84,7 +87,6 @@ class Run:
 
     def save_torch(self, name: str, obj: Any) -> Path:
         """``torch.save`` an artefact atomically (a checkpoint is never half-written)."""
-        import torch
 
         def save(tmp: Path) -> None:
             torch.save(obj, tmp)
@@ -94,8 +96,6 @@ class Run:
 
     def load_torch(self, name: str, map_location: Any = "cpu") -> Any:
         """``torch.load`` an artefact written by :meth:`save_torch`."""
-        import torch
-
         return torch.load(self.path / name, map_location=map_location, weights_only=False)
 
     def finish(self, summary: Mapping[str, Any], device: Any = None) -> None:
@@ -114,8 +114,6 @@ class Run:
 
 def cpu_model() -> str:
     """The CPU's model name (Linux's ``/proc/cpuinfo``; elsewhere what :mod:`platform` says)."""
-    import platform
-
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -127,8 +125,6 @@ def provenance(device: Any) -> dict[str, Any]:
     """Where a run trained: its device (with the GPU's name on CUDA), torch's version, the host
     and its CPU model, for its summary (the numbers of another device or torch may differ in
     their last bits)."""
-    import torch
-
     dev = torch.device(device)
     out = {
         "device": str(dev),
@@ -139,22 +135,6 @@ def provenance(device: Any) -> dict[str, Any]:
     if dev.type == "cuda":
         out["gpu"] = torch.cuda.get_device_name(dev)
     return out
-
-
-def run_parallel(
-    fn: Callable[[Any], Any],
-    items: list,
-    workers: int = 2,
-    progress: bool = False,
-    desc: str = "runs",
-) -> list:
-    """``[fn(item) for item in items]`` as one grid of :func:`thesis_rl.executors.run_grid` on the
-    executor ``$THESIS_RL_EXECUTOR`` names (default: ``workers`` local processes; 1: this process),
-    with an optional bar counting finished items. ``fn`` and the items must be picklable, and a
-    script calling this needs the usual ``if __name__ == "__main__":`` guard (notebooks do not)."""
-    from .executors import run_grid
-
-    return run_grid(fn, items, workers=workers, progress=progress, desc=desc)
 
 
 def run_path(kind: str, config: Any, root: str | os.PathLike | None = None) -> Path:

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..envs.car import BatchedCar, CarParams, PolicyFn
 from ..nets import IQNCritic
 from ..replay import ReplayBuffer
 from .common import gradient_step, make_adam, make_target, soft_update
@@ -85,3 +86,75 @@ def evaluate_policy_iqn(
         if (step + 1) % c.policy_delay == 0:
             soft_update(critic, critic_targ, c.polyak)
     return critic, losses
+
+
+class ConstantActor(nn.Module):
+    """μ(x) = a for every state (a = 1: full throttle) as a torch actor (no parameters)."""
+
+    def __init__(self, act: float = 1.0):
+        super().__init__()
+        if not -1.0 <= act <= 1.0:
+            raise ValueError(f"the Car's actions lie in [-1, 1], got {act}")
+        self.act = float(act)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs (B, 2) → actions (B, 1)."""
+        return torch.full((obs.shape[0], 1), self.act, dtype=obs.dtype, device=obs.device)
+
+
+def noisy_policy(
+    policy_fn: PolicyFn, noise_std: float, noise_clip: float | None = None, seed: int = 0
+) -> PolicyFn:
+    """clip(μ(x) + ε, −1, 1), ε ~ N(0, σ²) drawn afresh each call (clipped to ±noise_clip if given).
+
+    With ``noise_clip`` it is the policy that TD3's target smoothing evaluates; without, a simple
+    Gaussian behaviour policy.
+    """
+    if noise_std < 0:
+        raise ValueError(f"noise_std must be ≥ 0, got {noise_std}")
+    rng = np.random.default_rng(seed)
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        act = np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1)  # (n,)
+        eps = noise_std * rng.standard_normal(act.shape)  # (n,)
+        if noise_clip is not None:
+            eps = np.clip(eps, -noise_clip, noise_clip)
+        return np.clip(act + eps, -1.0, 1.0)
+
+    policy.reset = getattr(policy_fn, "reset", lambda: None)  # type: ignore[attr-defined]
+    return policy
+
+
+def collect_transitions(
+    policy_fn: PolicyFn, params: CarParams, n_transitions: int, n_envs: int = 16, seed: int = 0
+) -> ReplayBuffer:
+    """Fill a replay buffer with ``n_transitions`` Car transitions of a (noisy) behaviour policy.
+
+    ``n_envs`` episodes run side by side (:class:`~thesis_rl.envs.car.BatchedCar`), all restarted
+    together once every one has ended; ``done`` marks reaching the goal, not truncation.
+    """
+    if n_transitions < 1 or n_envs < 1:
+        raise ValueError("n_transitions and n_envs must be positive integers")
+    buffer = ReplayBuffer(2, 1, capacity=n_transitions, seed=seed)
+    env = BatchedCar(params, n_envs, seed=seed)
+    obs = env.reset()
+    while len(buffer) < n_transitions:
+        active = ~env.done  # (n,)
+        act = np.clip(np.asarray(policy_fn(obs), dtype=np.float64).reshape(n_envs), -1.0, 1.0)
+        next_obs, rew, terminated, _, _ = env.step(act)
+        take = np.nonzero(active)[0][: n_transitions - len(buffer)]
+        buffer.add(obs[take], act[take], rew[take], next_obs[take], terminated[take])
+        obs = next_obs
+        if env.all_done:
+            _ = getattr(policy_fn, "reset", lambda: None)()
+            obs = env.reset()
+    return buffer
+
+
+@torch.no_grad()
+def critic_quantiles(critic: IQNCritic, obs, act, levels, reward_scale: float = 1.0) -> np.ndarray:
+    """Z(x, a; τ) at one state-action pair and the given levels (L,), in return units → (L,)."""
+    obs_t = torch.as_tensor(np.asarray(obs, np.float32)).reshape(1, -1)  # (1, obs_dim)
+    act_t = torch.as_tensor(np.asarray(act, np.float32)).reshape(1, -1)  # (1, act_dim)
+    taus = torch.as_tensor(np.asarray(levels, np.float32)).reshape(1, -1)  # (1, L)
+    return critic(obs_t, act_t, taus)[0].double().numpy() / reward_scale  # (L,)

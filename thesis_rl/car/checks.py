@@ -8,8 +8,9 @@
   per seed, and whether enough seeds meet them;
 - :func:`seed_outcomes`: what the seeds' policies do, counted, so that a table never averages a
   seed that never arrives with seeds that do;
-- :func:`summary_table`, :func:`results_table`, :func:`selection_table`, :func:`cruise_table`:
-  the chapters' result tables, each a :func:`thesis_rl.display.markdown_table`;
+- :func:`summary_table`, :func:`results_table`, :func:`selection_table`,
+  :func:`cruise_recipe_table`: the chapters' result tables, each a
+  :func:`thesis_rl.display.markdown_table`;
 - :func:`target_name`: a target's name among the chapters' claims (:mod:`thesis_rl.car.claims`).
 """
 
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..display import markdown_table
-from ..envs.car import optimal_plan
+from ..envs.car_exact import optimal_plan
 from ..stats import mean_std_text
 from .grid import ALPHA, CASES, case_params
 from .records import SELECTIONS, as_results, select
@@ -82,7 +83,7 @@ def frontier_table(points: Sequence[Mapping[str, float]]) -> str:
 
 
 def static_optimum_table(optimum: Mapping[str, Any]) -> str:
-    """The rows of :func:`thesis_rl.envs.car.static_cvar_optimum`: threshold b | the least
+    """The rows of :func:`thesis_rl.envs.car_exact.static_cvar_optimum`: threshold b | the least
     shortfall E[(b − G)^+] over all policies | the Rockafellar–Uryasev value b − shortfall/α."""
     rows = [(f"{r['b']:.0f}", f"{r['shortfall']:.3f}", f"{r['ru']:.2f}") for r in optimum["table"]]
     header = ("threshold b", "min shortfall E[(b − G)^+]", "b − shortfall/α")
@@ -346,7 +347,7 @@ def summary_table(
     """One row per target: case | exact optimum | thesis | this project | target met. The exact
     optimum is the plan the agent's objective prefers (the CVaR-optimal plan for both CVaR agents:
     the static optimum over history-dependent policies is the same plan,
-    :func:`thesis_rl.envs.car.static_cvar_optimum`); this project is :func:`seed_outcomes` of the
+    :func:`thesis_rl.envs.car_exact.static_cvar_optimum`); this project is :func:`seed_outcomes` of the
     records the target reads."""
     results = as_results(results)
     checks = reproduction_checks(results, None, min_fraction, targets)
@@ -404,7 +405,7 @@ def selection_table(results: Mapping[str, Any] | str | Path) -> str:
     return markdown_table(rows, header)
 
 
-def cruise_table(results: Mapping[str, Any] | str | Path, preset: str = "draft") -> str:
+def cruise_recipe_table(results: Mapping[str, Any] | str | Path, preset: str = "draft") -> str:
     """P = 1 seed by seed: agent | seed | the recipe's final and selected policy | the cruise
     option's final and selected policy (each :func:`arrival_text` with its return)."""
     results = as_results(results)

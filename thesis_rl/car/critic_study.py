@@ -36,7 +36,13 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from ..agents.critic_only import evaluate_policy_iqn
+from ..agents.critic_only import (
+    ConstantActor,
+    collect_transitions,
+    critic_quantiles,
+    evaluate_policy_iqn,
+    noisy_policy,
+)
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.search import candidate_actions, risk_levels, search_actions
 from ..budgets import CriticStudyBudget, critic_study_budget
@@ -46,6 +52,7 @@ from ..nets import IQNCritic
 from ..quantile import quantile_function
 from ..replay import ReplayBuffer
 from ..risk import Distortion
+from .diagnosis import discounted_return_distribution
 
 
 def budget(profile: str) -> CriticStudyBudget:
@@ -63,8 +70,6 @@ def throttle_replay(
 ) -> ReplayBuffer:
     """Transitions of clip(1 + ε, −1, 1), ε ~ N(0, noise_std²): full throttle with a little noise,
     so the replay holds some actions below 1 at every visited state."""
-    from ..toys.ddpg_iqn import collect_transitions, noisy_policy
-
     behaviour = noisy_policy(full_throttle, noise_std, seed=seed)
     return collect_transitions(behaviour, params, n_transitions, seed=seed)
 
@@ -78,8 +83,6 @@ def evaluate_throttle(
 ) -> np.ndarray:
     """The critic's quantiles Z(x0, 1; τ) at ``levels`` (m,) in reward units, after ``n_updates``
     of the DDACVaR critic update for the fixed policy a ≡ 1 (target smoothing as in ``config``)."""
-    from ..toys.ddpg_iqn import ConstantActor, critic_quantiles
-
     critic, _ = evaluate_policy_iqn(buffer, ConstantActor(1.0), config, n_updates, seed)
     obs, act = np.array([[0.0, 0.0]]), np.array([[1.0]])
     return critic_quantiles(critic, obs, act, levels, config.reward_scale).reshape(-1)
@@ -87,8 +90,6 @@ def evaluate_throttle(
 
 def exact_throttle_quantiles(params: CarParams, gamma: float, levels: np.ndarray) -> np.ndarray:
     """Quantiles at ``levels`` of the exact law of Σ_t γ^t r_t from x0 under full throttle."""
-    from .diagnosis import discounted_return_distribution
-
     values, probs, _ = discounted_return_distribution(full_throttle, params, gamma)
     return quantile_function(values, probs, np.asarray(levels, dtype=float))
 
@@ -411,7 +412,7 @@ def immediate_table(study: dict) -> str:
     return _action_table(study, study["exact_immediate"], study["immediate"], wanted)
 
 
-def cruise_table(study: dict) -> str:
+def cruise_critic_table(study: dict) -> str:
     """The critic's CVaR_0.1 of the fine-free cruise, trained with and without the fines, against
     the plan's exact value."""
     x, v = study["cruise_state"]

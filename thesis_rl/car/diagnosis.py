@@ -26,21 +26,12 @@ from typing import Any
 import numpy as np
 
 from ..display import markdown_table
-from ..envs.car import (
-    BatchedCar,
-    CarParams,
-    _reset_policy,
-    exact_stats,
-    full_throttle,
-    min_speeding,
-    plan_policy,
-    return_distribution,
-    safe_policy,
-    trajectory,
-)
+from ..envs.car import BatchedCar, CarParams, _reset_policy, full_throttle, plan_policy, safe_policy
+from ..envs.car_exact import exact_stats, min_speeding, return_distribution, trajectory
 from ..quantile import quantile_function, quantile_midpoints
+from .evaluate import critic_quantiles_at_start
 from .grid import ALPHA
-from .records import run_params
+from .records import agent_name, run_alpha, run_params
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -124,8 +115,6 @@ def critic_quantile_data(agent, params: CarParams, n_levels: int = 200) -> dict:
     W1 = ∫_0^1 |Z(x0, μ(x0); τ) − F^{-1}(τ)| dτ by the midpoint rule (thesis eq. 4.8), with F the
     law of the discounted return (γ of the agent), the quantity the critic is trained on.
     """
-    from .evaluate import critic_quantiles_at_start
-
     gamma = float(agent.config.gamma)
     values, probs, exact = discounted_return_distribution(agent.act, params, gamma)
     taus = quantile_midpoints(n_levels)  # (n_levels,)
@@ -390,7 +379,7 @@ def plan_landscape(
     params: CarParams, levels: Sequence[float] = (0.2, 0.1, 0.05, 0.01), max_arrival: int = 27
 ) -> list[dict[str, Any]]:
     """For each arrival step T up to ``max_arrival``: the fewest speeding transitions n with which a
-    plan arrives then (:func:`thesis_rl.envs.car.min_speeding`), and the exact mean and CVaR at
+    plan arrives then (:func:`thesis_rl.envs.car_exact.min_speeding`), and the exact mean and CVaR at
     each of ``levels`` of that plan's (undiscounted) return."""
     out = []
     for arrival, n_fast in sorted(min_speeding(params).items()):
@@ -499,8 +488,6 @@ def critic_deviation_table(
 def where_table(runs: Sequence, agents: Mapping[str, Any]) -> str:
     """Where each run's final policy is when its episode ends: agent | seed | arrival | position
     after the time limit | training episodes the run completed."""
-    from .records import agent_name, run_alpha
-
     body = []
     for run in runs:
         final = run.summary()["final"]

@@ -30,6 +30,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ..agents.common import (
     OUNoise,
@@ -42,6 +43,7 @@ from ..agents.common import (
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.ddpg import DDPGConfig
 from ..agents.factory import build_agent, config_from_data
+from ..compiled import compile_seconds, compiled_update
 from ..envs.car import CarEnv, car_params
 from ..executors import config_device, train_runs
 from ..identity import added
@@ -223,8 +225,6 @@ def make_agent(config: CarRunConfig, obs_dim: int = 2, act_dim: int = 1, device=
     device = config.device if device is None else device
     agent = build_agent(config.agent_config, obs_dim, act_dim, seed=config.seed, device=device)
     if config.compile:
-        from ..compiled import compiled_update
-
         agent.update = compiled_update(agent)
     return agent
 
@@ -464,9 +464,6 @@ def _train(config, progress, root, checkpoint_every, interrupt_after) -> Run:
         resumed_at = loop.step
     else:
         run.write_metrics([])
-    from tqdm import tqdm
-
-    from ..compiled import compile_seconds
 
     start, episodes_here, compiled_before = time.perf_counter(), 0, compile_seconds()
     with tqdm(

@@ -27,11 +27,25 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import torch
 
+from ..agents.common import gradient_step, make_adam, make_target, soft_update, torch_threads
+from ..agents.ddacvar import iqn_critic_loss, iqn_td_target, uniform_taus
+from ..agents.offline import behaviour_target_action
+from ..envs.risky import episode_seed
 from ..quantile import quantile_midpoints
-from ..runs import find_run, get_run
+from ..runs import NonFiniteLossError, find_run, get_run
+from .loop import (
+    RISKY_ENV,
+    DatasetSampler,
+    _eval_seed,
+    load_agent,
+    load_base_dataset,
+    make_agent,
+    training_dataset,
+)
 
 #: The levels at which :func:`law_at_actions` reads the critic's law.
 LAW_TAUS = (0.05, 0.5, 0.95)
@@ -134,10 +148,6 @@ def rollout_values(
     and the state's distance to the data (:func:`distance_to_data` to ``n_reference`` data states;
     ``data_distance`` is the same for held-out data states, the scale of "near"). Means over the
     states, and the correlation of the critic's error with the distance."""  # fmt: skip
-    import gymnasium
-
-    from ..envs.risky import episode_seed
-    from .loop import RISKY_ENV
 
     gamma = config.agent_config.gamma
     env = gymnasium.make(RISKY_ENV, **config.env_kwargs)
@@ -246,10 +256,6 @@ class CriticOnlyConfig:
 
 def value_check_start_states(source, n: int) -> np.ndarray:
     """The start observations of a run's value check (its 1000-step episodes): (n, obs_dim)."""
-    import gymnasium
-
-    from ..envs.risky import episode_seed
-    from .loop import RISKY_ENV, _eval_seed
 
     env = gymnasium.make(RISKY_ENV, **source.env_kwargs)
     try:
@@ -274,8 +280,6 @@ def train_critic_only(
     finished = find_run(config.kind, config, root)
     if finished is not None:
         return finished
-    from ..agents.common import torch_threads
-    from .loop import load_base_dataset
 
     src = config.source
     if base is None:
@@ -285,10 +289,6 @@ def train_critic_only(
 
 
 def _train_critic_only(config, root, base):
-    from ..agents.common import gradient_step, make_adam, make_target, soft_update
-    from ..agents.ddacvar import iqn_critic_loss, iqn_td_target, uniform_taus
-    from ..agents.offline import behaviour_target_action
-    from .loop import DatasetSampler, load_agent, make_agent, training_dataset
 
     src = config.source
     source_run = find_run(src.kind, src, root)
@@ -325,8 +325,6 @@ def _train_critic_only(config, root, base):
         if n % config.eval_every == 0 or n == config.updates:
             value = float(critic_mean(agent, starts, agent.act(starts)).mean())
             if not math.isfinite(value):
-                from ..runs import NonFiniteLossError
-
                 raise NonFiniteLossError(f"the critic-only estimate became {value} at update {n}")
             rows.append({"update": n, "critic_value": value, "critic_loss": loss.item()})
     run.write_metrics(rows)

@@ -28,7 +28,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from .._io import read_results_file, write_results_file
@@ -41,9 +40,16 @@ from ..display import markdown_table
 from ..paths import check_profile, results_dir, runs_root
 from ..plots import COLORS
 from ..runs import canonical_config
-from ..stats import mean_std_text
-from .generate import dataset_id
-from .loop import OfflineRunConfig, with_fingerprint
+from ..stats import (
+    aggregate,
+    align_metric,
+    mean_std_over_seeds,
+    mean_std_text,
+    probability_of_improvement,
+)
+from .datasets import dataset_report
+from .generate import dataset_id, submit_medium_dataset
+from .loop import OfflineRunConfig, load_base_dataset, with_fingerprint
 
 #: The CVaR level of the CVaR agent and of every reported statistic (thesis).
 ALPHA = 0.1
@@ -120,12 +126,8 @@ def halfcheetah_grid(
 def chapter_dataset(profile: str, seed: int = 0, progress: bool = True) -> tuple[str, Any, dict]:
     """The profile's generated medium dataset: made (or reused) under ``datasets/``, as one task on
     the grids' executor (:func:`~.generate.submit_medium_dataset`), loaded here as an
-    :class:`~thesis_rl.offline.datasets.OfflineDataset` (plain rewards) and reported as D4RL does.
+    :class:`~thesis_rl.offline_data.OfflineDataset` (plain rewards) and reported as D4RL does.
     Returns (dataset id, dataset, report)."""
-    from .datasets import dataset_report
-    from .generate import submit_medium_dataset
-    from .loop import load_base_dataset
-
     made_id = submit_medium_dataset(
         profile, seed=seed, runs_root=runs_root(profile), progress=progress
     )
@@ -317,7 +319,6 @@ def compare_claim(
     0.5 and the means agree (``mean_holds``, default mean(x) > mean(y)), does not hold when the
     interval lies below 0.5 and the means agree with that, and is not resolved otherwise or with
     fewer than ``min_seeds`` seeds."""
-    from ..stats import aggregate, probability_of_improvement
 
     x, y = [float(v) for v in x], [float(v) for v in y]
     n = min(len(x), len(y))
@@ -490,8 +491,6 @@ def chapter_claims(
         )
         claims.append(compare_claim(name, sentence, x, y, profile, min_seeds, xn, yn))
     if bound is not None:
-        from ..stats import aggregate
-
         highs = {label: aggregate([r["mean"] for r in rows]).mean_ci[1]
                  for label, rows in groups.items()}  # fmt: skip
         enough = min((len(r) for r in groups.values()), default=0) >= min_seeds
@@ -574,88 +573,6 @@ def summary_rows(results: Mapping[str, Any]) -> list[str]:
 # --------------------------------------------------------------------------------------------------
 
 
-def plot_training_curves(
-    groups: Mapping[str, Sequence[Sequence[Mapping]]],
-    key: str,
-    ylabel: str,
-    total_updates: int,
-    title: str = "",
-    hlines: Sequence[tuple[float, str, str]] = (),
-    floor: float | None = None,
-) -> plt.Figure:
-    """A metric against gradient updates per agent: mean ± 1 sample std over seeds (each seed held
-    at its last evaluation), with horizontal reference lines ``(y, label, colour)`` (dotted) and,
-    for a metric that cannot be negative such as a count, the bands clipped at ``floor``."""
-    from ..stats import align_metric, mean_std_over_seeds
-
-    fig, ax = plt.subplots(figsize=(7.0, 3.8))
-    grid = np.linspace(0.0, float(total_updates), 200)  # (G,)
-    for y, text, color in hlines:
-        ax.axhline(y, color=color, lw=1.0, ls=":", label=text)
-    for label, rows_per_seed in groups.items():
-        mean, std, _ = mean_std_over_seeds(align_metric(rows_per_seed, key, grid, x="update"))
-        color = AGENT_COLORS.get(label, COLORS["learned"])
-        n = len(rows_per_seed)
-        low = mean - std if floor is None else np.maximum(mean - std, floor)
-        ax.plot(grid, mean, color=color, label=f"{label} ({n} seed{'s' if n != 1 else ''})")
-        ax.fill_between(grid, low, mean + std, color=color, alpha=0.2, lw=0)
-    ax.set(xlabel="gradient updates", ylabel=ylabel, title=title)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def training_reference_lines(key: str, dataset: Mapping[str, Any], episode_steps: int) -> list:
-    """The reference lines of a training curve: the finished thesis's final levels of the two agents
-    (mean return, CVaR_0.1) or, for speeding, the dataset's speeding steps over the first
-    ``episode_steps`` steps of its episodes from rest (``dataset["speeding_from_rest"]``,
-    :func:`speeding_from_rest`; no line where the report lacks it)."""
-    if key == "eval_speeding":
-        rate = dataset.get("speeding_from_rest")
-        if rate is None:  # a dataset report without the rate from rest: no line on another footing
-            return []
-        return [(rate, f"dataset, first {episode_steps} steps from rest: {rate:.0f}", "#555555")]
-    stat = {"eval_mean": "mean", "eval_cvar": "cvar_0.1"}[key]
-    return [
-        (THESIS_REPORTED[label][stat], f"thesis, {label}: {THESIS_REPORTED[label][stat]:g}",
-         AGENT_COLORS[label])
-        for label in ("Mean", "CVaR")
-    ]  # fmt: skip
-
-
-def plot_final_histogram(returns: Mapping[str, np.ndarray], alpha: float = ALPHA) -> plt.Figure:
-    """Histograms of the final policies' returns, pooled over each agent's seeds: the two O-DDACVaR
-    agents in the left panel, the baselines (:data:`BASELINES`) each in a panel of its own scale,
-    each with its pooled mean (solid) and pooled CVaR_α (dashed) in the legend below it."""
-    from ..risk import cvar
-
-    arrays = {k: np.asarray(v, dtype=float).reshape(-1) for k, v in returns.items()}
-    panels = [[k for k in arrays if k not in BASELINES]] + [[k] for k in arrays if k in BASELINES]
-    panels = [p for p in panels if p]
-    widths = [2.0] + [1.0] * (len(panels) - 1)
-    fig, axes = plt.subplots(
-        1, len(panels), figsize=(3.0 + 2.6 * len(panels), 4.0), squeeze=False,
-        gridspec_kw={"width_ratios": widths},
-    )  # fmt: skip
-    for ax, labels in zip(axes[0], panels, strict=True):
-        pooled = np.concatenate([arrays[k] for k in labels])
-        lo, hi = float(pooled.min()), float(pooled.max())
-        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 41)
-        for label in labels:
-            r, color = arrays[label], AGENT_COLORS.get(label, COLORS["learned"])
-            mean, tail = float(r.mean()), float(cvar(r, alpha))
-            ax.hist(r, bins=bins, color=color, alpha=0.5,
-                    label=f"{label}: μ {mean:.1f}, CVaR$_{{{alpha:g}}}$ {tail:.1f}")  # fmt: skip
-            ax.axvline(mean, color=color, lw=1.2)
-            ax.axvline(tail, color=color, lw=1.2, ls="--")
-        ax.set(xlabel="return of a 200-step episode")
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, frameon=False)
-    axes[0][0].set(ylabel="episodes (pooled over seeds)")
-    fig.suptitle("final policies; solid line: pooled mean, dashed: pooled CVaR", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
 def soft_target_time_constant(config) -> float:
     """Updates for the critic's estimate to close a fraction 1 − 1/e of its gap to the fixed point,
     d / (τ·(1 − γ)): the targets move a fraction τ every d = ``policy_delay`` updates, and each of
@@ -691,57 +608,6 @@ def true_values(runs: Iterable) -> dict[str, float]:
     return {label: float(np.mean(v)) for label, v in out.items()}
 
 
-def plot_critic_estimates(
-    groups: Mapping[str, Sequence[Sequence[Mapping]]],
-    values: Mapping[str, float],
-    time_constant: float,
-) -> plt.Figure:
-    """One panel per agent: its critic's estimate of the discounted return at the evaluation start
-    states against gradient updates (mean ± 1 sample std over seeds), the discounted return its final
-    policy obtains in 1000-step episodes (dotted), and the approach V(1 − exp(−n/T)) that the soft
-    targets' time constant T predicts for a critic starting at 0 (dashed)."""
-    from ..stats import align_metric, mean_std_over_seeds
-
-    labels = [k for k in groups if k in values]
-    fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels), 3.4), squeeze=False)
-    for ax, label in zip(axes[0], labels, strict=True):
-        runs, color, v = groups[label], AGENT_COLORS.get(label, COLORS["learned"]), values[label]
-        last = max(r["update"] for run in runs for r in run)
-        grid = np.linspace(0, last, 200)
-        mean, std, _ = mean_std_over_seeds(align_metric(runs, "critic_value", grid, x="update"))
-        ax.plot(grid, mean, color=color, label="critic's estimate")
-        ax.fill_between(grid, mean - std, mean + std, color=color, alpha=0.2, lw=0)
-        ax.axhline(v, color="0.3", ls=":", lw=1.2, label=f"obtained: {v:.0f}")
-        ax.plot(grid, v * (1.0 - np.exp(-grid / time_constant)), color="0.3", ls="--", lw=1.0,
-                label=f"predicted, T = {time_constant:,.0f}")  # fmt: skip
-        ax.set(title=label, xlabel="gradient updates")
-        ax.legend(fontsize=7, loc="best")
-    axes[0][0].set(ylabel="discounted return from the start states")
-    fig.tight_layout()
-    return fig
-
-
-def plot_dataset(base, speed_limit: float = 4.0) -> plt.Figure:
-    """The dataset's episode returns (plain reward) and the forward velocity of its steps, with the
-    speed limit above which the relabelled rewards are fined."""
-    fig, (ax_r, ax_v) = plt.subplots(1, 2, figsize=(8.5, 3.2))
-    returns = base.episode_returns()
-    ax_r.hist(returns, bins=30, color=COLORS["mean"])
-    ax_r.axvline(float(np.mean(returns)), color=COLORS["exact"], lw=1.2,
-                 label=f"mean {np.mean(returns):.0f}")  # fmt: skip
-    ax_r.set(xlabel="episode return (plain reward)", ylabel="episodes")
-    ax_r.legend(loc="upper left")
-    speed = np.asarray(base.extras["x_velocity"], dtype=float)
-    share = float(np.mean(speed > speed_limit))
-    ax_v.hist(speed, bins=60, color=COLORS["learned"])
-    ax_v.axvline(speed_limit, color=COLORS["cvar"], lw=1.2, ls="--",
-                 label=f"speed limit {speed_limit:g} ({100 * share:.0f}% of steps above)")  # fmt: skip
-    ax_v.set(xlabel="forward velocity of a step", ylabel="steps")
-    ax_v.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    return fig
-
-
 def selection_table(results: Mapping[str, Any]) -> str:
     """Per agent with model selection: the update its selected policies were taken at, and the test
     mean return and CVaR_0.1 of the final and the selected policies (mean ± std over seeds), on
@@ -762,45 +628,10 @@ def selection_table(results: Mapping[str, Any]) -> str:
     return markdown_table(rows, header)
 
 
-def plot_critic_gap(
-    critic_only: Mapping[float, Sequence[Mapping]],
-    obtained: float,
-    by_speed: Sequence[Mapping],
-    label: str = "CVaR",
-) -> plt.Figure:
-    """The critic-gap tests in two panels. Left: a fresh critic trained alone with the final actor
-    frozen (one line per soft-target rate, ``critic_only``: polyak → metrics rows) against the
-    discounted return the policy obtains (dotted). Right: per speed bin of the data's steps, the
-    data's discounted return-to-go beside the critic at the data's action and at the policy's
-    (``by_speed``: rows of :func:`~.critic_gap.data_values_by_speed`)."""
-    fig, (ax_c, ax_d) = plt.subplots(1, 2, figsize=(9.0, 3.5))
-    shades = ("#1F77B4", "#FF7F0E", "#9467BD")
-    for (polyak, rows), color in zip(sorted(critic_only.items()), shades, strict=False):
-        ax_c.plot([r["update"] for r in rows], [r["critic_value"] for r in rows], color=color,
-                  label=f"critic alone, polyak {polyak:g}")  # fmt: skip
-    ax_c.axhline(obtained, color="0.3", ls=":", lw=1.2, label=f"obtained: {obtained:.0f}")
-    ax_c.set(xlabel="critic updates (actor frozen)", ylabel="estimate at the start states",
-             title=f"{label} agent's final actor")  # fmt: skip
-    ax_c.legend(fontsize=7)
-    x = np.arange(len(by_speed))
-    for k, (key, text) in enumerate((("return_to_go", "data's return-to-go"),
-                                     ("critic_data", "critic at (s, a_data)"),
-                                     ("critic_policy", "critic at (s, π(s))"))):  # fmt: skip
-        ax_d.bar(x + (k - 1) * 0.27, [r[key] for r in by_speed], width=0.27, label=text,
-                 color=("0.6", "#8C564B", AGENT_COLORS[label])[k])  # fmt: skip
-    ax_d.set_xticks(x, [r["speed"] for r in by_speed], fontsize=8)
-    ax_d.set(xlabel="speed of the data's step (m/s)", ylabel="discounted return",
-             title="along the data")  # fmt: skip
-    ax_d.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
 def curve_summary(groups: Mapping[str, Sequence[Sequence[Mapping]]], key: str) -> dict:
     """Per agent, the training curve ``key`` as the figures draw it (the mean over seeds at each
     evaluation, each seed held at its last): its lowest and highest value, its last, and its
     highest before the last 10% of training, ``{label: {"low", "high", "last", "peak"}}``."""
-    from ..stats import align_metric, mean_std_over_seeds
 
     out = {}
     for label, runs in groups.items():

@@ -45,18 +45,20 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ..agents.bc import BCConfig
-from ..agents.common import default_device, speed_setup, torch_threads
+from ..agents.common import default_device, gradient_step, make_adam, speed_setup, torch_threads
 from ..agents.ddacvar import DDACVaRConfig
 from ..agents.factory import build_agent, config_from_data
 from ..agents.offline import ODDACVaRConfig, vae_loss
-from ..draws import integers
+from ..envs.relabel import relabel_rewards
+from ..envs.risky import rollout_risky
 from ..executors import config_device, train_runs
 from ..identity import ABSENT, added
 from ..nets import VAE
+from ..offline_data import DatasetSampler, OfflineDataset
 from ..quantile import quantile_midpoints
-from ..replay import Batch
 from ..risk import cvar
 from ..runs import (
     NonFiniteLossError,
@@ -65,7 +67,7 @@ from ..runs import (
     find_run,
     get_run,
 )
-from .datasets import OfflineDataset
+from .datasets import load_dataset
 
 #: The agents by name, each with the config type it takes (:func:`build_agent` picks the agent
 #: class): O-DDACVaR (VAE + perturbation actor + IQN critic); DDACVaR without a behaviour model (its
@@ -203,8 +205,6 @@ _LOADED: dict[tuple, tuple[OfflineDataset, str]] = {}
 
 def load_base_dataset(source: str) -> tuple[OfflineDataset, str]:
     """The dataset ``source`` (a Minari id or a D4RL path) and its fingerprint, loaded once per process."""
-    from .datasets import load_dataset
-
     key = ("base", source)
     if key not in _LOADED:
         data = load_dataset(source)
@@ -217,8 +217,6 @@ def training_dataset(
     config: OfflineRunConfig, base: OfflineDataset | None = None
 ) -> OfflineDataset:
     """The dataset of ``config`` with its rewards relabelled by the run's stochastic fine."""
-    from .datasets import relabel_rewards
-
     if base is None:
         base, _ = load_base_dataset(config.dataset)
     return relabel_rewards(
@@ -238,43 +236,6 @@ def with_fingerprint(
             f"{config.dataset_hash}: the dataset changed; rebuild the configs from it"
         )
     return dataclasses.replace(config, dataset_hash=fp)
-
-
-class DatasetSampler:
-    """Uniform minibatches of a fixed dataset, with its own seeded generator (checkpointed)."""
-
-    def __init__(self, dataset: OfflineDataset, seed: int, device="cpu"):
-        def t(a):
-            return torch.as_tensor(np.asarray(a, np.float32), device=device)
-
-        self.obs, self.act = t(dataset.observations), t(dataset.actions)
-        self.rew, self.next_obs = t(dataset.rewards).reshape(-1), t(dataset.next_observations)
-        self.done = t(dataset.terminals).reshape(-1)
-        self.size = len(dataset)
-        if self.size == 0:
-            raise ValueError("cannot sample from an empty dataset")
-        self.generator = torch.Generator()  # on the CPU: the same minibatches on any device
-        self.generator.manual_seed(seed)
-
-    def sample(self, batch_size: int) -> Batch:
-        """A minibatch of ``batch_size`` transitions drawn uniformly with replacement."""
-        idx = integers(self.size, (batch_size,), self.generator, self.obs.device)  # (B,)
-        return Batch(
-            self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.done[idx]
-        )
-
-    def state_dict(self) -> dict:
-        """The generator's state (the data itself is the dataset's)."""
-        return {"generator": self.generator.get_state(), "size": self.size}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore a state saved by :meth:`state_dict`."""
-        if state["size"] != self.size:
-            raise ValueError(
-                f"the checkpoint sampled a dataset of {state['size']} transitions, this one has "
-                f"{self.size}: resume with the same dataset"
-            )
-        self.generator.set_state(state["generator"])
 
 
 # --- the VAE, trained once per dataset and seed -------------------------------------------------------
@@ -345,8 +306,6 @@ def train_vae(
 
 
 def _train_vae(config: VAERunConfig, dataset, root, progress) -> Run:
-    from tqdm import tqdm
-
     speed_setup()
     if dataset is None:
         dataset, _ = load_base_dataset(config.dataset)
@@ -359,7 +318,6 @@ def _train_vae(config: VAERunConfig, dataset, root, progress) -> Run:
     run = get_run("vae", config, root)
     torch.manual_seed(config.seed)
     vae = VAE(dataset.obs_dim, dataset.act_dim, config.latent_dim, config.vae_hidden).to(device)
-    from ..agents.common import gradient_step, make_adam
 
     opt = make_adam(vae.parameters(), config.vae_lr)
     gen = torch.Generator()  # on the CPU: the same draws on any device
@@ -419,8 +377,6 @@ def evaluate_offline(
     estimate at their start states. ``detailed`` adds the returns themselves and, with
     ``config.value_episodes > 0``, the critic's estimate beside the discounted return of 1000-step
     episodes from their start states."""
-    from ..envs.risky import rollout_risky
-
     gamma = config.agent_config.gamma
     out = rollout_risky(
         agent.act, n_episodes, config.episode_steps, seed, env_id=RISKY_ENV,
@@ -530,8 +486,6 @@ def train_offline(
 
 
 def _train(config, base, root, progress, checkpoint_every, interrupt_after) -> Run:
-    from tqdm import tqdm
-
     speed_setup()
     device = torch.device(config.device)
     data = training_dataset(config, base)

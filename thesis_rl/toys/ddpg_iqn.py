@@ -18,19 +18,24 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from matplotlib.ticker import NullFormatter
 from scipy.special import ndtr
 from torch import nn
 
 from ..agents.common import OUNoise, smoothed_target_action
+from ..agents.critic_only import ConstantActor as ConstantActor
+from ..agents.critic_only import collect_transitions as collect_transitions
+from ..agents.critic_only import critic_quantiles as critic_quantiles
 from ..agents.critic_only import evaluate_policy_iqn as evaluate_policy_iqn
+from ..agents.critic_only import noisy_policy as noisy_policy
 from ..agents.ddpg import q_actor_loss
-from ..envs.car import BatchedCar, CarParams, car_step
-from ..nets import IQNCritic
-from ..quantile import quantile_function
-from ..replay import ReplayBuffer
-from ..risk import as_distortion, distorted_expectation, sample_taus
+from ..envs.car import CarParams, car_step
+from ..plots import COLORS
+from ..quantile import quantile_function, quantile_midpoints
+from ..risk import as_distortion, distorted_expectation, distortion_weight, sample_taus
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -188,20 +193,6 @@ class SafeActor(nn.Module):
         return ((self.cruise_speed - obs[:, 1:2]) / self.dt).clamp(-1.0, 1.0)  # (B, 1)
 
 
-class ConstantActor(nn.Module):
-    """μ(x) = a for every state (a = 1: full throttle) as a torch actor (no parameters)."""
-
-    def __init__(self, act: float = 1.0):
-        super().__init__()
-        if not -1.0 <= act <= 1.0:
-            raise ValueError(f"the Car's actions lie in [-1, 1], got {act}")
-        self.act = float(act)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs (B, 2) → actions (B, 1)."""
-        return torch.full((obs.shape[0], 1), self.act, dtype=obs.dtype, device=obs.device)
-
-
 def torch_policy_fn(actor: nn.Module) -> PolicyFn:
     """A torch actor as a numpy policy obs (n, 2) → act (n,), for the Car's rollouts."""
 
@@ -211,64 +202,6 @@ def torch_policy_fn(actor: nn.Module) -> PolicyFn:
             return actor(obs_t)[:, 0].double().numpy()  # (n,)
 
     return policy
-
-
-def noisy_policy(
-    policy_fn: PolicyFn, noise_std: float, noise_clip: float | None = None, seed: int = 0
-) -> PolicyFn:
-    """clip(μ(x) + ε, −1, 1), ε ~ N(0, σ²) drawn afresh each call (clipped to ±noise_clip if given).
-
-    With ``noise_clip`` it is the policy that TD3's target smoothing evaluates; without, a simple
-    Gaussian behaviour policy.
-    """
-    if noise_std < 0:
-        raise ValueError(f"noise_std must be ≥ 0, got {noise_std}")
-    rng = np.random.default_rng(seed)
-
-    def policy(obs: np.ndarray) -> np.ndarray:
-        act = np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1)  # (n,)
-        eps = noise_std * rng.standard_normal(act.shape)  # (n,)
-        if noise_clip is not None:
-            eps = np.clip(eps, -noise_clip, noise_clip)
-        return np.clip(act + eps, -1.0, 1.0)
-
-    policy.reset = getattr(policy_fn, "reset", lambda: None)  # type: ignore[attr-defined]
-    return policy
-
-
-def collect_transitions(
-    policy_fn: PolicyFn, params: CarParams, n_transitions: int, n_envs: int = 16, seed: int = 0
-) -> ReplayBuffer:
-    """Fill a replay buffer with ``n_transitions`` Car transitions of a (noisy) behaviour policy.
-
-    ``n_envs`` episodes run side by side (:class:`~thesis_rl.envs.car.BatchedCar`), all restarted
-    together once every one has ended; ``done`` marks reaching the goal, not truncation.
-    """
-    if n_transitions < 1 or n_envs < 1:
-        raise ValueError("n_transitions and n_envs must be positive integers")
-    buffer = ReplayBuffer(2, 1, capacity=n_transitions, seed=seed)
-    env = BatchedCar(params, n_envs, seed=seed)
-    obs = env.reset()
-    while len(buffer) < n_transitions:
-        active = ~env.done  # (n,)
-        act = np.clip(np.asarray(policy_fn(obs), dtype=np.float64).reshape(n_envs), -1.0, 1.0)
-        next_obs, rew, terminated, _, _ = env.step(act)
-        take = np.nonzero(active)[0][: n_transitions - len(buffer)]
-        buffer.add(obs[take], act[take], rew[take], next_obs[take], terminated[take])
-        obs = next_obs
-        if env.all_done:
-            _ = getattr(policy_fn, "reset", lambda: None)()
-            obs = env.reset()
-    return buffer
-
-
-@torch.no_grad()
-def critic_quantiles(critic: IQNCritic, obs, act, levels, reward_scale: float = 1.0) -> np.ndarray:
-    """Z(x, a; τ) at one state-action pair and the given levels (L,), in return units → (L,)."""
-    obs_t = torch.as_tensor(np.asarray(obs, np.float32)).reshape(1, -1)  # (1, obs_dim)
-    act_t = torch.as_tensor(np.asarray(act, np.float32)).reshape(1, -1)  # (1, act_dim)
-    taus = torch.as_tensor(np.asarray(levels, np.float32)).reshape(1, -1)  # (1, L)
-    return critic(obs_t, act_t, taus)[0].double().numpy() / reward_scale  # (L,)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -381,10 +314,6 @@ def plot_dpg_quadratic_critic(
     """Figure ``dpg-quadratic-critic``: the quadratic critic over (v, a) at x = 1 with its argmax,
     the actor before and after ``len(run["objective"]) - 1`` DPG steps (arrows: ∇_a Q at μ(x)), and
     the actions at three probe states converging to their argmax."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-
     n_steps = len(run["probe_actions"]) - 1
     v_grid = np.asarray(v_grid)
     fig, (ax_q, ax_p) = plt.subplots(1, 2, figsize=(8.4, 3.3))
@@ -427,8 +356,6 @@ def plot_ou_noise(
 ):
     """Figure ``ou-noise``: two OU paths per episode of ``episodes`` and the spread over all paths
     ``paths`` (E, steps, n_paths) against the closed form (dashed)."""
-    import matplotlib.pyplot as plt
-
     k_steps = np.arange(1, paths.shape[1] + 1)
     spread = paths.std(axis=2)  # (E, steps)
     fig, (ax_path, ax_std) = plt.subplots(1, 2, figsize=(8.0, 3.2), sharey=False)
@@ -456,10 +383,6 @@ def plot_iqn_car_quantiles(
 ):
     """Figure ``iqn-car-quantiles``: per policy, the IQN critic's quantile function at the start
     state against the exact one, ``curves[name] = (learned, exact)``; the lowest ``alpha`` shaded."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-
     fig, axes = plt.subplots(1, len(curves), figsize=(11.0, 3.3), sharey=True)
     for ax, (name, (learned, exact)) in zip(axes, curves.items(), strict=True):
         ax.plot(levels, exact, color=COLORS["exact"], label=r"exact $F^{-1}_{Z^\mu(x_0)}$")
@@ -478,12 +401,6 @@ def plot_iqn_car_quantiles(
 def plot_actor_tau_samples(pooled: Mapping[str, np.ndarray], distortions: Sequence):
     """Figure ``actor-tau-samples``: the pooled actor levels of each distortion as a histogram,
     beside the distortion's density g'(u)."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import COLORS
-    from ..quantile import quantile_midpoints
-    from ..risk import distortion_weight
-
     fig, axes = plt.subplots(1, len(distortions), figsize=(11.0, 2.6), sharex=True)
     u_grid = quantile_midpoints(400)
     bins = np.linspace(0, 1, 41)
@@ -511,11 +428,6 @@ def plot_risk_estimate_samples(
 ):
     """Figure ``risk-estimate-samples``: the K = 8 estimates of full throttle's CVaR_0.1 (eq. 3.12)
     against the exact value and the safe policy's 20, and each distortion's spread against K."""
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
-
-    from ..plots import COLORS
-
     fig, (ax_h, ax_s) = plt.subplots(1, 2, figsize=(8.4, 3.2))
     edges = -10.0 + 2.5 * (np.arange(-21, 14) - 0.5)  # K = 8 averages of atoms 20 apart
     ax_h.hist(

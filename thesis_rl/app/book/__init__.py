@@ -8,6 +8,7 @@ myst-nb into ``build/book/<profile>/html`` without executing anything: the outpu
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import pkgutil
@@ -17,16 +18,27 @@ import subprocess
 from collections.abc import Iterable
 from pathlib import Path
 
-from .._io import atomic_write_text
-from ..display import markdown_table
-from ..paths import build_dir, check_profile, project_root
+from sphinx.cmd.build import build_main
+
+import thesis_rl
+
+from ..._io import atomic_write_text
+from ...display import markdown_table
+from ...paths import build_dir, check_profile, project_root
+from ..batch import chapter_notebooks, environment, executed_dir
 
 HERE = Path(__file__).resolve().parent
 #: Modules of the package that the API reference leaves out: the command line, the batch and the book.
-NOT_DOCUMENTED = ("thesis_rl.cli", "thesis_rl.book", "thesis_rl.notebooks", "thesis_rl._io")
-#: The chapters' wings: documented beside the core so that every function a chapter shows links
-#: to its highlighted source.
-WINGS = ("thesis_rl.car", "thesis_rl.offline", "thesis_rl.toys", "thesis_rl.figures")
+NOT_DOCUMENTED = (
+    "thesis_rl.app.cli",
+    "thesis_rl.app.book",
+    "thesis_rl.app.notebooks",
+    "thesis_rl._io",
+)
+#: The chapters' wings and the application: documented beside the core so that every function a
+#: chapter shows links to its highlighted source.
+WINGS = ("thesis_rl.car", "thesis_rl.offline", "thesis_rl.toys")
+APPLICATION = ("thesis_rl.app",)
 #: Cells the reader does not need: the parameters cell and the one papermill injects.
 HIDDEN_TAGS = ("parameters", "injected-parameters")
 
@@ -46,8 +58,6 @@ def book_dir(profile: str) -> Path:
 def executed_chapters(profile: str) -> list[Path]:
     """The executed copy of every chapter at ``profile``, in chapter order; a clear error naming
     the command that makes them when any is missing or was executed at another profile."""
-    from ..figures import chapter_notebooks, executed_dir
-
     folder = executed_dir(profile)
     command = f"thesis-rl figures --profile {profile}"
     chapters = chapter_notebooks()
@@ -76,8 +86,6 @@ def _executed_profile(path: Path) -> str | None:
 def source_link_target(obj_path: str) -> str:
     """The book's page of highlighted source for ``thesis_rl.mod.sub.Qual.name``, with its anchor
     (the module pages of ``sphinx.ext.viewcode``)."""
-    import importlib
-
     parts = obj_path.split(".")
     for i in range(len(parts) - 1, 0, -1):
         module = ".".join(parts[:i])
@@ -197,28 +205,34 @@ def _fmt(value) -> str:
     return "–" if value is None else str(value)
 
 
-def documented_modules() -> tuple[list[str], list[str]]:
-    """The package's modules for the API reference: (core, wings), each sorted."""
-    import thesis_rl
-
+def documented_modules() -> tuple[list[str], list[str], list[str]]:
+    """The package's modules for the API reference by layer: (core, wings, application), each
+    sorted."""
     names = [m.name for m in pkgutil.walk_packages(thesis_rl.__path__, "thesis_rl.")]
-    names = [n for n in names if not n.startswith(NOT_DOCUMENTED)]
-    wings = [n for n in names if n.startswith(WINGS)]
-    core = [n for n in names if n not in wings]
-    return sorted(core), sorted(wings)
+
+    def within(name: str, packages: tuple[str, ...]) -> bool:
+        return any(name == p or name.startswith(p + ".") for p in packages)
+
+    names = [n for n in names if not within(n, NOT_DOCUMENTED)]
+    wings = [n for n in names if within(n, WINGS)]
+    app = [n for n in names if within(n, APPLICATION)]
+    core = [n for n in names if n not in wings and n not in app]
+    return sorted(core), sorted(wings), sorted(app)
 
 
 def api_pages() -> dict[str, str]:
-    """The API reference: one page per module, from its docstrings, under a core and a wings list."""
-    core, wings = documented_modules()
+    """The API reference: one page per module, from its docstrings, listed by layer."""
+    core, wings, app = documented_modules()
     pages = {}
-    for name in core + wings:
+    for name in core + wings + app:
         pages[f"api/{name}.md"] = f"# `{name}`\n\n```{{eval-rst}}\n.. automodule:: {name}\n```\n"
     pages["api/index.md"] = (
-        "# API reference\n\nThe core package, which the chapters teach from, and the chapters' "
-        "wings built on it. Every page links to its highlighted source.\n\n"
+        "# API reference\n\nThe core package, which the chapters teach from, the chapters' "
+        "wings built on it, and the application above both. Every page links to its highlighted "
+        "source.\n\n"
         "```{toctree}\n:caption: Core\n:maxdepth: 1\n\n" + "\n".join(core) + "\n```\n\n"
-        "```{toctree}\n:caption: Chapter wings\n:maxdepth: 1\n\n" + "\n".join(wings) + "\n```\n"
+        "```{toctree}\n:caption: Chapter wings\n:maxdepth: 1\n\n" + "\n".join(wings) + "\n```\n\n"
+        "```{toctree}\n:caption: Application\n:maxdepth: 1\n\n" + "\n".join(app) + "\n```\n"
     )
     return pages
 
@@ -283,8 +297,6 @@ def stage(profile: str, source: Path) -> Path:
 def build_book(profile: str = "quick", out: str | Path | None = None, quiet: bool = True) -> Path:
     """Build the book of ``profile`` from its executed chapters and return its ``index.html``.
     Warnings are errors. ``out``: the site's folder (default ``build/book/<profile>/html``)."""
-    from sphinx.cmd.build import build_main
-
     base = book_dir(profile)
     source = stage(profile, base / "source")
     html = Path(out).expanduser().resolve() if out else base / "html"
@@ -300,8 +312,6 @@ def build_book(profile: str = "quick", out: str | Path | None = None, quiet: boo
     ]
     if quiet:
         args.insert(0, "-q")
-    from ..figures import environment
-
     with environment({"THESIS_RL_REPOSITORY_URL": repository_url()}):  # read by the staged conf.py
         status = build_main(args)
     if status != 0:

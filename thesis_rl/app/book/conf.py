@@ -1,5 +1,6 @@
-"""Sphinx configuration of the companion's book; :func:`thesis_rl.book.build_book` copies it into the
-staged source folder. The notebooks are rendered from the executed copies: nothing is executed.
+"""Sphinx configuration of the companion's book; :func:`thesis_rl.app.book.build_book` copies it
+into the staged source folder. The notebooks are rendered from the executed copies: nothing is
+executed.
 
 Launch buttons (Binder, Colab) need the repository the book is published from:
 ``$THESIS_RL_REPOSITORY_URL`` (the publishing workflow sets it), else the checkout's ``origin``
@@ -21,8 +22,8 @@ extensions = [
     "sphinx.ext.viewcode",
     "sphinxcontrib.bibtex",
     "sphinx_copybutton",
-    "thesis_rl.book.offline_math",
-    "thesis_rl.book.docstrings",
+    "thesis_rl.app.book.offline_math",
+    "thesis_rl.app.book.docstrings",
 ]
 root_doc = "index"
 exclude_patterns = ["_build", "**.ipynb_checkpoints"]

@@ -21,8 +21,7 @@ import numpy as np
 import torch
 
 from ..claims import Claim
-from ..offline.datasets import OfflineDataset
-from ..offline.loop import DatasetSampler
+from ..offline_data import DatasetSampler, OfflineDataset
 from ..plots import COLORS
 
 

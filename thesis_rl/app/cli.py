@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .executors import EXECUTORS
-from .paths import PROFILES
+from ..executors import EXECUTORS
+from ..paths import PROFILES
 
 
 def _executor_options(args: argparse.Namespace) -> dict:
@@ -17,15 +17,15 @@ def _executor_options(args: argparse.Namespace) -> dict:
 
 
 def _figures(args: argparse.Namespace) -> int:
-    from . import figures
-    from .executors import ExecutorError
+    from ..executors import ExecutorError
+    from . import batch
 
     if args.list:
-        for spec in figures.FIGURES:
+        for spec in batch.FIGURES:
             print(spec.slug)
         return 0
     try:
-        return figures.run_batch(
+        return batch.run_batch(
             profile=args.profile,
             only=args.only,
             keep_going=args.keep_going,
@@ -43,10 +43,10 @@ def _figures(args: argparse.Namespace) -> int:
 
 
 def _car(args: argparse.Namespace) -> int:
-    from .agents.ddacvar import DDACVaRConfig
-    from .car import variants as cv
-    from .car.loop import CarRunConfig
-    from .executors import ExecutorError, GridError, executor_from, run_device
+    from ..agents.ddacvar import DDACVaRConfig
+    from ..car import variants as cv
+    from ..car.loop import CarRunConfig
+    from ..executors import ExecutorError, GridError, executor_from, run_device
 
     try:
         cases = [cv.parse_case(c) for c in args.case]
@@ -94,9 +94,10 @@ def _car(args: argparse.Namespace) -> int:
 
 
 def _dataset_generate(args: argparse.Namespace) -> int:
-    from .executors import ExecutorError
-    from .offline import generate as gen
-    from .runs import NonFiniteLossError
+    from ..executors import ExecutorError
+    from ..offline import generate as gen
+    from ..offline.behaviour import BehaviourTargetMissed
+    from ..runs import NonFiniteLossError
 
     try:
         made = gen.submit_medium_dataset(
@@ -104,10 +105,10 @@ def _dataset_generate(args: argparse.Namespace) -> int:
             executor=args.executor, device=args.device, **_executor_options(args),
         )  # fmt: skip
         dataset = gen.load_generated_dataset(made, args.datasets)
-    except (ValueError, ExecutorError, gen.BehaviourTargetMissed, NonFiniteLossError) as exc:
+    except (ValueError, ExecutorError, BehaviourTargetMissed, NonFiniteLossError) as exc:
         print(f"thesis-rl dataset generate: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, ValueError | ExecutorError) else 1
-    from .offline.datasets import load_minari
+    from ..offline.datasets import load_minari
 
     _print_report(load_minari(dataset.id, root=args.datasets))
     behaviour = dataset.storage.metadata.get("thesis_rl", {}).get("behaviour", {})
@@ -123,7 +124,7 @@ def _dataset_generate(args: argparse.Namespace) -> int:
 
 
 def _print_report(data, speed_limit: float = 4.0) -> None:
-    from .offline.datasets import dataset_report
+    from ..offline.datasets import dataset_report
 
     r = dataset_report(data, speed_limit=speed_limit)
     print(f"dataset       {data.metadata.get('dataset_id') or data.metadata.get('name')}")
@@ -137,7 +138,8 @@ def _print_report(data, speed_limit: float = 4.0) -> None:
 
 
 def _dataset_info(args: argparse.Namespace) -> int:
-    from .offline.datasets import DatasetError, load_dataset
+    from ..offline.datasets import load_dataset
+    from ..offline_data import DatasetError
 
     try:
         data = load_dataset(args.source)
@@ -161,14 +163,14 @@ def _book(args: argparse.Namespace) -> int:
 
 
 def _runs_selection(args: argparse.Namespace) -> tuple[Path, list]:
-    from . import run_cache
+    from .. import run_cache
 
     root = Path(args.root) if args.root else run_cache.cache_root(args.profile)
     return root, run_cache.list_runs(root, kind=args.kind)
 
 
 def _runs_list(args: argparse.Namespace) -> int:
-    from . import run_cache
+    from .. import run_cache
 
     root, runs = _runs_selection(args)
     if not runs:
@@ -182,7 +184,7 @@ def _runs_list(args: argparse.Namespace) -> int:
 
 
 def _runs_show(args: argparse.Namespace) -> int:
-    from . import run_cache
+    from .. import run_cache
 
     root = Path(args.root) if args.root else run_cache.cache_root(args.profile)
     try:
@@ -194,7 +196,7 @@ def _runs_show(args: argparse.Namespace) -> int:
 
 
 def _runs_export(args: argparse.Namespace) -> int:
-    from . import run_cache
+    from .. import run_cache
 
     root, runs = _runs_selection(args)
     try:

@@ -40,10 +40,10 @@ from thesis_rl.offline.halfcheetah import load_results as load_halfcheetah_resul
 from thesis_rl.offline.halfcheetah import reproduction_checks as halfcheetah_checks
 from thesis_rl.offline.halfcheetah import results_path as halfcheetah_results_path
 
-from ._io import atomic_write_text
-from .claims import CLAIMS_FILE, read_claims
-from .paths import project_root
-from .stats import Aggregate, Improvement, aggregate, mean_std_text, probability_of_improvement
+from .._io import atomic_write_text
+from ..claims import CLAIMS_FILE, read_claims
+from ..paths import project_root
+from ..stats import Aggregate, Improvement, aggregate, mean_std_text, probability_of_improvement
 
 #: The marker comments around the generated results table of README.md (everything between is
 #: replaced).
