@@ -114,7 +114,7 @@ for name, fn in POLICIES.items():
 # With a deterministic policy $a = \mu_\theta(x)$ the performance of the target policy, averaged over
 # the states a behaviour policy $\beta$ visits, is
 # $J_\beta(\mu_\theta) = \int \rho^\beta(x)\, Q^\mu(x, \mu_\theta(x))\, dx$, and its gradient
-# ({cite:t}`silver2014dpg`, dropping the term in $\nabla_\theta Q^{\mu_\theta}$ as Degris et al. 2012
+# ({cite:t}`silver2014dpg`, dropping the term in $\nabla_\theta Q^{\mu_\theta}$ as {cite:t}`degris2012offpac`
 # justify) is
 #
 # $$\nabla_\theta J_\beta(\mu_\theta) \approx \mathbb E_{x\sim\rho^\beta}\Big[\nabla_\theta
@@ -441,7 +441,7 @@ _ = save_figure(fig, "iqn-car-quantiles", profile=PROFILE)
 #
 # $$Q_\beta(x, a) = \mathbb E_{\tilde\tau \sim U[0,1]}\big[Z_{\beta(\tilde\tau)}(x, a)\big], \tag{3.8}$$
 #
-# the expectation of the distribution whose levels were pushed through $\beta$ (Dhaene et al. 2012;
+# the expectation of the distribution whose levels were pushed through $\beta$ ({cite:t}`dhaene2012quantiles`;
 # chapter 01 shows the weight $g'$ each measure puts on each level). The target of the thesis is the
 # CVaR at the start state,
 #
@@ -467,8 +467,8 @@ _ = save_figure(fig, "iqn-car-quantiles", profile=PROFILE)
 # uniform on $[0, \alpha]$, the plain average is the CVaR (the $1/\alpha$ of eq. 3.11 is the density
 # of $\hat\tau$); the extra factor multiplies the objective and its gradient by a constant, 10 for
 # $\alpha = 0.1$, which Adam's normalisation all but removes, so the code leaves it out. The other
-# distortions of the finished thesis are Wang's, $\beta(\tilde\tau) = \Phi(\Phi^{-1}(\tilde\tau) +
-# \eta)$ with $\eta = -0.75$; the cumulative probability weighting (CPW) of Tversky and Kahneman,
+# distortions of the finished thesis are Wang's ({cite:t}`wang2000distortion`), $\beta(\tilde\tau) = \Phi(\Phi^{-1}(\tilde\tau) +
+# \eta)$ with $\eta = -0.75$; the cumulative probability weighting (CPW) of {cite:t}`tversky1992prospect`,
 # $\beta(\tilde\tau) = \tilde\tau^\eta / (\tilde\tau^\eta + (1-\tilde\tau)^\eta)^{1/\eta}$ with
 # $\eta = 0.71$; and the power map $\beta(\tilde\tau) = 1 - (1 - \tilde\tau)^{1/(1+|\eta|)}$ for
 # $\eta = -2 < 0$.

@@ -144,7 +144,8 @@ display(Markdown(claims_table(CLAIMS.values())))
 # ({glue:text}`04-cvar-not-risk-averse.passing` of {glue:text}`04-cvar-not-risk-averse.seeds`
 # seeds). Compared over seeds, that the CVaR agent speeds less often than the Mean agent
 # {glue:text}`04-cvar-speeds-less`: the probability that a CVaR seed speeds less than a Mean seed
-# is {glue:text}`04-cvar-speeds-less.p` (95% interval {glue:text}`04-cvar-speeds-less.p-lo` to
+# is {glue:text}`04-cvar-speeds-less.p` ({cite:t}`agarwal2021precipice`'s probability of
+# improvement; 95% stratified-bootstrap interval {glue:text}`04-cvar-speeds-less.p-lo` to
 # {glue:text}`04-cvar-speeds-less.p-hi`); the CVaR agent speeds
 # {glue:text}`04-cvar-speeds-less.y-mean` times per episode on average over seeds (interval
 # {glue:text}`04-cvar-speeds-less.y-mean-lo` to {glue:text}`04-cvar-speeds-less.y-mean-hi`), the

@@ -104,7 +104,7 @@ _ = save_figure(fig, "oddacvar-diagram", profile=PROFILE)
 # actor that maximises the critic seeks out exactly those actions, because that is where an
 # optimistic error can sit uncorrected. The TD target then copies that error into the values of the
 # actions the data do contain, and the error compounds through the discount ({cite:t}`fujimoto2019bcq`
-# call it extrapolation error; Kumar et al. 2019, bootstrapping error).
+# call it extrapolation error; {cite:t}`kumar2019bear`, bootstrapping error).
 #
 # A task small enough to check by hand shows it. There is one state, which always returns to
 # itself, and an action $a \in [-1, 1]$ with reward $r(a) = 1 - 2a^2 + \varepsilon$. A policy that
@@ -273,7 +273,7 @@ glue("spread-max", float(per_coordinate.max()), digits=2)
 # ## 4. The behaviour model: a conditional VAE
 #
 # To stay near the data the agent needs a model of $\pi_\beta(a \mid s)$, the behaviour policy that
-# logged it. The thesis follows BCQ (Fujimoto et al. 2019) and uses a conditional variational
+# logged it. The thesis follows BCQ ({cite:t}`fujimoto2019bcq`) and uses a conditional variational
 # auto-encoder ({cite:t}`kingma2014vae`). An encoder maps a pair $(s, a)$ to a Gaussian over a latent
 # $z$, $q_\phi(z \mid s, a) = \mathcal N(\mu_\phi(s, a), \sigma_\phi(s, a)^2)$, and a decoder maps
 # $(s, z)$ back to an action $D_\theta(s, z)$. Training maximises the evidence lower bound
@@ -347,7 +347,7 @@ _ = save_figure(fig, "vae-training", profile=PROFILE)
 # tells the decoder about the action removes more squared error, in units of $2\sigma_D^2$, than it
 # costs in KL. For a linear Gaussian model the answer is exact: the latent is used in a direction
 # only where the data's variance there exceeds $\sigma_D^2$, and collapses to the prior elsewhere
-# (Lucas et al. 2019). Here the relevant variance is that of the action *given the state*: the
+# ({cite:t}`lucas2019elbo`). Here the relevant variance is that of the action *given the state*: the
 # spread measured above. SAC's sampled actions spread far more than the Gaussian noise of σ = 0.1
 # that this project's earlier TD3 dataset added, but the printed share says how often a
 # coordinate's variance in a state clears $\sigma_D^2$, and the KL curve says what the VAE made of

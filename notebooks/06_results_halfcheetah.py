@@ -35,7 +35,7 @@
 # chapter's grid, records, checks and plots in `thesis_rl.offline.halfcheetah`. Runs are cached
 # under `runs/`, so a second run of the chapter only re-plots. Every ± below is the sample standard
 # deviation over seeds (ddof = 1); every bracket a 95% stratified-bootstrap confidence interval over
-# seeds (Agarwal et al. 2021). The numbers in the prose are computed by the cells above them at the
+# seeds ({cite:t}`agarwal2021precipice`). The numbers in the prose are computed by the cells above them at the
 # profile that ran; a sentence about a comparison cites its claim's verdict.
 
 # %% tags=["parameters"]
@@ -426,7 +426,9 @@ OBTAINED = ONLY_RUNS[0.005].summary()["obtained"]
 PLATEAUS = {p: gap.plateau(r.metrics()) for p, r in ONLY_RUNS.items()}
 glue("06-gap.updates", f"{BUDGET.critic_only_updates:,}")
 glue_many("06-gap.plateau", {"slow": PLATEAUS[0.005], "fast": PLATEAUS[0.05], "obtained": OBTAINED})
-fig = offline_plots.plot_critic_gap({p: r.metrics() for p, r in ONLY_RUNS.items()}, OBTAINED, BY_SPEED)
+fig = offline_plots.plot_critic_gap(
+    {p: r.metrics() for p, r in ONLY_RUNS.items()}, OBTAINED, BY_SPEED
+)
 _ = save_figure(fig, "offline-critic-gap", profile=PROFILE)
 KEY, NUMBERS = gap.which_explanation(OBTAINED, PLATEAUS, ROLL, LAW)
 GAP = Claim(

@@ -76,8 +76,8 @@ print(", ".join(f"{len(runs)} runs '{name}'" for name, runs in RUNS.items()))
 #   that is best from $x_0$ need not be best from the states it passes through, so a policy can be
 #   a best response to itself at every state it visits without being best from the start.
 # - **The iterated target** (`target="nested"`, in `thesis_rl.agents.options`) makes the objective
-#   time-consistent by definition, $V(x) = \mathrm{CVaR}_\alpha[r + \gamma V(x')]$ (Ruszczyński
-#   2010): the critic's target takes the CVaR of the next state's law before adding the reward. It
+#   time-consistent by definition, $V(x) = \mathrm{CVaR}_\alpha[r + \gamma V(x')]$
+#   ({cite:t}`ruszczynski2010risk`): the critic's target takes the CVaR of the next state's law before adding the reward. It
 #   is a different and more cautious objective. With $\alpha = 0.1 < P = 0.2$ the CVaR of a single
 #   fine is the whole fine, so it values every plan as if each fast transition were fined for sure,
 #   and its best plan is the one that is best at $P = 1$: the cruise.
