@@ -12,7 +12,7 @@
 # # Results on HalfCheetah: learning to avoid risk from a fixed dataset
 #
 # The offline experiment of the thesis (draft §6.2, finished thesis §5.2). A HalfCheetah that runs
-# faster than 4 m/s is fined 100 with probability 0.05 at every such step, so the fastest gait is
+# faster than 4 m/s is fined 100 with probability $p = 0.05$ at every such step, so the fastest gait is
 # also the riskiest. The agent sees only a fixed dataset logged by a "medium" policy, one that runs
 # well but does not know about the fine, and must learn from it a policy whose worst episodes are
 # as good as possible. This chapter
@@ -21,10 +21,11 @@
 # 2. trains four agents over several seeds: O-DDACVaR with α = 1 (**Mean**) and α = 0.1
 #    (**CVaR**), behaviour cloning (**BC**), the bar offline RL is judged against, and DDACVaR
 #    without its behaviour model (**DDACVaR-no-VAE**), the VAE's ablation;
-# 3. follows training: `halfcheetah-training-cvar` (thesis 6.8 [5.8]), `halfcheetah-training-return`
-#    (6.9 [5.9]) and `halfcheetah-training-speeding` (6.10 [5.10]);
+# 3. follows training: `halfcheetah-training-cvar` (thesis figure 6.8, figure 5.8 of the finished
+#    thesis), `halfcheetah-training-return` (figures 6.9 [figure 5.9]) and
+#    `halfcheetah-training-speeding` (figures 6.10 [figure 5.10]);
 # 4. evaluates the final policies on 500 episodes of 200 steps, `halfcheetah-return-histogram`
-#    (6.11 [5.11]), and sets them beside the finished thesis's numbers;
+#    (thesis figure 6.11 [figure 5.11]), and sets them beside the finished thesis's numbers;
 #    and the policy that model selection keeps beside the final one;
 # 5. compares what each critic believes with what its policy obtains, `offline-critic-estimates`;
 # 6. states the chapter's comparisons as claims with their uncertainty, writes
@@ -79,8 +80,8 @@ glue("06-seeds", BUDGET.n_seeds)
 #
 # HalfCheetah-v5 rewards forward speed and charges a little for effort:
 # $r_t = v_t - 0.1\,\lVert a_t \rVert^2$, with $v_t$ the forward velocity over the step. The thesis
-# adds a random fine: when $v_t > 4$, the step's reward drops by 100 with probability 0.05. In
-# expectation a step above the limit costs $100 \cdot 0.05 = 5$, and it gains at most $v_t - 4$
+# adds a random fine: when $v_t > 4$, the step's reward drops by 100 with probability $p = 0.05$. In
+# expectation a step above the limit costs $100 p = 5$, and it gains at most $v_t - 4$
 # over a step at the limit, so unless the cheetah runs faster than 4 + 5 = 9 m/s, speeding does not
 # pay even for a risk-neutral agent. That also bounds what the task allows: a policy that never
 # exceeds the limit earns at most 4 per step, at most 4 · 200 = 800 in a 200-step evaluation
@@ -136,7 +137,7 @@ show_table(rows, ("relabel seed", "speeding steps", "fined steps", "fined among 
 #
 # The O-DDACVaR runs use O-RAAC's halfcheetah-medium settings: batch 128, γ = 0.99, N = N' = 32
 # levels for the critic and K = 8 for the actor, Adam 1e-3 (critic) and 1e-4 (actor), soft updates
-# 0.005, the actor every second step, λ = 0.5, the VAE trained first and frozen (chapter 05).
+# $\tau = 0.005$, the actor every second step, λ = 0.5, the VAE trained first and frozen (chapter 05).
 # DDACVaR-no-VAE has the same IQN critic and a plain tanh actor with TD3's target smoothing,
 # risk-neutral. Behaviour cloning regresses a tanh policy of the actor's size onto the data's
 # actions and ignores the rewards:
@@ -180,9 +181,9 @@ _ = save_figure(fig, "halfcheetah-training-cvar", profile=PROFILE)
 # %% [markdown]
 # Over training, the mean over seeds of the CVaR agent's CVaR_0.1 reaches
 # {glue:text}`06-curve.tail.cvar.peak` before the last tenth of the updates and ends at
-# {glue:text}`06-curve.tail.cvar.last` (the thesis's final level: 130.63). The Mean agent's ranges
-# from {glue:text}`06-curve.tail.mean.low` to {glue:text}`06-curve.tail.mean.high` (the thesis:
-# −131.77), behaviour cloning's from {glue:text}`06-curve.tail.bc.low` to
+# {glue:text}`06-curve.tail.cvar.last` (its final level in the thesis 130.63). The Mean agent's ranges
+# from {glue:text}`06-curve.tail.mean.low` to {glue:text}`06-curve.tail.mean.high` (in the
+# thesis −131.77), behaviour cloning's from {glue:text}`06-curve.tail.bc.low` to
 # {glue:text}`06-curve.tail.bc.high`, and the VAE-free agent's ends at
 # {glue:text}`06-curve.tail.ddacvar-no-vae.last`.
 
@@ -198,8 +199,8 @@ _ = save_figure(fig, "halfcheetah-training-return", profile=PROFILE)
 # last tenth of training and ends at {glue:text}`06-curve.mean.cvar.last`; where a curve falls at
 # the end, the final policy is not the best one training passed through, which is why section 4
 # reports the selected policy beside the final one. The Mean agent's curve ranges from
-# {glue:text}`06-curve.mean.mean.low` to {glue:text}`06-curve.mean.mean.high` (the thesis's final:
-# 220.75), behaviour cloning's from {glue:text}`06-curve.mean.bc.low` to
+# {glue:text}`06-curve.mean.mean.low` to {glue:text}`06-curve.mean.mean.high` (at the end of the
+# thesis 220.75), behaviour cloning's from {glue:text}`06-curve.mean.bc.low` to
 # {glue:text}`06-curve.mean.bc.high`, and DDACVaR-no-VAE's ends at
 # {glue:text}`06-curve.mean.ddacvar-no-vae.last`.
 
@@ -310,8 +311,8 @@ show_table(
 # of the evaluation episodes: its estimate of the discounted return from there. At the end each run
 # also plays 1000-step episodes from fresh start states and compares the critic's estimate with the
 # discounted return they obtained (after 1000 steps the missing tail, $\gamma^{1000}$ of a
-# stationary value, is below 0.005%). Chapter 05 predicted that a critic starting at zero closes the
-# gap to its fixed point as $1 - e^{-n/T}$ with $T = d/(\tau(1 - \gamma))$ = 2/(0.005 · 0.01) =
+# stationary value, is below five thousandths of a percent). Chapter 05 predicted that a critic starting at zero closes the
+# gap to its fixed point as $1 - e^{-n/T}$ with $T = d/(\tau(1 - \gamma))$, with $d = 2$, $\tau = 0.005$ and $1 - \gamma = 0.01$, equal to
 # 40,000 updates; the figure draws that prediction from 0 to the value obtained. Behaviour cloning
 # has no critic.
 
@@ -348,7 +349,7 @@ glue("06-predicted-mean", TRUE.get("Mean", float("nan")) * (1 - np.exp(-BUDGET.t
 # Mean agent returns at least as much as behaviour cloning. Each is a claim of the chapter: the
 # table gives the means over seeds ("result" compares them, the thesis's reading), the probability
 # of improvement P(X > Y) over seeds with its 95% interval, and the verdict with that uncertainty:
-# a claim whose interval contains 0.5 is not resolved at this profile. The aggregates with their
+# a claim whose interval contains one half is not resolved at this profile. The aggregates with their
 # intervals and interquartile means follow.
 
 # %%
@@ -372,12 +373,12 @@ show_table(
 #     critic at (s, a_data) and at (s, π(s)), binned by speed, and along the policy's own rollouts
 #     the Monte-Carlo return-to-go beside the critic, with each state's distance to the data;
 # (b) **a narrow law**: the actor may settle where the critic's law is narrow and near the quantile
-#     head's constant (ψ → 0). The test reads Z at τ = 0.05 / 0.5 / 0.95 and ‖ψ‖ at the data's
+#     head's constant (ψ → 0). The test reads Z at the levels $\tau_1 = 0.05$, $\tau_2 = 0.5$, $\tau_3 = 0.95$ and ‖ψ‖ at the data's
 #     actions, the behaviour model's D(s, 0), and both agents' policies, and how often the
 #     perturbation |π − D(s, 0)| sits at its bound λ;
-# (c) **the soft targets' time constant** (40,000 updates at polyak 0.005): a fresh critic trained
-#     alone, the final actor frozen, for {glue:text}`06-gap.updates` updates at polyak 0.005 and
-#     0.05. If the faster targets reach the value obtained and the slower do not, the time constant
+# (c) **the soft targets' time constant** (40,000 updates at polyak $= 0.005$): a fresh critic trained
+#     alone, the final actor frozen, for {glue:text}`06-gap.updates` updates at polyak $= 0.005$ and
+#     polyak $= 0.05$. If the faster targets reach the value obtained and the slower do not, the time constant
 #     explains the gap; a plateau well below it at both rates rules it out.
 
 # %%
@@ -453,8 +454,8 @@ print("claims written to", PATH.relative_to(PATH.parents[1]), len(CLAIMS) + 1)
 # ‖ψ‖ is {glue:text}`06-gap.psi.policy` against {glue:text}`06-gap.psi.data` at the data's; the
 # CVaR agent's perturbation sits at its bound λ in {glue:text}`06-gap.at-bound.cvar` % of the
 # action coordinates (the Mean agent's: {glue:text}`06-gap.at-bound.mean` %). The critic trained
-# alone levels off at {glue:text}`06-gap.plateau.slow` with polyak 0.005 and at
-# {glue:text}`06-gap.plateau.fast` with 0.05, against the {glue:text}`06-gap.plateau.obtained` the
+# alone levels off at {glue:text}`06-gap.plateau.slow` with polyak $= 0.005$ and at
+# {glue:text}`06-gap.plateau.fast` with polyak $= 0.05$, against the {glue:text}`06-gap.plateau.obtained` the
 # policy obtains.
 #
 # Read in the order (c), (a), (b) with the thresholds of `which_explanation` (within 20% of the
@@ -482,9 +483,10 @@ print("claims written to", PATH.relative_to(PATH.parents[1]), len(CLAIMS) + 1)
 #   {glue:text}`06-pooled.ddacvar-no-vae.mean`, and that their critics overestimate
 #   {glue:text}`06-no-vae-critic-overestimates`.
 #
-# The thesis's Mean agent returned 220.75 and its CVaR agent 238.18, with CVaR_0.1 of −131.77 and
-# 130.63; here the CVaR agent returns {glue:text}`06-cvar-mean-above-mean-agent.cvar` and the Mean
-# agent {glue:text}`06-cvar-mean-above-mean-agent.mean` (that the CVaR agent's mean is the higher
+# The thesis's numbers (on D4RL's data, after 200,000 updates) stand beside this project's in the
+# table of section 4; here the CVaR agent returns {glue:text}`06-cvar-mean-above-mean-agent.cvar`
+# and the Mean agent {glue:text}`06-cvar-mean-above-mean-agent.mean` (that the CVaR agent's mean
+# is the higher
 # {glue:text}`06-cvar-mean-above-mean-agent`). Against the {glue:text}`06-data.bound` a policy
 # holding just under 4 m/s could at most earn in {glue:text}`06-data.episode-steps` steps, that
 # every agent stays below half {glue:text}`06-agents-below-half-the-bound`; the chapter calls no

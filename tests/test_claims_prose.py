@@ -32,7 +32,7 @@ from thesis_rl.claims import VERDICT_WORDS, claims_by_key, claims_path, read_cla
 RESULTS_CHAPTERS = ("04", "05", "06", "07")
 #: The results chapters whose prose is converted to glued numbers and verdicts; each one not yet
 #: listed is an expected (strict) failure of the tests below.
-CONVERTED: frozenset[str] = frozenset()
+CONVERTED: frozenset[str] = frozenset({"04", "05", "06", "07"})
 
 #: A markdown cell's citation of a glued value: {glue}`KEY`, {glue:text}`KEY` (myst-nb's roles).
 CITE = re.compile(r"\{glue(?::\w+)?\}`([^`]+)`")
@@ -40,8 +40,7 @@ CITE = re.compile(r"\{glue(?::\w+)?\}`([^`]+)`")
 DECIMAL = re.compile(r"(?<![\w.])[-−]?\d+\.\d+")
 #: Words after which a decimal number is a reference (a section, an equation, a figure), not a
 #: result, and characters after which it is part of a range, a setting, a subscript or a role.
-REFERENCE_WORDS = ("§", "eq.", "figure", "table", "section", "chapter", "thesis")
-REFERENCE_CHARS = "–=_{-"
+REFERENCE = re.compile(r"(§|eqs?\.|figures?|figs?\.|tables?|section|chapter|thesis|[–=_{-])\s*$")
 #: Where myst-nb's hidden glue outputs keep their text.
 GLUE_PREFIX = "application/papermill.record/"
 
@@ -75,15 +74,16 @@ def _param(number: str):
 
 
 def typed_decimals(text: str) -> list[str]:
-    """The decimal numbers typed into ``text`` that are not a reference (after §, eq., figure,
-    table, section, chapter or thesis) nor part of a range, setting, subscript or role (right
-    after –, =, _, {, -)."""
+    """The decimal numbers typed into ``text`` that are not a reference (within the ten characters
+    after §, eq., figure, table, section, chapter or thesis) nor part of a range, setting, subscript
+    or role (right after –, =, _, {, -), line by line."""
     found = []
-    for m in DECIMAL.finditer(text):
-        before = text[: m.start()].rstrip()
-        if before.lower().endswith(REFERENCE_WORDS) or before.endswith(tuple(REFERENCE_CHARS)):
-            continue
-        found.append(m.group())
+    for line in text.splitlines():
+        for m in DECIMAL.finditer(line):
+            before = line[max(0, m.start() - 10) : m.start()].lower()
+            if REFERENCE.search(before):
+                continue
+            found.append(m.group())
     return found
 
 
