@@ -31,7 +31,11 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ["THESIS_RL_PROFILE"] = "smoke"
 os.environ["THESIS_RL_DEVICE"] = "cpu"
 os.environ["THESIS_RL_EXECUTOR"] = "local"
-for _name in ("THESIS_RL_WORKERS", "THESIS_RL_RAY_ADDRESS", "THESIS_RL_GPUS_PER_TASK"):
+for _name in (
+    "THESIS_RL_WORKERS", "THESIS_RL_RAY_ADDRESS", "THESIS_RL_GPUS_PER_TASK",
+    "THESIS_RL_RAY_RETRIES", "THESIS_RL_SLURM_SET", "THESIS_RL_SLURM_SETUP",
+    "THESIS_RL_SUBMITIT_DETACH",
+):  # fmt: skip
     os.environ.pop(_name, None)  # a cluster's settings left in the shell do not reach the tests
 
 _CACHE = pytest.StashKey[Path]()

@@ -3,6 +3,7 @@ cluster and as submitit's local jobs give the same runs; stage order; failures; 
 before anything trains; a local worker killed mid-task fails only its task (the run lock's own
 tests are in test_locks.py)."""
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -23,10 +24,13 @@ import torch
 import thesis_rl
 from thesis_rl import executors
 from thesis_rl.car import variants as cv
+from thesis_rl.car.loop import train_car
 from thesis_rl.cli import main
 from thesis_rl.executors import ExecutorError, GridError, executor_from, run_grid
 from thesis_rl.locks import LOCK, run_lock
 
+with contextlib.suppress(ImportError):  # submitit configures logging when imported: before
+    import submitit  # noqa: F401  # any test captures the streams (or Ray's handlers hold them)
 torch.set_num_threads(1)
 ROOT = Path(thesis_rl.__file__).resolve().parents[1]
 #: The smoke Car grid of the tests: the CVaR agent on the draft Car at P = 0.2, seeds 0 and 1.
@@ -308,3 +312,243 @@ def test_a_local_worker_killed_mid_task_fails_only_its_task(tmp_path, monkeypatc
         pass
     assert [p.name for p in tmp_path.iterdir()] == ["run-die"]  # the others' folders went
     assert not list(locks[1].iterdir())
+
+
+# --- the engines' own features: failed tasks, Ray's retries, submitit's requeue -------------------
+
+for _pickler in ("cloudpickle", "ray.cloudpickle"):  # submitit's and Ray's: the tasks below
+    with contextlib.suppress(ImportError):  # travel by value (the workers cannot import tests/)
+        __import__("importlib").import_module(_pickler).register_pickle_by_value(
+            sys.modules[__name__]
+        )
+
+
+def _interrupted_once(marker, how, config, progress=False, root=None, device=None):
+    """``train_car``, but its first attempt checkpoints every episode, stops after two and then
+    dies (``kill``: the process exits, as on a lost node) or is preempted (``preempt``: the
+    process gets the signal Slurm sends before preemption); the next attempt writes to the marker
+    whether it found the checkpoint, and trains the run to its end."""
+    from thesis_rl.car.loop import CHECKPOINT, TrainingInterrupted, train_car
+    from thesis_rl.runs import run_path
+
+    marker = Path(marker)
+    if not marker.exists():
+        marker.write_text("first attempt")
+        with contextlib.suppress(TrainingInterrupted):
+            train_car(config, False, root, checkpoint_every=1, interrupt_after=2, device=device)
+        if how == "kill":
+            os._exit(1)
+        os.kill(os.getpid(), signal.SIGUSR2)  # submitit's handler requeues the job from here
+        time.sleep(120)
+        raise AssertionError("the preempted job was not requeued")
+    folder = run_path(config.kind, config, root)
+    marker.write_text("resumed" if (folder / CHECKPOINT).exists() else "started afresh")
+    return train_car(config, progress=False, root=root, device=device)
+
+
+@pytest.fixture(scope="module")
+def car_reference(tmp_path_factory):
+    """The smoke Car run of seed 0, trained uninterrupted in this process: its config, folder."""
+    from thesis_rl.executors import train_runs
+    from thesis_rl.runs import run_path
+
+    (config,) = cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), (0,)).configs()
+    root = tmp_path_factory.mktemp("reference")
+    (config,) = train_runs(train_car, [config], root, workers=1, executor="local")
+    return config, _run_folder(run_path(config.kind, config, root))
+
+
+def test_a_ray_task_killed_once_is_retried_and_resumes_to_the_same_run(
+    tmp_path, ray_cluster, car_reference
+):
+    from thesis_rl.executors import train_runs
+    from thesis_rl.runs import run_path
+
+    config, reference = car_reference
+    marker, root = tmp_path / "attempts", tmp_path / "runs"
+    train = functools.partial(_interrupted_once, str(marker), "kill")
+    train_runs(train, [config], root, executor="ray", retries=1)
+    assert marker.read_text() == "resumed"  # the retry found the first attempt's checkpoint
+    folder = run_path(config.kind, config, root)
+    assert _run_folder(folder) == reference and not (folder / LOCK).exists()
+    marker.unlink()
+    with pytest.raises(GridError, match="the executor"):  # no retries: the lost worker fails it
+        train_runs(train, [config], tmp_path / "again", executor="ray", retries=0)
+
+
+def test_a_preempted_submitit_job_is_requeued_and_resumes_to_the_same_run(
+    tmp_path, monkeypatch, car_reference
+):
+    pytest.importorskip("submitit")
+    from thesis_rl.executors import train_runs
+    from thesis_rl.runs import run_path
+
+    config, reference = car_reference
+    marker, root = tmp_path / "attempts", tmp_path / "runs"
+    train = functools.partial(_interrupted_once, str(marker), "preempt")
+    train_runs(train, [config], root, executor="submitit", cluster="local")
+    assert marker.read_text() == "resumed"  # the requeued job found the checkpoint
+    folder = run_path(config.kind, config, root)
+    assert _run_folder(folder) == reference and not (folder / LOCK).exists()
+    log = "".join(f.read_text() for f in (root / ".submitit").glob("*/*_0_log.*"))
+    assert "this job is preempted" in log and "Requeued job" in log  # submitit's own requeue
+
+
+@pytest.mark.parametrize("executor", ["ray", "submitit"])
+def test_a_failing_run_is_a_failed_task_of_the_engine_and_fails_the_grid(
+    executor, request, tmp_path
+):
+    """A run that raises fails its Ray task (``ray.get`` raises) or its submitit job (submitit
+    reports it failed); the grid still names the run's own exception and host."""
+    task = executors._Task(math.sqrt, -1.0)
+    if executor == "ray":
+        ray = request.getfixturevalue("ray_cluster")
+        ref = ray.remote(executors._run_task).options(max_retries=0).remote(task)
+        with pytest.raises(ray.exceptions.RayTaskError) as info:
+            ray.get(ref)
+        run = info.value.cause
+    else:
+        submitit = pytest.importorskip("submitit")
+        job = submitit.AutoExecutor(tmp_path / "jobs" / "%j", cluster="local").submit(
+            executors._SubmititTask(task)
+        )
+        job.wait()
+        assert isinstance(job.exception(), submitit.core.utils.FailedJobError)
+        run = executors._failed(job)
+    assert isinstance(run, executors.RunFailed) and isinstance(run.error, ValueError)
+    assert run.host == socket.gethostname() and "math domain error" in run.traceback
+    options = {"cluster": "local"} if executor == "submitit" else {}
+    with pytest.raises(GridError) as info:
+        run_grid(math.sqrt, [4.0, -1.0, -4.0], executor, workers=2, labels="abc",
+                 shared=[tmp_path], report=False, **options)  # fmt: skip
+    err = info.value
+    assert err.results == [2.0, None, None]
+    assert [(f.label, type(f.error), f.host) for f in err.failures] == [
+        ("b", ValueError, socket.gethostname()),
+        ("c", ValueError, socket.gethostname()),
+    ]
+    assert "2 of 3 runs failed" in str(err) and f"c (on {socket.gethostname()})" in str(err)
+
+
+def test_slurm_options_reach_the_job_array(tmp_path, monkeypatch):
+    """--slurm-set, --slurm-setup, the array's parallelism, and the time limit: given, else the
+    partition's (DefaultTime, else MaxTime, as scontrol reports them)."""
+    submitit = pytest.importorskip("submitit")
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    (bin_ / "sbatch").write_text("#!/bin/sh\nexit 1\n")
+    (bin_ / "scontrol").write_text(
+        "#!/bin/sh\necho 'PartitionName=cpu AllowGroups=ALL Default=YES DefaultTime=NONE "
+        "MaxTime=2-12:00:00 State=UP'\n"
+    )
+    for f in bin_.iterdir():
+        f.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_}{os.pathsep}{os.environ['PATH']}")
+    seen = {}
+
+    class Recorder:
+        def __init__(self, folder, cluster):
+            seen["cluster"] = cluster
+
+        def update_parameters(self, **params):
+            seen.update(params)
+
+    monkeypatch.setattr(submitit, "AutoExecutor", Recorder)
+    ex = executor_from(
+        "submitit", 3, slurm_set="account=proj qos=low mem-per-cpu=4G",
+        slurm_setup=["module load cuda", "source env/bin/activate"],
+    )  # fmt: skip
+    executors._Submitit(ex, [tmp_path]).start()
+    assert seen["timeout_min"] == 3600  # the partition's MaxTime (it has no DefaultTime)
+    assert seen["slurm_array_parallelism"] == 3
+    assert seen["slurm_additional_parameters"] == {
+        "account": "proj", "qos": "low", "mem_per_cpu": "4G",
+    }  # fmt: skip
+    assert seen["slurm_setup"] == ["module load cuda", "source env/bin/activate"]
+    sbatch = submitit.slurm.slurm._make_sbatch_string(
+        command="run", folder=tmp_path, time=seen["timeout_min"], map_count=10,
+        array_parallelism=3, additional_parameters=seen["slurm_additional_parameters"],
+        setup=seen["slurm_setup"],
+    )  # fmt: skip
+    for line in ("--account=proj", "--mem-per-cpu=4G", "--array=0-9%3", "--time=3600",
+                 "module load cuda"):  # fmt: skip
+        assert line in sbatch
+    executors._Submitit(executor_from("submitit", 3, time_limit=90), [tmp_path]).start()
+    assert seen["timeout_min"] == 90
+    assert [executors._slurm_minutes(t) for t in ("4:00:00", "30:00", "90", "1-12", "UNLIMITED")] \
+        == [240, 30, 90, 2160, None]  # fmt: skip
+    for bad, match in (("account", "name=value"), ("time=10", "--time-limit")):
+        with pytest.raises(ValueError, match=match):
+            executor_from("submitit", slurm_set=bad)
+    monkeypatch.setenv("THESIS_RL_SLURM_SET", "account=proj")
+    monkeypatch.setenv("THESIS_RL_RAY_RETRIES", "5")
+    assert executor_from("submitit").options["slurm_set"] == {"account": "proj"}
+    assert executor_from("ray").options["retries"] == 5
+
+
+def _once_allowed(go, config, progress=False, root=None, device=None):
+    """``train_car`` once the file ``go`` exists."""
+    while not Path(go).exists():
+        time.sleep(0.1)
+    return train_car(config, progress=False, root=root, device=device)
+
+
+def test_a_detached_grid_is_collected_by_the_same_command_without_training_twice(
+    tmp_path, monkeypatch, car_reference, capsys
+):
+    """`--detach` submits the jobs and returns; the same grid run again waits for the job still
+    running (it submits none) and gets the same run as an uninterrupted local grid."""
+    pytest.importorskip("submitit")
+    from thesis_rl.executors import Detached, train_runs
+    from thesis_rl.runs import run_path
+
+    config, reference = car_reference
+    root, go = tmp_path / "runs", tmp_path / "go"
+    train = functools.partial(_once_allowed, str(go))
+    with pytest.raises(Detached, match="1 jobs left running"):
+        train_runs(train, [config], root, executor="submitit", cluster="local", detach=True)
+    jobs = root / ".submitit" / executors.LEFT_RUNNING
+    (job_id,) = json.loads(jobs.read_text()).values()
+    real, seen = executors._Submitit._left_running, []
+
+    def left_running(self):  # the job waits for `go`: it is still running when looked for
+        left = real(self)
+        seen.append(sorted(left))
+        go.write_text("")
+        return left
+
+    monkeypatch.setattr(executors._Submitit, "_left_running", left_running)
+    train_runs(train, [config], root, executor="submitit", cluster="local")
+    folder = run_path(config.kind, config, root)
+    assert seen == [[str(folder)]] and "waiting for 1 jobs" in capsys.readouterr().err
+    assert [p.name for p in (root / ".submitit").glob("[0-9]*")] == [job_id]  # none resubmitted
+    assert json.loads(jobs.read_text()) == {} and _run_folder(folder) == reference
+    assert main([*CAR_ARGS, "--detach", "--runs", str(tmp_path / "x")]) == 2  # submitit only
+    assert "does not take ['detach']" in capsys.readouterr().err
+
+
+def test_the_engine_flags_reach_the_executor_options(tmp_path):
+    from thesis_rl.cli import _executor_options, build_parser
+
+    args = build_parser().parse_args([
+        *CAR_ARGS, "--executor", "submitit", "--slurm-set", "account=proj", "qos=low",
+        "--slurm-setup", "module load cuda", "--slurm-setup", "source env/bin/activate",
+        "--detach",
+    ])  # fmt: skip
+    options = _executor_options(args)
+    assert options == {
+        "slurm_set": ["account=proj", "qos=low"],
+        "slurm_setup": ["module load cuda", "source env/bin/activate"],
+        "detach": True,
+    }
+    ex = executor_from("submitit", **options)
+    assert ex.options["slurm_set"] == {"account": "proj", "qos": "low"} and ex.options["detach"]
+    env = executors.batch_environment("submitit", shared=[tmp_path], cluster="local", **options)
+    assert env["THESIS_RL_SLURM_SET"] == "account=proj qos=low"
+    assert env["THESIS_RL_SLURM_SETUP"] == "module load cuda\nsource env/bin/activate"
+    with pytest.MonkeyPatch.context() as m:  # the chapters read the options back
+        for k, v in env.items():
+            m.setenv(k, v)
+        assert executor_from().options == {**ex.options, "cluster": "local"}
+    retries = _executor_options(build_parser().parse_args([*CAR_ARGS, "--ray-retries", "0"]))
+    assert executor_from("ray", **retries).options["retries"] == 0

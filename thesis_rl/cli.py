@@ -12,7 +12,11 @@ from .paths import PROFILES
 
 def _executor_options(args: argparse.Namespace) -> dict:
     """The executor options given on the command line (the others come from the environment)."""
-    names = {"address": args.address, "partition": args.partition, "time_limit": args.time_limit}
+    names = {
+        "address": args.address, "partition": args.partition, "time_limit": args.time_limit,
+        "retries": args.ray_retries, "slurm_set": args.slurm_set, "slurm_setup": args.slurm_setup,
+        "detach": getattr(args, "detach", None) or None,
+    }  # fmt: skip
     return {k: v for k, v in names.items() if v is not None}
 
 
@@ -46,7 +50,7 @@ def _car(args: argparse.Namespace) -> int:
     from .agents.ddacvar import DDACVaRConfig
     from .car import variants as cv
     from .car.loop import CarRunConfig
-    from .executors import ExecutorError, GridError, executor_from, run_device
+    from .executors import Detached, ExecutorError, GridError, executor_from, run_device
 
     try:
         cases = [cv.parse_case(c) for c in args.case]
@@ -84,6 +88,9 @@ def _car(args: argparse.Namespace) -> int:
     except (ValueError, ExecutorError) as exc:
         print(f"thesis-rl car: {exc}", file=sys.stderr)
         return 2
+    except Detached as exc:
+        print(f"thesis-rl car: {exc}", file=sys.stderr)
+        return 0
     except GridError as exc:
         print(f"thesis-rl car: {exc}", file=sys.stderr)
         return 1
@@ -255,7 +262,23 @@ def _add_executor_arguments(parser: argparse.ArgumentParser, with_compile: bool 
     )
     group.add_argument(
         "--time-limit", type=int, default=None, metavar="MINUTES",
-        help="submitit: each job's time limit (default 1440; $THESIS_RL_SLURM_TIME)",
+        help="submitit: each job's time limit (default: the partition's, as Slurm gives a job "
+        "that asks for none; $THESIS_RL_SLURM_TIME)",
+    )  # fmt: skip
+    group.add_argument(
+        "--slurm-set", nargs="+", action="extend", default=None, metavar="NAME=VALUE",
+        help="submitit: any sbatch option of the jobs, e.g. account=proj qos=normal mem=8G "
+        "($THESIS_RL_SLURM_SET, space-separated)",
+    )  # fmt: skip
+    group.add_argument(
+        "--slurm-setup", action="append", default=None, metavar="LINE",
+        help="submitit: a shell line each job runs before its run, e.g. 'module load cuda' "
+        "(repeat for more; $THESIS_RL_SLURM_SETUP, one per line)",
+    )  # fmt: skip
+    group.add_argument(
+        "--ray-retries", type=int, default=None, metavar="N",
+        help="ray: reruns of a run whose worker died, resuming from its checkpoint (default 2; "
+        "$THESIS_RL_RAY_RETRIES)",
     )  # fmt: skip
     group.add_argument(
         "--device", choices=("cpu", "cuda"), default=None,
@@ -345,6 +368,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     car.add_argument("--out", default=None, help="also write the results as JSON here")
     _add_executor_arguments(car)
+    car.add_argument(
+        "--detach", action="store_true",
+        help="submitit: submit the grid's job array and exit (no results yet); the same command "
+        "run again reuses the runs the jobs finished and waits for the others "
+        "($THESIS_RL_SUBMITIT_DETACH=1)",
+    )  # fmt: skip
     car.set_defaults(func=_car)
     book = sub.add_parser(
         "book",

@@ -7,9 +7,17 @@ them) goes through :func:`run_grid`, so the same call trains on one machine or o
   ``workers=1`` (or a single task); a worker killed mid-task (the OOM killer's SIGKILL) fails only
   that task, and a fresh worker takes the next;
 - ``ray``: tasks on a Ray cluster, a local one started here (``ray.init(num_cpus=workers)``) or an
-  existing one joined at ``address``;
-- ``submitit``: one job per task, on Slurm (``partition``, ``time_limit`` in minutes) or, with
-  ``cluster="local"``, as processes of this machine (what the tests use).
+  existing one joined at ``address``; a task whose worker died is retried (``retries``, default
+  :data:`DEFAULT_RAY_RETRIES`; the run resumes from its checkpoint), one whose run raised is not;
+  the environment travels as the tasks' ``runtime_env``;
+- ``submitit``: one Slurm job array per grid (``partition``; ``time_limit`` in minutes, default the
+  partition's own limit; any other sbatch option in ``slurm_set``, shell lines before the run in
+  ``slurm_setup``), at most ``workers`` array tasks running; a job preempted or timed out is
+  requeued and its run resumes from its checkpoint. With ``cluster="local"`` the jobs are processes
+  of this machine (what the tests use).
+
+A task whose run raised is a failed task or job as the engine sees it (a failed Ray task, a FAILED
+Slurm job); the grid still records the run's exception, traceback and host.
 
 The executor is the argument, else ``$THESIS_RL_EXECUTOR`` (set by ``thesis-rl figures --executor``
 for the chapters it runs), else ``local``; each option likewise has its variable (:data:`OPTION_ENV`).
@@ -33,6 +41,7 @@ import contextlib
 import dataclasses
 import functools
 import hashlib
+import json
 import math
 import os
 import pickle
@@ -65,17 +74,33 @@ OPTION_ENV = {
     "time_limit": "THESIS_RL_SLURM_TIME",
     "gpus_per_task": "THESIS_RL_GPUS_PER_TASK",
     "folder": "THESIS_RL_SUBMITIT_FOLDER",
+    "retries": "THESIS_RL_RAY_RETRIES",
+    "slurm_set": "THESIS_RL_SLURM_SET",
+    "slurm_setup": "THESIS_RL_SLURM_SETUP",
+    "detach": "THESIS_RL_SUBMITIT_DETACH",
 }
 #: The options each executor takes.
 OPTIONS = {
     "local": (),
-    "ray": ("address", "gpus_per_task"),
-    "submitit": ("cluster", "partition", "time_limit", "gpus_per_task", "folder"),
-}
+    "ray": ("address", "gpus_per_task", "retries"),
+    "submitit": (
+        "cluster", "partition", "time_limit", "gpus_per_task", "folder", "slurm_set", "slurm_setup",
+        "detach",
+    ),
+}  # fmt: skip
 #: Variables a remote task receives from this process when they are set here (the paths resolved).
 PASSED_ENV = ("THESIS_RL_DEVICE", "HF_HUB_OFFLINE")
-#: A Slurm job's time limit when none is given, in minutes.
+#: A job's time limit, in minutes, when none is given and Slurm does not say its partition's (and
+#: for submitit's local jobs, which submitit would otherwise stop after 2 minutes).
 DEFAULT_TIME_LIMIT = 24 * 60
+#: How often Ray reruns a run task whose worker died (the run resumes from its checkpoint).
+DEFAULT_RAY_RETRIES = 2
+#: sbatch options that have flags of their own (or that the array sets).
+_OWN_FLAGS = {
+    "time": "--time-limit", "partition": "--partition", "array": "the grid (one array per grid)",
+    "cpus_per_task": "the grid (one CPU per run)", "gpus_per_node": "--device cuda",
+    "job_name": "the grid",
+}  # fmt: skip
 #: Seconds the preflight waits for the Ray workers' answers.
 PREFLIGHT_TIMEOUT = 300.0
 INSTALL = {
@@ -105,6 +130,11 @@ class Failure:
         """The label and the traceback's last line."""
         lines = self.traceback.strip().splitlines()
         return f"{self.label} (on {self.host}): {lines[-1] if lines else repr(self.error)}"
+
+
+class Detached(RuntimeError):
+    """The grid's jobs were submitted and this process left them running (submitit's ``detach``):
+    the same command run again reuses the runs they finished and waits for the others."""
 
 
 class GridError(RuntimeError):
@@ -164,9 +194,19 @@ def executor_from(executor: str | None = None, workers: int = 2, **options: Any)
     for key in OPTIONS[name]:
         value = options.get(key)
         opts[key] = value if value is not None else (os.environ.get(OPTION_ENV[key]) or None)
-    if "time_limit" in opts:
-        limit = DEFAULT_TIME_LIMIT if opts["time_limit"] is None else opts["time_limit"]
-        opts["time_limit"] = _number(limit, "the time limit (minutes)", int, 1)
+    if opts.get("time_limit") is not None:
+        opts["time_limit"] = _number(opts["time_limit"], "the time limit (minutes)", int, 1)
+    if "retries" in opts:
+        retries = DEFAULT_RAY_RETRIES if opts["retries"] is None else opts["retries"]
+        opts["retries"] = _number(retries, "the Ray retries", int, 0)
+    if "slurm_set" in opts:
+        opts["slurm_set"] = slurm_settings(opts["slurm_set"])
+    if "slurm_setup" in opts:
+        opts["slurm_setup"] = _setup_lines(opts["slurm_setup"])
+    if "detach" in opts:
+        opts["detach"] = (
+            str(opts["detach"]).lower() in ("1", "true", "yes") if opts["detach"] else None
+        )
     if opts.get("gpus_per_task") is not None:
         opts["gpus_per_task"] = _number(opts["gpus_per_task"], "gpus_per_task", float, 0)
     if "cluster" in opts:
@@ -174,6 +214,54 @@ def executor_from(executor: str | None = None, workers: int = 2, **options: Any)
         if opts["cluster"] not in ("slurm", "local"):
             raise ValueError(f"submitit's cluster must be slurm or local, got {opts['cluster']!r}")
     return Executor(name, workers, opts)
+
+
+def slurm_settings(value: Any) -> dict[str, str]:
+    """sbatch options as ``{name: value}`` from a mapping, ``"account=a qos=b"`` or a sequence of
+    ``"name=value"`` (names with dashes or underscores, as in ``sbatch --mem-per-cpu``); options
+    the grid sets itself are refused, naming the flag to use instead."""
+    if not value:
+        return {}
+    if isinstance(value, str):
+        value = value.split()
+    pairs = list(value.items()) if isinstance(value, dict) else []
+    if not isinstance(value, dict):
+        for entry in value:
+            name, sep, val = str(entry).partition("=")
+            if not sep:
+                raise ValueError(
+                    f"--slurm-set takes name=value pairs (e.g. account=proj qos=normal), got "
+                    f"{entry!r}"
+                )
+            pairs.append((name, val))
+    out = {}
+    for name, val in pairs:
+        key = str(name).strip().lstrip("-").replace("-", "_")
+        if not key or not key.replace("_", "").isalnum() or not str(val):
+            raise ValueError(f"bad Slurm option {name}={val!r}: use name=value, e.g. mem=16G")
+        if key in _OWN_FLAGS:
+            raise ValueError(
+                f"the Slurm option {name} is set by {_OWN_FLAGS[key]}, not --slurm-set"
+            )
+        out[key] = str(val)
+    return out
+
+
+def _setup_lines(value: Any) -> tuple[str, ...]:
+    """Shell lines a Slurm job runs before its run: a sequence, or one string of lines."""
+    if not value:
+        return ()
+    lines = value.splitlines() if isinstance(value, str) else [str(v) for v in value]
+    return tuple(line for line in lines if line.strip())
+
+
+def _option_text(key: str, value: Any) -> str:
+    """An option's value as its variable holds it (:func:`executor_from` reads it back)."""
+    if key == "slurm_set":
+        return " ".join(f"{k}={v}" for k, v in value.items())
+    if key == "slurm_setup":
+        return "\n".join(value)
+    return str(value)
 
 
 def run_device(device: Any = None) -> str:
@@ -223,7 +311,21 @@ class _Task:
     expected: dict | None = None
 
 
-def _run_task(task: _Task, portable: bool = True) -> tuple:
+class RunFailed(RuntimeError):
+    """What a remote task raises when its run raised, so that the engine marks the task (Ray) or
+    job (Slurm) failed: the run's ``error`` (None when it does not pickle), its ``traceback`` as
+    text and the ``host`` it ran on, which the grid records as a :class:`Failure`."""
+
+    def __init__(self, traceback: str, host: str, error: BaseException | None = None):
+        lines = traceback.strip().splitlines()
+        super().__init__(f"the run failed on {host}: {lines[-1] if lines else error!r}")
+        self.traceback, self.host, self.error = traceback, host, error
+
+    def __reduce__(self):
+        return (RunFailed, (self.traceback, self.host, self.error))
+
+
+def _attempt(task: _Task, portable: bool = True) -> tuple:
     """Run one task: ``("ok", result)`` or ``("error", exception, traceback, host)``; the exception
     is None when it cannot be pickled back (``portable``). A remote task first checks, as the
     preflight did, that its worker sees the shared folders and runs the same code."""
@@ -244,6 +346,48 @@ def _run_task(task: _Task, portable: bool = True) -> tuple:
             except Exception:
                 exc = None
         return ("error", exc, text, socket.gethostname())
+
+
+def _run_task(task: _Task) -> Any:
+    """A remote task: the result of :func:`_attempt`, or :class:`RunFailed` raised."""
+    outcome = _attempt(task)
+    if outcome[0] == "ok":
+        return outcome[1]
+    raise RunFailed(outcome[2], outcome[3], outcome[1])
+
+
+class _SubmititTask:
+    """One run as a submitit job that can be requeued: on preemption or time-out submitit calls
+    :meth:`checkpoint` and requeues the job with what it returns, this same task, and the run
+    resumes from its checkpoint folder (the protocol of ``submitit.helpers.Checkpointable``). A
+    failed run raises (the job FAILED) after leaving its :class:`RunFailed` beside the job's
+    result file, where the grid reads the exception back (submitit keeps only its text)."""
+
+    def __init__(self, task: _Task):
+        self.task = task
+
+    def __call__(self) -> Any:
+        try:
+            return _run_task(self.task)
+        except RunFailed as failed:
+            import submitit
+
+            path = _failure_file(submitit.JobEnvironment().paths.result_pickle)
+            with contextlib.suppress(Exception):
+                data = pickle.dumps(failed)
+                tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
+                tmp.write_bytes(data)
+                os.replace(tmp, path)
+            raise
+
+    def checkpoint(self, *args: Any, **kwargs: Any) -> Any:
+        from submitit.helpers import DelayedSubmission
+
+        return DelayedSubmission(self, *args, **kwargs)
+
+
+def _failure_file(result_pickle: Path) -> Path:
+    return result_pickle.with_name(result_pickle.name.replace("_result.pkl", "_failure.pkl"))
 
 
 @functools.lru_cache(maxsize=1)
@@ -312,8 +456,9 @@ def _check_answers(answers: list[dict], tokens: dict[str, str], expected: dict) 
 
 
 @contextlib.contextmanager
-def _tokens(paths: Sequence[str | os.PathLike]) -> Iterator[dict[str, str]]:
-    """A token file in each shared folder for the block's duration: {folder: token}."""
+def _tokens(paths: Sequence[str | os.PathLike], keep: bool = False) -> Iterator[dict[str, str]]:
+    """A token file in each shared folder for the block's duration (``keep``: and after, for jobs
+    left running, which check it when they start): {folder: token}."""
     token, written = uuid.uuid4().hex, {}
     try:
         for p in dict.fromkeys(str(Path(p).absolute()) for p in paths):
@@ -322,7 +467,7 @@ def _tokens(paths: Sequence[str | os.PathLike]) -> Iterator[dict[str, str]]:
             written[p] = token
         yield written
     finally:
-        for p in written:
+        for p in written if not keep else ():
             (Path(p) / f"{_TOKEN}{token}").unlink(missing_ok=True)
 
 
@@ -335,11 +480,21 @@ def _task_env() -> dict[str, str]:
     return env
 
 
-def _outcome(get: Callable[[], tuple]) -> tuple:
-    """A task's outcome; an executor's own failure (a lost worker, a killed job) as an error."""
+def _outcome(
+    get: Callable[[], Any], failed: Callable[[], RunFailed | None] = lambda: None
+) -> tuple:
+    """A remote task's outcome as ``("ok", result)`` or ``("error", exception, traceback, host)``:
+    ``get`` returns the result or raises; a :class:`RunFailed` (found in the exception's ``cause``,
+    Ray's wrapper, or by ``failed``) gives the run's own exception, traceback and host, anything
+    else is the executor's own failure (a worker that died too often, a job Slurm killed)."""
     try:
-        return get()
+        return ("ok", get())
     except Exception as exc:
+        cause = getattr(exc, "cause", None)
+        run = cause if isinstance(cause, RunFailed) else exc if isinstance(exc, RunFailed) else None
+        run = run or failed()
+        if run is not None:
+            return ("error", run.error, run.traceback, run.host)
         return ("error", exc, "".join(traceback.format_exception(exc)), "the executor")
 
 
@@ -363,7 +518,7 @@ def _local_worker(conn: Any) -> None:
             continue
         if task is None:
             return
-        outcome = _run_task(task)
+        outcome = _attempt(task)
         try:
             conn.send(outcome)
         except Exception:  # the result does not pickle
@@ -410,7 +565,7 @@ class _Local:
     def run(self, tasks: list[_Task]) -> Iterator[tuple[int, tuple]]:
         if self.ex.workers == 1 or len(tasks) <= 1:
             for i, task in enumerate(tasks):
-                yield i, _run_task(task, portable=False)
+                yield i, _attempt(task, portable=False)
             return
         import multiprocessing
         from multiprocessing.connection import wait
@@ -492,7 +647,10 @@ def _probe(address: str) -> None:
 
 
 class _Ray:
-    """Tasks on a Ray cluster, at most ``workers`` in flight, one CPU each."""
+    """Tasks on a Ray cluster, at most ``workers`` in flight, one CPU each. A task whose worker
+    died (a lost node, the OOM killer) is retried up to ``retries`` times and its run resumes
+    from its checkpoint; an exception in the run fails the task, with no retry. The environment
+    (:func:`_task_env`) is the tasks' ``runtime_env``."""
 
     remote = True
 
@@ -554,13 +712,17 @@ class _Ray:
     def run(self, tasks: list[_Task]) -> Iterator[tuple[int, tuple]]:
         ray = self.ray
         gpus = self.ex.options.get("gpus_per_task") or 0
-        remote = ray.remote(_run_task).options(num_cpus=1, num_gpus=gpus, max_retries=0)
+        env = next((t.env for t in tasks if t.env), None)
+        remote = ray.remote(_run_task).options(
+            num_cpus=1, num_gpus=gpus, max_retries=self.ex.options.get("retries") or 0,
+            retry_exceptions=False, **({"runtime_env": {"env_vars": env}} if env else {}),
+        )  # fmt: skip
         queue, pending = list(enumerate(tasks))[::-1], {}
         try:
             while queue or pending:
                 while queue and len(pending) < self.ex.workers:
                     i, task = queue.pop()
-                    pending[remote.remote(task)] = i
+                    pending[remote.remote(dataclasses.replace(task, env=None))] = i
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
                     yield pending.pop(ref), _outcome(lambda ref=ref: ray.get(ref))
@@ -569,8 +731,52 @@ class _Ray:
                 ray.cancel(ref)
 
 
+def _slurm_minutes(text: str) -> int | None:
+    """A Slurm time (``2-00:00:00``, ``4:00:00``, ``30:00``, ``90``, ``1-12``) in whole minutes;
+    None for ``UNLIMITED``, ``NONE`` or anything else."""
+    days, sep, rest = text.strip().partition("-")
+    if not sep:
+        days, rest = "0", days
+    try:
+        d, nums = int(days), [int(x) for x in rest.split(":")]
+    except ValueError:
+        return None
+    if sep:  # days-hours[:minutes[:seconds]]
+        h, m, sec = (nums + [0, 0])[:3]
+    else:  # minutes, minutes:seconds, hours:minutes:seconds
+        h, m, sec = {1: (0, *nums, 0), 2: (0, *nums), 3: tuple(nums)}.get(len(nums), (0, 0, 0))
+    minutes = d * 1440 + h * 60 + m + (1 if sec else 0)
+    return minutes if minutes > 0 and len(nums) <= 3 else None
+
+
+def partition_time_limit(partition: str | None) -> int | None:
+    """The time limit, in minutes, a job on ``partition`` (else the default partition) gets when it
+    asks for none: the partition's DefaultTime, else its MaxTime, as ``scontrol`` reports them
+    (Slurm's own rule); None when Slurm does not say or the partition has no limit."""
+    import subprocess
+
+    cmd = ["scontrol", "--oneliner", "show", "partition", *([partition] if partition else [])]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    for line in out.splitlines():
+        fields = dict(tok.split("=", 1) for tok in line.split() if "=" in tok)
+        if partition is None and fields.get("Default") != "YES":
+            continue
+        for key in ("DefaultTime", "MaxTime"):
+            minutes = _slurm_minutes(fields.get(key, ""))
+            if minutes is not None:
+                return minutes
+        return None
+    return None
+
+
 class _Submitit:
-    """One job per task through submitit, at most ``workers`` queued or running."""
+    """The grid's runs as one Slurm job array through submitit (at most ``workers`` array tasks
+    running, ``slurm_array_parallelism``); with ``cluster="local"``, which has no arrays, at most
+    ``workers`` local jobs at a time. Each job is a :class:`_SubmititTask`: requeued when
+    preempted or timed out, its run resuming from its checkpoint."""
 
     remote = True
 
@@ -590,24 +796,40 @@ class _Submitit:
                 f"the submitit executor needs submitit: {INSTALL['submitit']}"
             ) from exc
         o = self.ex.options
-        if o["cluster"] == "slurm" and shutil.which("sbatch") is None:
+        self.slurm = o["cluster"] == "slurm"
+        if self.slurm and shutil.which("sbatch") is None:
             raise ExecutorError(
                 "the submitit executor submits Slurm jobs, but there is no `sbatch` here: run "
                 "from a Slurm login node, or set THESIS_RL_SUBMITIT_CLUSTER=local to run the jobs "
                 "as processes of this machine"
             )
         self.executor = submitit.AutoExecutor(folder=str(self.folder / "%j"), cluster=o["cluster"])
-        params: dict[str, Any] = {"name": "thesis-rl", "timeout_min": o["time_limit"]}
+        limit = o.get("time_limit")
+        if limit is None and self.slurm:
+            limit = partition_time_limit(o.get("partition"))
+            if limit is None:
+                print(
+                    f"Slurm does not say a time limit for partition {o.get('partition') or '(default)'}"
+                    f": each job asks for {DEFAULT_TIME_LIMIT} minutes (--time-limit to change)",
+                    file=sys.stderr,
+                )
+        params: dict[str, Any] = {"name": "thesis-rl", "timeout_min": limit or DEFAULT_TIME_LIMIT}
         params["cpus_per_task"] = 1
         if o.get("gpus_per_task"):
             params["gpus_per_node"] = math.ceil(o["gpus_per_task"])
-        if o.get("partition"):
-            params["slurm_partition"] = o["partition"]
+        if self.slurm:
+            params["slurm_array_parallelism"] = self.ex.workers
+            if o.get("partition"):
+                params["slurm_partition"] = o["partition"]
+            if o.get("slurm_set"):
+                params["slurm_additional_parameters"] = dict(o["slurm_set"])
+            if o.get("slurm_setup"):
+                params["slurm_setup"] = list(o["slurm_setup"])
         self.executor.update_parameters(**params)
-        self.poll = 0.2 if o["cluster"] == "local" else 5.0
+        self.poll = 0.2 if not self.slurm else 5.0
 
     def preflight(self, tokens: dict) -> None:
-        if self.ex.options["cluster"] == "local":
+        if not self.slurm:
             return  # this machine's processes (each task checks its view again anyway)
         job = self.executor.submit(_preflight_task, tokens)
         print(f"waiting for the preflight job {job.job_id} (Slurm's queue)", file=sys.stderr)
@@ -621,21 +843,110 @@ class _Submitit:
         _check_answers([answer], tokens, _expected())
 
     def run(self, tasks: list[_Task]) -> Iterator[tuple[int, tuple]]:
-        queue, pending = list(enumerate(tasks))[::-1], {}
+        detach = bool(self.ex.options.get("detach"))
+        if detach and any(t.lock is None for t in tasks):
+            raise ValueError("a detached grid needs a run folder per task (its locks)")
+        left = self._left_running()  # an earlier command's: waited for, never cancelled here
+        pending = {left[t.lock]: i for i, t in enumerate(tasks) if t.lock in left}
+        theirs = set(pending)
+        new = [(i, _SubmititTask(t)) for i, t in enumerate(tasks) if t.lock not in left]
+        if pending:
+            print(
+                f"waiting for {len(pending)} jobs an earlier command left running", file=sys.stderr
+            )
+        queue = []
+        if self.slurm or detach:  # one array (Slurm starts at most `workers` of its tasks at once)
+            jobs = self.executor.submit_array([job for _, job in new]) if new else []
+            pending.update({job: i for job, (i, _) in zip(jobs, new, strict=True)})
+        else:  # submitit's local executor has no arrays: at most `workers` jobs at a time
+            queue = new[::-1]
+        if detach:
+            self._note_left({tasks[i].lock: str(job.job_id) for job, i in pending.items()})
+            ids = sorted({str(job.job_id).split("_")[0] for job in pending})
+            raise Detached(
+                f"{len(pending)} jobs left running (job {', '.join(ids)}; logs under "
+                f"{self.folder}): run the same command again to collect them"
+            )
+        collected: set = set()
         try:
             while queue or pending:
                 while queue and len(pending) < self.ex.workers:
-                    i, task = queue.pop()
-                    pending[self.executor.submit(_run_task, task)] = i
+                    i, job = queue.pop()
+                    pending[self.executor.submit(job)] = i
                 done = [job for job in pending if job.done()]
                 if not done:
                     time.sleep(self.poll)
                 for job in done:
-                    yield pending.pop(job), _outcome(job.result)
+                    i = pending.pop(job)
+                    yield i, _outcome(job.result, functools.partial(_failed, job))
+                    collected.add(tasks[i].lock)
         finally:
-            for job in pending:
+            for job in set(pending) - theirs:
                 with contextlib.suppress(Exception):
                     job.cancel(check=False)
+            if left:
+                self._note_left({}, collected)
+
+    # --- jobs left running by a detached grid: <folder>/left-running.json, {run folder: job id} --
+    def _read_left(self) -> dict[str, str]:
+        try:
+            left = json.loads((self.folder / LEFT_RUNNING).read_text())
+        except (OSError, ValueError):
+            return {}
+        return left if isinstance(left, dict) else {}
+
+    def _left_running(self) -> dict[str, Any]:
+        """The jobs an earlier detached grid left, that have not ended: {run folder: job}."""
+        import submitit
+
+        left, jobs = self._read_left(), {}
+        for lock, job_id in left.items():
+            if self.slurm:
+                job = submitit.SlurmJob(folder=self.folder / "%j", job_id=job_id)
+            else:
+                job = _LocalJobLeft(submitit.LocalJob(folder=self.folder / "%j", job_id=job_id))
+            if not job.done():
+                jobs[lock] = job
+        return jobs
+
+    def _note_left(self, jobs: dict[str, str], collected: set = frozenset()) -> None:
+        """Add ``jobs`` to the file of jobs left running, and drop the runs ``collected``."""
+        left = {k: v for k, v in {**self._read_left(), **jobs}.items() if k not in collected}
+        self.folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.folder / LEFT_RUNNING, json.dumps(left, indent=1, sort_keys=True))
+
+
+#: The file in the submitit folder naming the jobs a detached grid left running.
+LEFT_RUNNING = "left-running.json"
+
+
+class _LocalJobLeft:
+    """A job of submitit's local executor that an earlier process started: its controller's pid
+    is its id, so it runs while that pid lives (the job object of another process cannot poll it)."""
+
+    def __init__(self, job: Any):
+        self.job, self.paths, self.job_id = job, job.paths, job.job_id
+
+    def done(self) -> bool:
+        from .locks import pid_alive
+
+        return self.paths.result_pickle.exists() or not pid_alive(int(self.job_id))
+
+    def result(self) -> Any:
+        return self.job.result()
+
+    def cancel(self, check: bool = False) -> None:
+        with contextlib.suppress(OSError):
+            os.kill(int(self.job_id), __import__("signal").SIGINT)
+
+
+def _failed(job: Any) -> RunFailed | None:
+    """The :class:`RunFailed` a failed job left beside its result file, if any."""
+    try:
+        failed = pickle.loads(_failure_file(job.paths.result_pickle).read_bytes())
+    except Exception:
+        return None
+    return failed if isinstance(failed, RunFailed) else None
 
 
 _BACKENDS = {"local": _Local, "ray": _Ray, "submitit": _Submitit}
@@ -693,7 +1004,8 @@ def run_grid(
     with contextlib.ExitStack() as stack:
         env = tokens = expected = None
         if backend.remote:
-            tokens = stack.enter_context(_tokens(shared))
+            left = ex.options.get("detach")  # detached jobs check the tokens when they start
+            tokens = stack.enter_context(_tokens(shared, keep=True) if left else _tokens(shared))
             backend.preflight(tokens)
             env, expected = _task_env(), _expected()
         tasks = [
@@ -844,7 +1156,13 @@ def batch_environment(
 
             if not torch.cuda.is_available():
                 raise ValueError(f"--device {device}: torch sees no GPU on this machine")
-    env.update({OPTION_ENV[k]: str(v) for k, v in ex.options.items() if v is not None})
+    env.update(
+        {
+            OPTION_ENV[k]: _option_text(k, v)
+            for k, v in ex.options.items()
+            if v not in (None, {}, ())
+        }
+    )
     if ex.name != "local":
         backend = _connected(ex, shared)
         with _tokens(shared) as tokens:
