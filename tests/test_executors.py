@@ -29,8 +29,8 @@ from thesis_rl.cli import main
 from thesis_rl.executors import ExecutorError, GridError, executor_from, run_grid
 from thesis_rl.locks import LOCK, run_lock
 
-with contextlib.suppress(ImportError):  # submitit configures logging when imported: before
-    import submitit  # noqa: F401  # any test captures the streams (or Ray's handlers hold them)
+with contextlib.suppress(ImportError):  # submitit configures logging when imported; imported
+    import submitit  # noqa: F401  # first inside a test that captures, pytest's capture broke
 torch.set_num_threads(1)
 ROOT = Path(thesis_rl.__file__).resolve().parents[1]
 #: The smoke Car grid of the tests: the CVaR agent on the draft Car at P = 0.2, seeds 0 and 1.
