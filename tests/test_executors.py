@@ -552,3 +552,20 @@ def test_the_engine_flags_reach_the_executor_options(tmp_path):
         assert executor_from().options == {**ex.options, "cluster": "local"}
     retries = _executor_options(build_parser().parse_args([*CAR_ARGS, "--ray-retries", "0"]))
     assert executor_from("ray", **retries).options["retries"] == 0
+
+
+def test_thesis_rl_car_detach_exits_and_the_same_command_collects(
+    tmp_path, monkeypatch, car_reference, capsys
+):
+    pytest.importorskip("submitit")
+    from thesis_rl.runs import run_path
+
+    monkeypatch.setenv("THESIS_RL_SUBMITIT_CLUSTER", "local")
+    config, reference = car_reference
+    runs, out = tmp_path / "runs", tmp_path / "car.json"
+    argv = [*CAR_ARGS, "--seeds", "0", "--executor", "submitit", "--runs", str(runs), "--out",
+            str(out)]  # fmt: skip
+    assert main([*argv, "--detach"]) == 0
+    assert "1 jobs left running" in capsys.readouterr().err and not out.exists()
+    assert main(argv) == 0, capsys.readouterr().err
+    assert out.exists() and _run_folder(run_path(config.kind, config, runs)) == reference
