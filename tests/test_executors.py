@@ -528,7 +528,8 @@ def test_a_detached_grid_is_collected_by_the_same_command_without_training_twice
 
 
 def test_the_engine_flags_reach_the_executor_options(tmp_path):
-    from thesis_rl.cli import _executor_options, build_parser
+    cli = sys.modules[main.__module__]  # the command line's module, wherever it lives
+    _executor_options, build_parser = cli._executor_options, cli.build_parser
 
     args = build_parser().parse_args([
         *CAR_ARGS, "--executor", "submitit", "--slurm-set", "account=proj", "qos=low",
