@@ -46,7 +46,9 @@ import math
 import os
 import pickle
 import shutil
+import signal
 import socket
+import subprocess
 import sys
 import time
 import traceback
@@ -57,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 from ._io import atomic_write_text
+from .locks import pid_alive
 from .paths import datasets_dir, runs_dir
 
 EXECUTORS = ("local", "ray", "submitit")
@@ -753,8 +756,6 @@ def partition_time_limit(partition: str | None) -> int | None:
     """The time limit, in minutes, a job on ``partition`` (else the default partition) gets when it
     asks for none: the partition's DefaultTime, else its MaxTime, as ``scontrol`` reports them
     (Slurm's own rule); None when Slurm does not say or the partition has no limit."""
-    import subprocess
-
     cmd = ["scontrol", "--oneliner", "show", "partition", *([partition] if partition else [])]
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=True).stdout
@@ -928,8 +929,6 @@ class _LocalJobLeft:
         self.job, self.paths, self.job_id = job, job.paths, job.job_id
 
     def done(self) -> bool:
-        from .locks import pid_alive
-
         return self.paths.result_pickle.exists() or not pid_alive(int(self.job_id))
 
     def result(self) -> Any:
@@ -937,7 +936,7 @@ class _LocalJobLeft:
 
     def cancel(self, check: bool = False) -> None:
         with contextlib.suppress(OSError):
-            os.kill(int(self.job_id), __import__("signal").SIGINT)
+            os.kill(int(self.job_id), signal.SIGINT)
 
 
 def _failed(job: Any) -> RunFailed | None:
