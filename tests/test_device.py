@@ -18,6 +18,7 @@ from thesis_rl.app import cli
 from thesis_rl.car.loop import CarRunConfig, run_config, train_car
 from thesis_rl.executors import on_device
 from thesis_rl.identity import identity
+from thesis_rl.offline import behaviour
 from thesis_rl.offline import generate as gen
 from thesis_rl.offline import loop as offline_loop
 from thesis_rl.runs import Run, canonical_config, config_hash, run_path
@@ -107,9 +108,9 @@ def test_the_dataset_ids_keep_cpu_and_gpu_datasets_apart():
 
 
 def test_the_behaviour_learner_builds_on_the_run_device():
-    config = gen.behaviour_config("smoke")
+    config = behaviour.behaviour_config("smoke")
     assert config.device == "cpu"
-    assert gen.make_learner(config, 17, 6).device == torch.device("cpu")
+    assert behaviour.make_learner(config, 17, 6).device == torch.device("cpu")
 
 
 @pytest.mark.parametrize(

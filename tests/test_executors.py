@@ -254,7 +254,8 @@ def test_the_preflight_refuses_workers_that_do_not_see_the_runs_or_run_other_cod
         m.setattr(executors, "_tokens", unseen)
         with pytest.raises(ExecutorError, match="do not see .*elsewhere"):
             run_grid(marker.write_text, ["x"], "ray", shared=[tmp_path])
-    monkeypatch.setattr(executors, "_expected", lambda: {"code": "0", "package": "?", "torch": "?"})
+    other = {"code": "0", "package": "?", "torch": "?"}
+    monkeypatch.setattr(executors.ray_cluster, "_expected", lambda: other)  # what the preflight reads
     with pytest.raises(ExecutorError, match="other thesis_rl code"):
         run_grid(marker.write_text, ["x"], "ray", shared=[tmp_path])
     assert not marker.exists()
@@ -354,8 +355,9 @@ def car_reference(tmp_path_factory):
 
     (config,) = cv.Variant("smoke", (("draft", 0.2),), ("CVaR",), (0,)).configs()
     root = tmp_path_factory.mktemp("reference")
-    (config,) = train_runs(train_car, [config], root, workers=1, executor="local")
-    return config, _run_folder(run_path(config.kind, config, root))
+    (run,) = train_runs(train_car, [config], root, workers=1, executor="local")
+    assert run.path == run_path(config.kind, config, root)
+    return config, _run_folder(run.path)
 
 
 def test_a_ray_task_killed_once_is_retried_and_resumes_to_the_same_run(

@@ -65,23 +65,6 @@ def test_tables_list_every_agent_beside_the_thesis():
     assert hc.checks_table(hc.reproduction_checks(_results())).count("| pass |") == 4
 
 
-def test_summary_rows_use_the_car_columns_and_each_agents_own_targets():
-    rows = hc.summary_rows(_results())
-    assert [r.split(" | ")[0] for r in rows] == [
-        "| HalfCheetah, Mean",
-        "| HalfCheetah, CVaR",
-        "| HalfCheetah, BC",
-        "| HalfCheetah, DDACVaR-no-VAE",
-    ]
-    assert all(r.count(" | ") == 4 and r.endswith(" |") for r in rows)  # five columns
-    assert "μ 220.75, CVaR -131.77" in rows[0] and "yes: 3 seeds" in rows[0]
-    assert "speeding 2.0 ± 1.0" in rows[1] and rows[1].count("CVaR agent") == 3
-    assert rows[2].endswith("| reported as measured |")
-    beaten = hc.summary_rows(_results(bc_mean=250.0))
-    assert "| no: 3 seeds, Mean agent's mean return" in beaten[0]
-    assert "| yes: 3 seeds" in beaten[1]  # the CVaR agent's targets do not read the baseline
-
-
 def test_results_file_round_trip_and_errors(tmp_path):
     path = hc.write_results(_results(), tmp_path / "hc.json")
     assert hc.load_results(path)["records"] == _results()["records"]

@@ -233,9 +233,7 @@ def test_the_known_exceptions_still_exist():
 
 #: Files of the package longer than 700 lines, why one job needs the length (their docstrings say
 #: so too, in a sentence ending "hence its length").
-LONG: dict[str, str] = {
-    "thesis_rl/executors.py": "the three executors share one interface, preflight and task wrapper",
-}
+LONG: dict[str, str] = {}
 
 
 def test_no_file_does_several_jobs_at_length():

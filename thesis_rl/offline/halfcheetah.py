@@ -539,35 +539,6 @@ def results_table(results: Mapping[str, Any]) -> str:
     return markdown_table(rows, header)
 
 
-def summary_rows(results: Mapping[str, Any]) -> list[str]:
-    """Rows for the README's results table, in the Car's columns (case | exact optimum | thesis |
-    this project | target met): one per agent, the exact optimum unknown ("–"), each agent's
-    targets from :func:`reproduction_checks` (the baselines' reported as measured)."""
-    checks = reproduction_checks(results)
-    verdicts = {
-        "CVaR": checks[:3],  # speeds half as often; CVaR_0.1 above the Mean agent's and BC's
-        "Mean": [checks[3]],  # at least behaviour cloning's mean return
-    }
-    rows = []
-    for label, recs in by_agent(results["records"]).items():
-        t = THESIS_REPORTED.get(label)
-        thesis = f"μ {t['mean']}, CVaR {t['cvar_0.1']}" if t else "–"
-        ours = ", ".join(
-            f"{name} {mean_std_text([r[key] for r in recs])}"
-            for name, key in (("μ", "mean"), ("CVaR", "cvar_0.1"), ("speeding", "speeding_steps"))
-        )
-        mine = verdicts.get(label)
-        if mine:
-            ok = all(c["passed"] for c in mine)
-            met = f"{'yes' if ok else 'no'}: {len(recs)} seeds, " + "; ".join(
-                f"{c['target']} ({c['measured']})" for c in mine
-            )
-        else:
-            met = "reported as measured"
-        rows.append(f"| HalfCheetah, {label} | – | {thesis} | {ours} | {met} |")
-    return rows
-
-
 # --------------------------------------------------------------------------------------------------
 # Figures (one function each; only plots.save_figure writes files)
 # --------------------------------------------------------------------------------------------------
