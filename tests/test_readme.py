@@ -263,15 +263,13 @@ def test_claims_are_listed_by_verdict_one_line_per_chapter():
     ]
     text = report.claims_section_from(claims, "quick")
     holds, open_ = text.split("**What is open.**")
-    assert "the a claim (holds; cvar 0.60, mean 25.4)" in holds
+    assert "the a claim (holds)" in holds and "25.4" not in text  # the values are in the file
     assert "the b claim" not in holds and "the c claim" not in holds
     lines = [line for line in open_.splitlines() if line.startswith("- ")]
     assert len(lines) == 2  # chapters 04 and 06
-    assert lines[0].endswith("the c claim (does not hold; seeds 5).")
-    assert (
-        "the b claim (is not resolved at this profile; p 0.33); the d claim (does not hold)."
-        in (lines[1])
-    )
+    assert lines[0].endswith("the c claim (does not hold).")
+    assert "the b claim (is not resolved at this profile); the d claim (does not hold)." in lines[1]
+    assert "4 claims, 1 hold, 2 do not, 1 are not resolved" in text
 
 
 def test_without_claims_the_readme_says_none_are_recorded():

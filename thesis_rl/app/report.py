@@ -34,6 +34,7 @@ from thesis_rl.car.checks import THESIS_REPORTED as CAR_THESIS_REPORTED
 from thesis_rl.car.records import load_results as load_car_results
 from thesis_rl.car.records import results_path as car_results_path
 from thesis_rl.car.records import select
+from thesis_rl.offline.halfcheetah import BASELINES
 from thesis_rl.offline.halfcheetah import THESIS_REPORTED as HALFCHEETAH_THESIS_REPORTED
 from thesis_rl.offline.halfcheetah import by_agent as halfcheetah_by_agent
 from thesis_rl.offline.halfcheetah import load_results as load_halfcheetah_results
@@ -273,7 +274,8 @@ def _improvement_text(comparison: Mapping[str, Any]) -> str:
 def halfcheetah_rows(results: Mapping[str, Any]) -> list[str]:
     """One row per HalfCheetah agent in the Car's columns: the exact optimum unknown ("–"), the
     thesis's numbers, each metric as mean ± std [95% CI] IQM over seeds, and the agent's target
-    comparisons, each with its probability of improvement and its own verdict."""
+    comparisons, each with its probability of improvement and its own verdict; then, where the runs
+    kept one, a row for the policy each run's model selection kept, tested on the same episodes."""
     comparisons = halfcheetah_comparisons(results)
     rows = []
     for label, recs in halfcheetah_by_agent(results["records"]).items():
@@ -293,6 +295,19 @@ def halfcheetah_rows(results: Mapping[str, Any]) -> list[str]:
         else:
             met = "reported as measured"
         rows.append(f"| HalfCheetah, {label} | – | {thesis} | {ours} | {met} |")
+        if label not in BASELINES and all("selected_mean" in r for r in recs):  # selection's pick
+            chosen = ", ".join(
+                f"{name} {mean_std_text([r['selected_' + key] for r in recs])} "
+                f"{interval_text([r['selected_' + key] for r in recs])}"
+                for name, key in (
+                    ("μ", "mean"),
+                    ("CVaR", "cvar_0.1"),
+                    ("speeding", "speeding_steps"),
+                )
+            )
+            by = "CVaR_0.1" if recs[0]["selected_by"] == "eval_cvar" else "mean return"
+            how = f"reported as measured (the best training evaluation's {by})"
+            rows.append(f"| HalfCheetah, {label} (selected) | – | – | {chosen} | {how} |")
     return rows
 
 
@@ -344,7 +359,9 @@ def legend(car: Mapping[str, Any], halfcheetah: Mapping[str, Any]) -> str:
         f"{_values(hrec, 'updates')} updates each; each final policy evaluated on "
         f"{_values(hrec, 'episodes')} episodes of {_values(hrec, 'episode_steps')} steps; *BC* is "
         "behaviour cloning, *DDACVaR-no-VAE* the same critic and actor without the behaviour "
-        "model; speeding is in steps per episode."
+        "model; *selected*: the policy each O-DDACVaR run's model selection kept (its best training "
+        "evaluation, on fines drawn apart from the test's), tested on the same episodes; speeding "
+        "is in steps per episode."
     )
     std = (
         "± is the sample standard deviation over seeds (ddof = 1); a group of one seed shows its "
@@ -376,19 +393,6 @@ def committed_section(profile: str = README_PROFILE) -> str:
 # --------------------------------------------------------------------------------------------------
 
 
-def value_text(value: Any) -> str:
-    """A claim's value as the README prints it: one decimal (two below 1 in size, as for a
-    probability), integers and strings as they are, "–" for None."""
-    if value is None:
-        return "–"
-    if isinstance(value, bool) or isinstance(value, str):
-        return str(value)
-    if isinstance(value, int):
-        return str(value)
-    value = float(value)
-    return f"{value:.2f}" if abs(value) < 1 else f"{value:.1f}"
-
-
 def _chapter_label(chapter: str) -> str:
     """``06_results_halfcheetah`` (the chapter's notebook) or ``chapter 06`` where none is found."""
     found = sorted((project_root() / "notebooks").glob(f"{chapter}_*.py"))
@@ -396,20 +400,17 @@ def _chapter_label(chapter: str) -> str:
 
 
 def claim_text(claim: Mapping[str, Any], verdict: bool = True) -> str:
-    """One claim as a clause: its sentence, its verdict (unless ``verdict`` is False) and its
-    values, e.g. ``"the CVaR agent speeds less (holds; cvar 0.6, mean 25.4)"``."""
-    values = ", ".join(f"{k} {value_text(v)}" for k, v in claim.get("values", {}).items())
-    inner = [claim["verdict"]] if verdict else []
-    if values:
-        inner.append(values)
-    return claim["sentence"] + (f" ({'; '.join(inner)})" if inner else "")
+    """One claim as a clause: its sentence and, unless ``verdict`` is False, its verdict, e.g.
+    ``"the CVaR agent speeds less (holds)"``; its numbers are in the chapter and the table."""
+    return claim["sentence"] + (f" ({claim['verdict']})" if verdict else "")
 
 
 def claims_section_from(claims: Iterable[Mapping[str, Any]], profile: str) -> str:
-    """ "What holds" and "what is open" from ``claims`` (as :func:`thesis_rl.claims.read_claims`
-    gives them): one line per chapter under each, every claim with its verdict and its values;
-    a claim that does not hold and one not resolved at this profile are both open. Without claims,
-    a line saying so and how to record them."""
+    """ "What is open" and "what holds" from ``claims`` (as :func:`thesis_rl.claims.read_claims`
+    gives them): a count per verdict, then under each one line per chapter with its claims and
+    their verdicts (their values are in the file and the chapters); a claim that does not hold and
+    one not resolved at this profile are both open. Without claims, a line saying so and how to
+    record them."""
     claims = sorted(claims, key=lambda c: (c["chapter"], c["name"]))
     if not claims:
         return (
@@ -418,16 +419,18 @@ def claims_section_from(claims: Iterable[Mapping[str, Any]], profile: str) -> st
             f"runs into `results/{CLAIMS_FILE}`, and `thesis-rl readme` lists them here with their "
             "verdicts."
         )
+    counts = {v: sum(c["holds"] is v for c in claims) for v in (True, False, None)}
     lines = [
-        f"Each chapter's claims about its own runs, evaluated at profile {profile} "
-        f"(`results/{CLAIMS_FILE}`): holds, does not hold, or not resolved at this profile (too "
-        "few seeds, or an interval that contains no difference)."
+        f"Each chapter states its comparisons as claims, evaluated from its runs at profile "
+        f"{profile} (`results/{CLAIMS_FILE}`, every value and interval there): {len(claims)} "
+        f"claims, {counts[True]} hold, {counts[False]} do not, {counts[None]} are not resolved at "
+        "this profile (too few seeds, or an interval that contains no difference)."
     ]
+
     for title, wanted in (("What holds", (True,)), ("What is open", (False, None))):
         mine = [c for c in claims if c["holds"] in wanted]
         lines += ["", f"**{title}.**" + ("" if mine else " Nothing.")]
-        chapters = sorted({c["chapter"] for c in mine})
-        for chapter in chapters:
+        for chapter in sorted({c["chapter"] for c in mine}):
             texts = [claim_text(c) for c in mine if c["chapter"] == chapter]
             lines.append(f"- {_chapter_label(chapter)}: " + "; ".join(texts) + ".")
     return "\n".join(lines)
