@@ -425,18 +425,21 @@ train_runs(gap.train_critic_only, ONLY, runs_root(PROFILE), BUDGET.workers, desc
 ONLY_RUNS = {c.polyak: gap.find_run(c.kind, c, runs_root(PROFILE)) for c in ONLY}
 OBTAINED = ONLY_RUNS[0.005].summary()["obtained"]
 PLATEAUS = {p: gap.plateau(r.metrics()) for p, r in ONLY_RUNS.items()}
+RISING = {p: gap.still_rising(r.metrics()) for p, r in ONLY_RUNS.items()}
+glue_many("06-gap.rising", {"slow": "yes" if RISING[0.005] else "no",
+                            "fast": "yes" if RISING[0.05] else "no"})  # fmt: skip
 glue("06-gap.updates", f"{BUDGET.critic_only_updates:,}")
 glue_many("06-gap.plateau", {"slow": PLATEAUS[0.005], "fast": PLATEAUS[0.05], "obtained": OBTAINED})
 fig = offline_plots.plot_critic_gap(
     {p: r.metrics() for p, r in ONLY_RUNS.items()}, OBTAINED, BY_SPEED
 )
 _ = save_figure(fig, "offline-critic-gap", profile=PROFILE)
-KEY, NUMBERS = gap.which_explanation(OBTAINED, PLATEAUS, ROLL, LAW)
+KEY, NUMBERS = gap.which_explanation(OBTAINED, PLATEAUS, ROLL, LAW, rising=RISING)
 GAP = Claim(
     "06", "critic-gap-explained",
     "one of the three tested explanations accounts for the CVaR agent's critic gap",
     {k: (v if not isinstance(v, bool) else ("yes" if v else "no")) for k, v in NUMBERS.items()},
-    KEY != "none", PROFILE, f"supported: {KEY} (gap.which_explanation, seed 0)", 1,
+    KEY not in ("none", "unsettled"), PROFILE, f"supported: {KEY} (gap.which_explanation, seed 0)", 1,
 )  # fmt: skip
 glue_claim(GAP)
 glue("06-gap.answer", gap.EXPLANATIONS[KEY])
@@ -453,14 +456,18 @@ print("claims written to", PATH.relative_to(PATH.parents[1]), len(CLAIMS) + 1)
 # {glue:text}`06-gap.rollout.data_distance` for data states themselves. At the policy's actions
 # ‖ψ‖ is {glue:text}`06-gap.psi.policy` against {glue:text}`06-gap.psi.data` at the data's; the
 # CVaR agent's perturbation sits at its bound λ in {glue:text}`06-gap.at-bound.cvar` % of the
-# action coordinates (the Mean agent's: {glue:text}`06-gap.at-bound.mean` %). The critic trained
-# alone levels off at {glue:text}`06-gap.plateau.slow` with polyak $= 0.005$ and at
-# {glue:text}`06-gap.plateau.fast` with polyak $= 0.05$, against the {glue:text}`06-gap.plateau.obtained` the
-# policy obtains.
+# action coordinates (the Mean agent's: {glue:text}`06-gap.at-bound.mean` %). Over the last fifth of
+# its updates the critic trained alone averages {glue:text}`06-gap.plateau.slow` with polyak
+# $= 0.005$ and {glue:text}`06-gap.plateau.fast` with polyak $= 0.05$, against the
+# {glue:text}`06-gap.plateau.obtained` the policy obtains; still rising at the end (more than a
+# tenth over the fifth before): {glue:text}`06-gap.rising.slow` and {glue:text}`06-gap.rising.fast`.
+# The figure's right panel shows whether the critic matches the data's own return-to-go even at the
+# data's actions.
 #
 # Read in the order (c), (a), (b) with the thresholds of `which_explanation` (within 20% of the
 # value obtained; a shortfall over 20% in states farther from the data than its own; ‖ψ‖ below
-# half), the numbers at this profile support: {glue:text}`06-gap.answer`. (One seed, one critic:
+# half; a critic alone still rising at its end leaves (c) open), the numbers at this profile
+# support: {glue:text}`06-gap.answer`. (One seed, one critic:
 # the claim that one of the three explains the gap {glue:text}`06-critic-gap-explained`.)
 
 # %% [markdown]

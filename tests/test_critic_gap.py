@@ -124,6 +124,21 @@ def test_which_explanation_selects_among_the_stated_outcomes():
     assert cg.which_explanation(100.0, {0.005: 40.0, 0.05: 45.0}, near, narrow)[0] == "narrow-law"
     key, numbers = cg.which_explanation(100.0, {0.005: 40.0, 0.05: 45.0}, near, law)
     assert key == "none" and numbers["plateau-fast"] == 45.0 and key in cg.EXPLANATIONS
+    # a critic alone still rising at its end leaves the time constant open, whatever (a) says
+    rising = {0.005: False, 0.05: True}
+    assert cg.which_explanation(100.0, {0.005: 40.0, 0.05: 45.0}, far, law, rising=rising)[0] == (
+        "unsettled"
+    )
+    assert cg.which_explanation(100.0, {0.005: 40.0, 0.05: 98.0}, far, law, rising=rising)[0] == (
+        "time-constant"
+    )
+
+
+def test_a_critic_still_rising_is_told_from_one_that_settled():
+    flat = [{"critic_value": v} for v in [1.0, 5.0, 9.0, 10.0, 10.0, 10.1, 10.0, 10.0, 10.1, 10.0]]
+    climbing = [{"critic_value": float(v)} for v in range(10, 110, 10)]
+    assert not cg.still_rising(flat) and cg.still_rising(climbing)
+    assert not cg.still_rising(climbing[:1])  # too short to tell
 
 
 def test_the_bound_the_break_even_speed_and_the_speeding_from_rest():

@@ -343,6 +343,18 @@ def plateau(rows: list[dict], fraction: float = 0.2) -> float:
     return float(np.mean(values[-k:]))
 
 
+def still_rising(rows: list[dict], fraction: float = 0.2, tol: float = 0.1) -> bool:
+    """Whether a critic-only run had not settled when its updates ended: its mean estimate over the
+    last ``fraction`` of its rows exceeds that over the ``fraction`` before by more than ``tol`` of
+    its size (a run with fewer than two such windows counts as settled)."""
+    values = [r["critic_value"] for r in rows]
+    k = max(1, int(round(fraction * len(values))))
+    if len(values) < 2 * k:
+        return False
+    last, before = float(np.mean(values[-k:])), float(np.mean(values[-2 * k : -k]))
+    return last - before > tol * max(abs(last), 1.0)
+
+
 #: The stated outcomes :func:`which_explanation` chooses among.
 EXPLANATIONS = {
     "time-constant": "the soft targets' time constant: with the actor frozen, the faster targets "
@@ -351,6 +363,9 @@ EXPLANATIONS = {
     "return-to-go, while the policy's own rollouts earn more, in states away from the data",
     "narrow-law": "a narrow law: at the policy's actions the critic's features are small and its "
     "law narrow, near the quantile head's constant",
+    "unsettled": "none yet: the critic trained alone is still rising when its updates end, so the "
+    "soft targets' time constant is not ruled out, and the other two tests, read from critics that "
+    "have not converged, cannot tell it apart",
     "none": "none of the three: each test's numbers fall outside the outcome it predicts",
 }
 
@@ -361,14 +376,17 @@ def which_explanation(
     rollout: dict,
     law: list[dict],
     close: float = 0.2,
+    rising: dict[float, bool] | None = None,
 ) -> tuple[str, dict]:
     """Read the tests: (c) "time-constant" when the fastest targets' plateau comes within
     ``close`` (a fraction of |obtained|) of the value obtained, while the slowest do not; (a)
     "data-value" when along the policy's rollouts the critic falls short of the Monte-Carlo
     return-to-go by more than ``close`` and the rollout states lie farther from the data than
     the data's own states do; (b) "narrow-law" when ‖ψ‖ at the policy's actions is below half of
-    ‖ψ‖ at the data's actions. The first that holds in that order is named ("none" if none);
-    returns (key, the numbers each test rests on)."""
+    ‖ψ‖ at the data's actions. The first that holds in that order is named ("none" if none),
+    except that when (c) does not hold and a critic-only run was ``rising`` at its end
+    (:func:`still_rising`, per polyak rate) the answer is "unsettled": the time constant is not
+    ruled out. Returns (key, the numbers each test rests on)."""
     tol = close * max(abs(obtained), 1.0)
     fast, slow = max(plateaus), min(plateaus)
     c_holds = abs(plateaus[fast] - obtained) <= tol and abs(plateaus[slow] - obtained) > tol
@@ -384,7 +402,10 @@ def which_explanation(
         "rollout-short": short, "distance": rollout["distance"],
         "data-distance": rollout["data_distance"], "psi-data": psi_data, "psi-policy": psi_pi,
         "time-constant": c_holds, "data-value": a_holds, "narrow-law": b_holds,
+        "still-rising": any((rising or {}).values()),
     }  # fmt: skip
+    if not c_holds and numbers["still-rising"]:
+        return "unsettled", numbers
     for key, ok in (("time-constant", c_holds), ("data-value", a_holds), ("narrow-law", b_holds)):
         if ok:
             return key, numbers
