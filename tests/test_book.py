@@ -104,7 +104,8 @@ def test_shown_source_links_to_the_books_source_pages(site):
 def test_a_page_per_results_file_and_an_api_reference(site):
     for path in (Path(__file__).parents[1] / "results").glob("*.json"):
         text = (site / "results" / f"{path.stem}.html").read_text()
-        assert str(len(json.loads(path.read_text())["records"])) in text
+        data = json.loads(path.read_text())
+        assert f"{len(data.get('records', data.get('claims', [])))} records" in text
     api = _parse(site / "api" / "index.html")
     assert any("thesis_rl.risk" in h for h in api.links)
 

@@ -255,7 +255,9 @@ def test_the_preflight_refuses_workers_that_do_not_see_the_runs_or_run_other_cod
         with pytest.raises(ExecutorError, match="do not see .*elsewhere"):
             run_grid(marker.write_text, ["x"], "ray", shared=[tmp_path])
     other = {"code": "0", "package": "?", "torch": "?"}
-    monkeypatch.setattr(executors.ray_cluster, "_expected", lambda: other)  # what the preflight reads
+    monkeypatch.setattr(
+        executors.ray_cluster, "_expected", lambda: other
+    )  # what the preflight reads
     with pytest.raises(ExecutorError, match="other thesis_rl code"):
         run_grid(marker.write_text, ["x"], "ray", shared=[tmp_path])
     assert not marker.exists()

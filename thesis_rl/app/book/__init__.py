@@ -163,6 +163,10 @@ def results_pages(folder: Path) -> dict[str, str]:
     for path in sorted((project_root() / "results").glob("*.json")):
         data = json.loads(path.read_text())
         records = data.get("records", [])
+        if "claims" in data:  # claims.json: one row per claim, its values left to the file
+            columns = ("chapter", "name", "verdict", "sentence", "detail")
+            records = [{k: c.get(k) for k in columns} for c in data["claims"]]
+            data = {k: v for k, v in data.items() if k != "claims"}
         keys = sorted({k for r in records for k in r})
         rows = [[_fmt(r.get(k)) for k in keys] for r in records]
         extra = {k: v for k, v in data.items() if k != "records"}
