@@ -27,9 +27,9 @@ from test_offline_loop import make_cheetah_data
 
 from thesis_rl.agents.ddacvar import DDACVaRConfig
 from thesis_rl.agents.offline import ODDACVaRConfig
-from thesis_rl.car.loop import CHECKPOINT, CarRunConfig, load_agent, train_car
+from thesis_rl.car.loop import CarRunConfig, load_agent, train_car
 from thesis_rl.offline import loop
-from thesis_rl.runs import TrainingInterrupted, find_run, get_run
+from thesis_rl.runs import CHECKPOINT, TrainingInterrupted, find_run, get_run
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 

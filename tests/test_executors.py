@@ -331,8 +331,8 @@ def _interrupted_once(marker, how, config, progress=False, root=None, device=Non
     dies (``kill``: the process exits, as on a lost node) or is preempted (``preempt``: the
     process gets the signal Slurm sends before preemption); the next attempt writes to the marker
     whether it found the checkpoint, and trains the run to its end."""
-    from thesis_rl.car.loop import CHECKPOINT, TrainingInterrupted, train_car
-    from thesis_rl.runs import run_path
+    from thesis_rl.car.loop import TrainingInterrupted, train_car
+    from thesis_rl.runs import CHECKPOINT, run_path
 
     marker = Path(marker)
     if not marker.exists():

@@ -22,7 +22,6 @@ from thesis_rl.offline import behaviour
 from thesis_rl.offline import generate as gen
 from thesis_rl.offline.behaviour import (
     AGENT_FILE,
-    CHECKPOINT,
     BehaviourConfig,
     BehaviourTargetMissed,
     load_behaviour_agent,
@@ -36,7 +35,7 @@ from thesis_rl.offline.generate import (
     rollout_episodes,
     write_minari_dataset,
 )
-from thesis_rl.runs import NonFiniteLossError, TrainingInterrupted, get_run
+from thesis_rl.runs import CHECKPOINT, NonFiniteLossError, TrainingInterrupted, get_run
 
 torch.set_num_threads(1)
 

@@ -15,6 +15,7 @@ from thesis_rl.identity import same_identity
 from thesis_rl.offline import loop
 from thesis_rl.offline_data import OfflineDataset
 from thesis_rl.runs import (
+    CHECKPOINT,
     NonFiniteLossError,
     TrainingInterrupted,
     canonical_config,
@@ -93,7 +94,7 @@ def test_a_run_logs_every_evaluation_and_a_final_one(cheetah_data, root, agent):
     assert final["eval_cvar"] == pytest.approx(min(final["returns"]))  # CVaR_0.1 of 4 episodes
     assert len(final["value_check"]["critic_mean"]) == 1
     assert run.config["dataset_hash"] == loop.dataset_fingerprint(cheetah_data)
-    assert not run.file(loop.CHECKPOINT).exists() and run.file("agent.pt").exists()
+    assert not run.file(CHECKPOINT).exists() and run.file("agent.pt").exists()
     agent_obj = loop.load_agent(run, 17, 6, device="cpu")
     assert agent_obj.act(cheetah_data.observations[:3]).shape == (3, 6)
     again = _train(_config(agent), cheetah_data, root, interrupt_after=1)  # reused, not trained
@@ -164,7 +165,7 @@ def test_a_nan_loss_stops_the_run_and_keeps_the_last_good_checkpoint(
     with pytest.raises(NonFiniteLossError, match="critic_loss became nan at update 23"):
         _train(cfg, cheetah_data, root)
     run = loop.get_run(cfg.kind, loop.with_fingerprint(cfg, cheetah_data), root)
-    assert run.load_torch(loop.CHECKPOINT)["agent"]["n_updates"] == 20
+    assert run.load_torch(CHECKPOINT)["agent"]["n_updates"] == 20
     assert not run.done
 
 

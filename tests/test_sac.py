@@ -79,7 +79,7 @@ def test_a_restored_agent_continues_exactly():
 
 @pytest.mark.parametrize(
     ("changes", "message"),
-    [({"batch_size": 0}, "batch_size"), ({"gamma": 1.5}, "gamma and polyak"),
+    [({"batch_size": 0}, "batch_size"), ({"gamma": 1.5}, "gamma must lie in"),
      ({"alpha_lr": 0.0}, "alpha_lr must be a positive")],
 )  # fmt: skip
 def test_bad_settings(changes, message):

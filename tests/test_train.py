@@ -10,7 +10,6 @@ from thesis_rl import speed
 from thesis_rl.agents import DDACVaR, DDACVaRConfig, DDPGConfig, StaticCVaRConfig
 from thesis_rl.car import loop as train
 from thesis_rl.car.loop import (
-    CHECKPOINT,
     CarRunConfig,
     NonFiniteLossError,
     TrainingInterrupted,
@@ -19,6 +18,7 @@ from thesis_rl.car.loop import (
     run_config,
     train_car,
 )
+from thesis_rl.runs import CHECKPOINT
 
 torch.set_num_threads(1)  # small networks: one thread is fastest, and the machine is shared
 

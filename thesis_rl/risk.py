@@ -56,25 +56,40 @@ def check_alpha(alpha) -> float:
     return value
 
 
-class _NumpyOps:
-    """The handful of array operations the estimators need, in numpy."""
+class _Ops:
+    """The handful of array operations the estimators need; ``lib`` (numpy or torch) supplies those
+    that both spell alike, and the two backends below add the rest."""
+
+    lib = np
+
+    @classmethod
+    def cumsum(cls, x):
+        return cls.lib.cumsum(x, -1)
+
+    @classmethod
+    def minimum(cls, a, b):
+        return cls.lib.minimum(a, b)
+
+    @classmethod
+    def maximum(cls, a, b):
+        return cls.lib.maximum(a, b)
+
+    @classmethod
+    def where(cls, cond, a, b):
+        return cls.lib.where(cond, a, b)
+
+    @staticmethod
+    def sum(x):
+        return x.sum(-1)
+
+
+class _NumpyOps(_Ops):
+    """The operations in numpy."""
 
     @staticmethod
     def sort(z, p):
         idx = np.argsort(z, axis=-1, kind="stable")
         return np.take_along_axis(z, idx, -1), np.take_along_axis(p, idx, -1)
-
-    @staticmethod
-    def cumsum(x):
-        return np.cumsum(x, axis=-1)
-
-    minimum = staticmethod(np.minimum)
-    maximum = staticmethod(np.maximum)
-    where = staticmethod(np.where)
-
-    @staticmethod
-    def sum(x):
-        return x.sum(axis=-1)
 
     @staticmethod
     def take(x, idx):
@@ -89,8 +104,10 @@ class _NumpyOps:
         return x[()] if isinstance(x, np.ndarray) and x.ndim == 0 else x
 
 
-class _TorchOps:
-    """The same operations in torch (differentiable through ``sort``, ``cumsum`` and ``gather``)."""
+class _TorchOps(_Ops):
+    """The operations in torch (differentiable through ``sort``, ``cumsum`` and ``gather``)."""
+
+    lib = torch
 
     @staticmethod
     def sort(z, p):
@@ -98,28 +115,14 @@ class _TorchOps:
         return zs, torch.gather(p, -1, idx)
 
     @staticmethod
-    def cumsum(x):
-        return torch.cumsum(x, dim=-1)
-
-    minimum = staticmethod(torch.minimum)
-    maximum = staticmethod(torch.maximum)
-    where = staticmethod(torch.where)
-
-    @staticmethod
-    def sum(x):
-        return x.sum(dim=-1)
-
-    @staticmethod
     def take(x, idx):
         return torch.gather(x, -1, idx.unsqueeze(-1)).squeeze(-1)
 
     @staticmethod
     def like(x, ref):
-        return (
-            x.to(dtype=ref.dtype)
-            if isinstance(x, torch.Tensor)
-            else torch.as_tensor(x, dtype=ref.dtype, device=ref.device)
-        )
+        if isinstance(x, torch.Tensor):
+            return x.to(dtype=ref.dtype)
+        return torch.as_tensor(x, dtype=ref.dtype, device=ref.device)
 
     @staticmethod
     def finish(x):
@@ -144,6 +147,16 @@ def _to_torch(x, dtype, device) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
         return x.to(device=device, dtype=dtype)
     return torch.as_tensor(np.asarray(x, dtype=np.float64), device=device).to(dtype)
+
+
+def _as_backend(x, is_torch: bool, dtype, device):
+    """``x`` in the samples' kind: a torch tensor of ``dtype`` on ``device`` (keeping autograd), or
+    a float64 numpy array (a tensor given with numpy samples is detached and copied)."""
+    if is_torch:
+        return _to_torch(x, dtype, device)
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
 
 
 def _prepare(samples, weights, axis: int):
@@ -180,12 +193,7 @@ def _prepare(samples, weights, axis: int):
             p = np.full(z.shape, 1.0 / n)
         return z, p, is_torch
 
-    if is_torch:
-        w = _to_torch(weights, torch.float64, z.device)
-    else:
-        if isinstance(weights, torch.Tensor):
-            weights = weights.detach().cpu().numpy()
-        w = np.asarray(weights, dtype=np.float64)
+    w = _as_backend(weights, is_torch, torch.float64, z.device if is_torch else None)
     wshape = tuple(w.shape)
     if wshape == shape:
         w = w.movedim(ax, -1) if is_torch else np.moveaxis(w, ax, -1)
@@ -308,12 +316,7 @@ def ru_objective(samples, nu, alpha, weights=None, axis: int = -1):
     alpha = check_alpha(alpha)
     z, p, is_torch = _prepare(samples, weights, axis)
     ops = _ops(is_torch)
-    if is_torch:
-        nu = _to_torch(nu, z.dtype, z.device)
-    else:
-        if isinstance(nu, torch.Tensor):
-            nu = nu.detach().cpu().numpy()
-        nu = np.asarray(nu, dtype=np.float64)
+    nu = _as_backend(nu, is_torch, z.dtype, z.device if is_torch else None)
     shortfall = ops.minimum(z - nu[..., None], ops.like(0.0, z))  # (..., N) after broadcasting
     return ops.finish(nu + ops.sum(ops.like(p, z) * shortfall) / alpha)
 

@@ -17,17 +17,21 @@ import json
 import os
 import platform
 import socket
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
+from tqdm import tqdm
 
 from ._io import atomic_write, atomic_write_json, atomic_write_text
 from .identity import _to_jsonable, canonical_config, config_hash, same_identity
 from .locks import LOCK as LOCK  # the lock's name in a run folder, for readers of run folders
 from .locks import check_held
 from .paths import runs_dir
+
+#: a training run's resumable state, while it trains (the finished run drops it)
+CHECKPOINT = "checkpoint.pt"
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -97,6 +101,33 @@ class Run:
     def load_torch(self, name: str, map_location: Any = "cpu") -> Any:
         """``torch.load`` an artefact written by :meth:`save_torch`."""
         return torch.load(self.path / name, map_location=map_location, weights_only=False)
+
+    # --- resuming ------------------------------------------------------------------------------
+    def resume(self, restore: Callable[[Any], int]) -> bool:
+        """Go on from the checkpoint where there is one: ``restore`` gets its state, puts it back
+        and returns how many metric rows it covers; rows logged after it are dropped (training
+        logs them again). Without a checkpoint the metrics table starts empty. True if resumed."""
+        if not self.file(CHECKPOINT).exists():
+            self.write_metrics([])
+            return False
+        n_rows = restore(self.load_torch(CHECKPOINT))
+        self.write_metrics(self.metrics()[:n_rows])
+        return True
+
+    def checkpoint(self, state: Any) -> None:
+        """Save the training state :meth:`resume` reads (atomically)."""
+        self.save_torch(CHECKPOINT, state)
+
+    def drop_checkpoint(self) -> None:
+        """Remove the checkpoint once the run has finished (it keeps only its final artefacts)."""
+        self.file(CHECKPOINT).unlink(missing_ok=True)
+
+    def progress_bar(self, total: int, initial: int, progress: bool, unit: str = "step") -> tqdm:
+        """The training loop's bar, named after the run folder (hidden unless ``progress``)."""
+        return tqdm(
+            total=total, initial=initial, disable=not progress, desc=self.path.name, unit=unit,
+            mininterval=1.0,
+        )  # fmt: skip
 
     def finish(self, summary: Mapping[str, Any], device: Any = None) -> None:
         """Mark the run finished with its summary; a later :func:`find_run` will reuse it.

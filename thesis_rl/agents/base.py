@@ -7,7 +7,7 @@ from dataclasses import asdict
 
 import torch
 
-from .common import gradient_step, soft_update
+from .common import default_device, gradient_step, make_adam, make_target, soft_update
 
 
 class Checkpointed:
@@ -17,6 +17,29 @@ class Checkpointed:
 
     #: the attributes whose own ``state_dict`` is saved under their name
     checkpointed: tuple[str, ...] = ()
+
+    def _begin(self, config, seed: int, device) -> None:
+        """Keep ``config``, settle the device (the CPU unless one is given), zero the update
+        counter and seed torch for the networks' initialisation, which the caller builds next."""
+        self.config = config
+        self.device = torch.device(device) if device is not None else default_device()
+        self.n_updates = 0
+        torch.manual_seed(seed)
+
+    def _seed_generator(self, seed: int) -> None:
+        """The agent's own generator for its draws, on the CPU (the same draws on any device)."""
+        self.generator = torch.Generator()
+        self.generator.manual_seed(seed + 1)
+
+    def _targets_and_optimisers(self, critic: str, seed: int) -> None:
+        """For an actor and the critic(s) named ``critic``, built on the device: their soft
+        targets (``actor_targ``, ``<critic>_targ``), their Adam optimisers and the generator."""
+        nets = getattr(self, critic)
+        self.actor_targ = make_target(self.actor)
+        setattr(self, f"{critic}_targ", make_target(nets))
+        self.actor_opt = make_adam(self.actor.parameters(), self.config.actor_lr)
+        self.critic_opt = make_adam(nets.parameters(), self.config.critic_lr)
+        self._seed_generator(seed)
 
     def state_dict(self) -> dict:
         """Everything needed to resume: config, networks, targets, optimisers, generator, counter."""

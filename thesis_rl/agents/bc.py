@@ -14,8 +14,9 @@ import torch
 
 from ..nets import Actor
 from ..replay import Batch
+from ..validate import check_positive_int, check_unit_interval
 from .base import Checkpointed
-from .common import default_device, gradient_step, make_adam, noise_free_action
+from .common import gradient_step, make_adam, noise_free_action
 
 
 @dataclass(frozen=True)
@@ -32,12 +33,10 @@ class BCConfig:
     """Discount of the discounted returns the evaluation reports (the policy ignores rewards)."""
 
     def __post_init__(self):
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise ValueError(f"batch_size must be a positive integer, got {self.batch_size!r}")
+        check_positive_int("batch_size", self.batch_size)
         if not self.lr > 0.0:
             raise ValueError(f"lr must be positive, got {self.lr}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+        check_unit_interval("gamma", self.gamma)
         object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
 
 
@@ -54,12 +53,9 @@ class BC(Checkpointed):
     checkpointed = ("actor", "opt")
 
     def __init__(self, obs_dim: int, act_dim: int, config: BCConfig, seed: int = 0, device=None):
-        self.config = config
-        self.device = torch.device(device) if device is not None else default_device()
-        torch.manual_seed(seed)
+        self._begin(config, seed, device)
         self.actor = Actor(obs_dim, act_dim, config.actor_hidden).to(self.device)
         self.opt = make_adam(self.actor.parameters(), config.lr)
-        self.n_updates = 0
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One regression step on ``batch``; returns the loss as a detached 0-d tensor."""

@@ -36,13 +36,11 @@ from ..nets import Actor, IQNCritic
 from ..quantile import quantile_td_loss
 from ..replay import Batch
 from ..risk import Distortion, sample_taus
+from ..validate import check_choice, check_positive_ints, check_unit_interval
 from .base import Checkpointed, critic_step, update_targets
 from .common import (
-    default_device,
     frozen,
     gradient_step,
-    make_adam,
-    make_target,
     noise_free_action,
     smoothed_target_action,
 )
@@ -98,17 +96,14 @@ class RiskActorCriticConfig:
     def __post_init__(self):
         if not 0.0 < self.alpha <= 1.0:
             raise ValueError(f"alpha must lie in (0, 1] (1 = risk neutral), got {self.alpha}")
-        if self.distortion not in DISTORTIONS:
-            raise ValueError(f"distortion must be one of {DISTORTIONS}, got {self.distortion!r}")
+        check_choice("distortion", self.distortion, DISTORTIONS)
         if self.distortion == "cvar" and self.eta is not None:
             raise ValueError("the cvar distortion takes alpha, not eta: leave eta as None")
-        for name in ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
+        check_positive_ints(
+            self, ("batch_size", "n_taus", "n_tau_primes", "n_actor_taus", "policy_delay")
+        )
+        check_unit_interval("gamma", self.gamma)
+        check_unit_interval("polyak", self.polyak)
         if self.kappa < 0:
             raise ValueError(f"kappa must be ≥ 0, got {self.kappa}")
         object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
@@ -286,21 +281,13 @@ class DDACVaR(Checkpointed):
     def __init__(
         self, obs_dim: int, act_dim: int, config: DDACVaRConfig, seed: int = 0, device=None
     ):
-        self.config = config
+        self._begin(config, seed, device)
         self.risk = config.risk
-        self.device = torch.device(device) if device is not None else default_device()
-        torch.manual_seed(seed)  # network initialisation
         self.actor = Actor(obs_dim, act_dim, config.actor_hidden).to(self.device)
         self.critic = IQNCritic(
             obs_dim, act_dim, hidden=config.critic_hidden, feature_dim=config.critic_features
         ).to(self.device)
-        self.actor_targ = make_target(self.actor)
-        self.critic_targ = make_target(self.critic)
-        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
-        self.critic_opt = make_adam(self.critic.parameters(), config.critic_lr)
-        self.generator = torch.Generator()  # on the CPU: the same draws on any device
-        self.generator.manual_seed(seed + 1)
-        self.n_updates = 0
+        self._targets_and_optimisers("critic", seed)
 
     def critic_draws(self, batch: Batch):
         """The critic step's random draws, in order: τ_i (B, N), τ'_j (B, N') and the target

@@ -21,14 +21,12 @@ from torch import nn
 
 from ..nets import Actor, ScalarCritic
 from ..replay import Batch
+from ..validate import check_unit_interval
 from .base import Checkpointed, critic_step
 from .common import (
     actor_action,
-    default_device,
     frozen,
     gradient_step,
-    make_adam,
-    make_target,
     noise_free_action,
     smoothed_target_action,
     soft_update,
@@ -77,10 +75,8 @@ class DDPGConfig:
             raise ValueError(
                 f"actor_gradient must be 'tanh' or 'straight_through', got {self.actor_gradient!r}"
             )
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
+        check_unit_interval("gamma", self.gamma)
+        check_unit_interval("polyak", self.polyak)
         object.__setattr__(self, "critic_hidden", tuple(self.critic_hidden))
         object.__setattr__(self, "actor_hidden", tuple(self.actor_hidden))
 
@@ -127,21 +123,13 @@ class DDPG(Checkpointed):
     checkpointed = ("actor", "critics", "actor_targ", "critics_targ", "actor_opt", "critic_opt")
 
     def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig, seed: int = 0, device=None):
-        self.config = config
-        self.device = torch.device(device) if device is not None else default_device()
-        torch.manual_seed(seed)
+        self._begin(config, seed, device)
         self.actor = Actor(obs_dim, act_dim, config.actor_hidden).to(self.device)
         n_critics = 2 if config.td3 else 1
         self.critics = nn.ModuleList(
             ScalarCritic(obs_dim, act_dim, config.critic_hidden) for _ in range(n_critics)
         ).to(self.device)
-        self.actor_targ = make_target(self.actor)
-        self.critics_targ = make_target(self.critics)
-        self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
-        self.critic_opt = make_adam(self.critics.parameters(), config.critic_lr)
-        self.generator = torch.Generator()  # on the CPU: the same draws on any device
-        self.generator.manual_seed(seed + 1)
-        self.n_updates = 0
+        self._targets_and_optimisers("critics", seed)
 
     @property
     def critic(self) -> ScalarCritic:

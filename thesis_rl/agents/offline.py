@@ -36,7 +36,7 @@ import torch
 from ..nets import VAE, IQNCritic, PerturbationActor
 from ..replay import Batch
 from .base import Checkpointed, critic_step, update_targets
-from .common import default_device, frozen, gradient_step, make_adam, make_target
+from .common import frozen, gradient_step, make_adam
 from .ddacvar import RiskActorCriticConfig, actor_taus, critic_loss_at, uniform_taus
 
 
@@ -195,10 +195,9 @@ class ODDACVaR(Checkpointed):
     def __init__(
         self, obs_dim: int, act_dim: int, config: ODDACVaRConfig, seed: int = 0, device=None
     ):
-        c = self.config = config
+        self._begin(config, seed, device)
+        c = config
         self.risk = config.risk
-        self.device = torch.device(device) if device is not None else default_device()
-        torch.manual_seed(seed)  # network initialisation
         self.actor = PerturbationActor(obs_dim, act_dim, c.actor_hidden, c.perturbation)
         self.critic = IQNCritic(
             obs_dim, act_dim, hidden=c.critic_hidden, feature_dim=c.critic_features
@@ -206,16 +205,10 @@ class ODDACVaR(Checkpointed):
         self.vae = VAE(obs_dim, act_dim, c.latent_dim, c.vae_hidden)
         for net in (self.actor, self.critic, self.vae):
             net.to(self.device)
-        self.actor_targ = make_target(self.actor)
-        self.critic_targ = make_target(self.critic)
-        self.actor_opt = make_adam(self.actor.parameters(), c.actor_lr)
-        self.critic_opt = make_adam(self.critic.parameters(), c.critic_lr)
+        self._targets_and_optimisers("critic", seed)
         self.vae_opt = make_adam(self.vae.parameters(), c.vae_lr)
-        self.generator = torch.Generator()  # on the CPU: the same draws on any device
-        self.generator.manual_seed(seed + 1)
         self.stopper = VAEStopper()
         self.vae_trainable = c.vae_pretrain_updates == 0
-        self.n_updates = 0
         self.n_vae_updates = 0
 
     def freeze_vae(self) -> None:

@@ -25,8 +25,9 @@ from torch import nn
 from .. import draws
 from ..nets import ScalarCritic, mlp
 from ..replay import Batch
+from ..validate import check_positive_int, check_unit_interval
 from .base import Checkpointed
-from .common import default_device, frozen, gradient_step, make_adam, make_target, soft_update
+from .common import frozen, gradient_step, make_adam, make_target, soft_update
 
 #: The log-std of the Gaussian is clipped to this range (the SAC authors' code; keeps exp finite).
 LOG_STD_RANGE = (-20.0, 2.0)
@@ -56,12 +57,9 @@ class SACConfig:
     """Hidden sizes of the policy's trunk."""
 
     def __post_init__(self):
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise ValueError(f"batch_size must be a positive integer, got {self.batch_size!r}")
-        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak <= 1.0:
-            raise ValueError(
-                f"gamma and polyak must lie in [0, 1], got {self.gamma}, {self.polyak}"
-            )
+        check_positive_int("batch_size", self.batch_size)
+        check_unit_interval("gamma", self.gamma)
+        check_unit_interval("polyak", self.polyak)
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -112,9 +110,7 @@ class SAC(Checkpointed):
     checkpointed = ("actor", "critics", "critics_targ", "actor_opt", "critic_opt", "alpha_opt")
 
     def __init__(self, obs_dim: int, act_dim: int, config: SACConfig, seed: int = 0, device=None):
-        self.config = config
-        self.device = torch.device(device) if device is not None else default_device()
-        torch.manual_seed(seed)
+        self._begin(config, seed, device)
         self.actor = GaussianActor(obs_dim, act_dim, config.actor_hidden).to(self.device)
         self.critics = nn.ModuleList(
             ScalarCritic(obs_dim, act_dim, config.critic_hidden) for _ in range(2)
@@ -127,9 +123,7 @@ class SAC(Checkpointed):
         self.actor_opt = make_adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = make_adam(self.critics.parameters(), config.critic_lr)
         self.alpha_opt = make_adam([self.log_alpha], config.alpha_lr)
-        self.generator = torch.Generator()  # on the CPU: the same draws on any device
-        self.generator.manual_seed(seed + 1)
-        self.n_updates = 0
+        self._seed_generator(seed)
 
     @property
     def alpha(self) -> float:

@@ -243,50 +243,36 @@ def _readme(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The flags of where the runs train: (flag, argparse keywords). Each default is None, so that the
+#: flag's variable (named in its help) or the executor's own default decides.
+EXECUTOR_FLAGS: tuple[tuple[str, dict], ...] = (
+    ("--executor", {"choices": EXECUTORS, "help": "local processes (the default; "
+     "$THESIS_RL_EXECUTOR), a Ray cluster, or Slurm jobs through submitit"}),
+    ("--address", {"metavar": "HOST:PORT", "help": "ray: the cluster to join (or auto); default: "
+     "start a local one ($THESIS_RL_RAY_ADDRESS)"}),
+    ("--partition", {"help": "submitit: the Slurm partition ($THESIS_RL_SLURM_PARTITION)"}),
+    ("--time-limit", {"type": int, "metavar": "MINUTES", "help": "submitit: each job's time limit "
+     "(default: the partition's, as Slurm gives a job that asks for none; $THESIS_RL_SLURM_TIME)"}),
+    ("--slurm-set", {"nargs": "+", "action": "extend", "metavar": "NAME=VALUE",
+     "help": "submitit: any sbatch option of the jobs, e.g. account=proj qos=normal mem=8G "
+     "($THESIS_RL_SLURM_SET, space-separated)"}),
+    ("--slurm-setup", {"action": "append", "metavar": "LINE", "help": "submitit: a shell line each "
+     "job runs before its run, e.g. 'module load cuda' (repeat for more; $THESIS_RL_SLURM_SETUP, "
+     "one per line)"}),
+    ("--ray-retries", {"type": int, "metavar": "N", "help": "ray: reruns of a run whose worker "
+     "died, resuming from its checkpoint (default 2; $THESIS_RL_RAY_RETRIES)"}),
+    ("--device", {"choices": ("cpu", "cuda"), "help": "train the runs on this device (default "
+     "cpu; $THESIS_RL_DEVICE); a run on cuda is a run of its own, beside the CPU's"}),
+)  # fmt: skip
+
+
 def _add_executor_arguments(parser: argparse.ArgumentParser, with_compile: bool = True) -> None:
     """--executor and its options, --device (and --compile): where and how the runs train."""
     group = parser.add_argument_group(
         "where the runs train", "see docs/cluster.md; each flag's default comes from its variable"
     )
-    group.add_argument(
-        "--executor", choices=EXECUTORS, default=None,
-        help="local processes (the default; $THESIS_RL_EXECUTOR), a Ray cluster, or Slurm jobs "
-        "through submitit",
-    )  # fmt: skip
-    group.add_argument(
-        "--address", default=None, metavar="HOST:PORT",
-        help="ray: the cluster to join (or auto); default: start a local one ($THESIS_RL_RAY_ADDRESS)",
-    )  # fmt: skip
-    group.add_argument(
-        "--partition",
-        default=None,
-        help="submitit: the Slurm partition ($THESIS_RL_SLURM_PARTITION)",
-    )
-    group.add_argument(
-        "--time-limit", type=int, default=None, metavar="MINUTES",
-        help="submitit: each job's time limit (default: the partition's, as Slurm gives a job "
-        "that asks for none; $THESIS_RL_SLURM_TIME)",
-    )  # fmt: skip
-    group.add_argument(
-        "--slurm-set", nargs="+", action="extend", default=None, metavar="NAME=VALUE",
-        help="submitit: any sbatch option of the jobs, e.g. account=proj qos=normal mem=8G "
-        "($THESIS_RL_SLURM_SET, space-separated)",
-    )  # fmt: skip
-    group.add_argument(
-        "--slurm-setup", action="append", default=None, metavar="LINE",
-        help="submitit: a shell line each job runs before its run, e.g. 'module load cuda' "
-        "(repeat for more; $THESIS_RL_SLURM_SETUP, one per line)",
-    )  # fmt: skip
-    group.add_argument(
-        "--ray-retries", type=int, default=None, metavar="N",
-        help="ray: reruns of a run whose worker died, resuming from its checkpoint (default 2; "
-        "$THESIS_RL_RAY_RETRIES)",
-    )  # fmt: skip
-    group.add_argument(
-        "--device", choices=("cpu", "cuda"), default=None,
-        help="train the runs on this device (default cpu; $THESIS_RL_DEVICE); a run on cuda is "
-        "a run of its own, beside the CPU's",
-    )  # fmt: skip
+    for flag, keywords in EXECUTOR_FLAGS:
+        group.add_argument(flag, default=None, **keywords)
     if with_compile:
         group.add_argument(
             "--compile", action="store_true",

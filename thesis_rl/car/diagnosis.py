@@ -41,12 +41,18 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 # --------------------------------------------------------------------------------------------------
 
 
+#: Up to this many speeding steps the discounted return's atoms are enumerated; beyond it,
+#: ``LAW_SAMPLES`` seeded draws stand in for them.
+EXACT_FINES = 16
+LAW_SAMPLES = 200_000
+
+
 def discounted_return_distribution(
     policy_fn: PolicyFn,
     params: CarParams,
     gamma: float,
-    max_exact: int = 16,
-    n_samples: int = 200_000,
+    max_exact: int = EXACT_FINES,
+    n_samples: int = LAW_SAMPLES,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Law of G = Σ_t γ^t r_t from x0 under a deterministic policy: values, probs and whether exact.
@@ -72,9 +78,9 @@ def _discounted_law(
     speeding: np.ndarray,
     params: CarParams,
     gamma: float,
-    max_exact: int = 16,
-    n_samples: int = 200_000,
-    seed: int = 0,
+    max_exact: int,
+    n_samples: int,
+    seed: int,
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """The law of :func:`discounted_return_distribution` from a trajectory's arrival ``T``,
     ``reached`` and speeding flags per transition ``speeding`` (T,)."""
@@ -157,7 +163,7 @@ def _first_then_laws(
         t += 1
     return [
         _discounted_law(int(env.steps[i]), bool(reached[i]), speeding[: env.steps[i], i], params,
-                        gamma)
+                        gamma, EXACT_FINES, LAW_SAMPLES, 0)
         for i in range(m)
     ]  # fmt: skip
 

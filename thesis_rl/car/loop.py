@@ -30,7 +30,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from ..agents.common import (
     OUNoise,
@@ -55,12 +54,12 @@ from ..runs import (
     find_run,
     get_run,
 )
+from ..validate import check_choice, check_positive_int, check_positive_ints, check_unit_interval
 from .evaluate import evaluate_agent, start_obs
 
 #: The agents by name and the config type each takes (its subclasses included: this project's
 #: options and the static objective are DDACVaR configs; :func:`build_agent` picks the class).
 AGENTS = {"ddacvar": DDACVaRConfig, "ddpg": DDPGConfig}
-CHECKPOINT = "checkpoint.pt"
 #: The selected checkpoint of a run with ``select_metric`` (the agent's state, as ``agent.pt``).
 BEST = "best.pt"
 #: Metrics the thesis's model selection may score (None: no selection).
@@ -152,33 +151,16 @@ class CarRunConfig:
     }
 
     def __post_init__(self):
-        if self.agent not in AGENTS:
-            raise ValueError(f"agent must be one of {sorted(AGENTS)}, got {self.agent!r}")
-        if self.preset not in ("draft", "final"):
-            raise ValueError(f"preset must be 'draft' or 'final', got {self.preset!r}")
-        if not 0.0 <= self.penalty_prob <= 1.0:
-            raise ValueError(f"penalty_prob must lie in [0, 1], got {self.penalty_prob}")
-        for name in (
-            "max_steps",
-            "total_steps",
-            "eval_every",
-            "eval_episodes",
-            "final_eval_episodes",
-        ):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
-        if not 0.0 <= self.explore_random_prob <= 1.0:
-            raise ValueError(
-                f"explore_random_prob must lie in [0, 1], got {self.explore_random_prob}"
-            )
-        if not 0.0 <= self.random_start_prob <= 1.0:
-            raise ValueError(f"random_start_prob must lie in [0, 1], got {self.random_start_prob}")
+        check_choice("agent", self.agent, sorted(AGENTS))
+        check_choice("preset", self.preset, ("draft", "final"))
+        for name in ("penalty_prob", "explore_random_prob", "random_start_prob"):
+            check_unit_interval(name, getattr(self, name))
+        check_positive_ints(
+            self, ("max_steps", "total_steps", "eval_every", "eval_episodes", "final_eval_episodes")
+        )
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be ≥ 0, got {self.warmup_steps}")
-        if self.select_metric not in SELECT_METRICS:
-            raise ValueError(
-                f"select_metric must be one of {SELECT_METRICS}, got {self.select_metric!r}"
-            )
+        check_choice("select_metric", self.select_metric, SELECT_METRICS)
         if self.select_window < 1 or (
             self.select_patience is not None and self.select_patience < 1
         ):
@@ -186,10 +168,8 @@ class CarRunConfig:
                 f"select_window and select_patience must be positive, got {self.select_window}, "
                 f"{self.select_patience}"
             )
-        if self.train_max_steps is not None and self.train_max_steps < 1:
-            raise ValueError(
-                f"train_max_steps must be a positive integer, got {self.train_max_steps}"
-            )
+        if self.train_max_steps is not None:
+            check_positive_int("train_max_steps", self.train_max_steps)
         if self.curriculum_steps < 0:
             raise ValueError(f"curriculum_steps must be ≥ 0, got {self.curriculum_steps}")
         object.__setattr__(self, "device", config_device(self.device))
@@ -457,19 +437,15 @@ def _train(config, progress, root, checkpoint_every, interrupt_after) -> Run:
     speed_setup()
     run = get_run(config.kind, config, root)
     loop = _Loop(config)
-    resumed_at = 0
-    if run.file(CHECKPOINT).exists():
-        loop.load_state_dict(run.load_torch(CHECKPOINT))
-        run.write_metrics(run.metrics()[: loop.n_rows])  # drop rows logged after the checkpoint
-        resumed_at = loop.step
-    else:
-        run.write_metrics([])
+
+    def restore(state) -> int:
+        loop.load_state_dict(state)
+        return loop.n_rows
+
+    resumed_at = loop.step if run.resume(restore) else 0
 
     start, episodes_here, compiled_before = time.perf_counter(), 0, compile_seconds()
-    with tqdm(
-        total=config.total_steps, initial=loop.step, disable=not progress, desc=run.path.name,
-        unit="step", mininterval=1.0,
-    ) as bar:  # fmt: skip
+    with run.progress_bar(config.total_steps, loop.step, progress) as bar:
         while loop.step < config.total_steps:
             ended = loop.env_step()
             bar.update(1)
@@ -483,7 +459,7 @@ def _train(config, progress, root, checkpoint_every, interrupt_after) -> Run:
                 loop.n_rows += 1
                 bar.set_postfix(ret=f"{row['eval_mean']:.1f}", cvar=f"{row['eval_cvar']:.1f}")
             if loop.episode % checkpoint_every == 0:
-                run.save_torch(CHECKPOINT, loop.state_dict())
+                run.checkpoint(loop.state_dict())
             if interrupt_after is not None and episodes_here >= interrupt_after:
                 raise TrainingInterrupted(
                     f"stopped after {episodes_here} episodes on request (step {loop.step})"
@@ -506,7 +482,7 @@ def _train(config, progress, root, checkpoint_every, interrupt_after) -> Run:
         },
         device=loop.agent.device,
     )
-    run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
+    run.drop_checkpoint()  # the finished run keeps only agent.pt
     return run
 
 
@@ -555,17 +531,13 @@ def run_car_grid(
     workers: int = 2,
     root: str | Path | None = None,
     progress: bool = False,
-    executor: str | None = None,
-    device=None,
-    **options,
+    **grid,
 ) -> list[Run]:
     """Train the configs not finished yet as one grid of :func:`thesis_rl.executors.train_runs`
-    (``executor``: local processes, each single-threaded, by default; ray or submitit; its
-    ``options``) and return every config's run in the order given. Finished runs are reused;
-    results do not depend on the executor or the number of workers. ``device``: every run's
-    device (default ``$THESIS_RL_DEVICE``, else the CPU; a run's ``device`` field set to it).
-    ``progress``: a bar that counts finished runs. A script that calls this needs the usual
-    ``if __name__ == "__main__":`` guard (notebooks do not)."""
-    return train_runs(
-        train_car, configs, root, workers, progress, executor=executor, device=device, **options
-    )
+    and return every config's run in the order given. ``grid``: that function's ``executor``
+    (local processes, each single-threaded, by default; ray or submitit), ``device`` (every
+    run's: default ``$THESIS_RL_DEVICE``, else the CPU; a run's ``device`` field set to it) and the
+    executor's options. Finished runs are reused; results do not depend on the executor or the
+    number of workers. ``progress``: a bar that counts finished runs. A script that calls this
+    needs the usual ``if __name__ == "__main__":`` guard (notebooks do not)."""
+    return train_runs(train_car, configs, root, workers, progress, **grid)

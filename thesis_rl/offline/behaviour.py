@@ -36,7 +36,6 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
 
 from ..agents.common import speed_setup, torch_threads
 from ..agents.ddpg import DDPG, DDPGConfig
@@ -52,12 +51,12 @@ from ..runs import (
     find_run,
     get_run,
 )
+from ..validate import check_positive_ints
 from .datasets import D4RL_REF_SCORES
 
 ENV_ID = "HalfCheetah-v5"
 #: Run-folder prefix of a behaviour run, by learner.
 KINDS = {"sac": "behaviour-sac", "td3": "behaviour-td3"}
-CHECKPOINT = "checkpoint.pt"
 AGENT_FILE = "agent.pt"
 
 #: The thesis's speed limit on HalfCheetah: the penalty applies above this forward velocity (§4).
@@ -171,10 +170,7 @@ class BehaviourConfig:
                     object.__setattr__(self, name, 0.1)
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        for name in ("episode_steps", "eval_every", "eval_episodes", "max_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_ints(self, ("episode_steps", "eval_every", "eval_episodes", "max_steps"))
         if self.checkpoint_every < 1:
             raise ValueError(
                 f"checkpoint_every must be a positive number of episodes, got {self.checkpoint_every}"
@@ -552,11 +548,12 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
     c = config
     run = get_run(c.kind, c.run_key(), root)
     loop = _BehaviourLoop(c)
-    if run.file(CHECKPOINT).exists():
-        loop.load_state_dict(run.load_torch(CHECKPOINT))
-        run.write_metrics(run.metrics()[: loop.n_rows])  # rows logged after the checkpoint recur
-    else:
-        run.write_metrics([])
+
+    def restore(state) -> int:
+        loop.load_state_dict(state)
+        return loop.n_rows
+
+    run.resume(restore)
     loop.start_episode()
     base, t0 = loop.seconds, time.perf_counter()
 
@@ -564,10 +561,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
         return base + time.perf_counter() - t0
 
     episodes_here, last, reached = 0, None, False
-    with tqdm(
-        total=c.max_steps, initial=loop.step, disable=not progress, desc=run.path.name,
-        unit="step", mininterval=1.0,
-    ) as bar:  # fmt: skip
+    with run.progress_bar(c.max_steps, loop.step, progress) as bar:
         while loop.step < c.max_steps:
             ended = loop.env_step()
             bar.update(1)
@@ -586,7 +580,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
             episodes_here += 1
             if loop.episode % c.checkpoint_every == 0 or loop.step >= c.max_steps:
                 loop.seconds = elapsed()
-                run.save_torch(CHECKPOINT, loop.state_dict())
+                run.checkpoint(loop.state_dict())
             loop.start_episode()
             if interrupt_after is not None and episodes_here >= interrupt_after:
                 raise TrainingInterrupted(
@@ -619,7 +613,7 @@ def _train_behaviour(config: BehaviourConfig, root, progress: bool, interrupt_af
         },
         device=loop.agent.device,
     )
-    run.file(CHECKPOINT).unlink(missing_ok=True)  # the finished run keeps only agent.pt
+    run.drop_checkpoint()  # the finished run keeps only agent.pt
     return run
 
 

@@ -44,6 +44,7 @@ from ..runs import (
     config_hash,
     run_path,
 )
+from ..validate import check_positive_int
 from .behaviour import (
     _ROLLOUT_NOISE,
     _ROLLOUT_RESET,
@@ -86,10 +87,8 @@ def rollout_episodes(
     Minari ``EpisodeBuffer``s in this module's info convention. Episode e resets with a seed from
     (seed, e) and draws its noise from another; the last episode is cut short (truncated) if
     ``n_transitions`` is not a multiple of the episode length."""
-    if not isinstance(n_transitions, int) or n_transitions < 1:
-        raise ValueError(f"n_transitions must be a positive integer, got {n_transitions!r}")
-    if not isinstance(episode_steps, int) or episode_steps < 1:
-        raise ValueError(f"episode_steps must be a positive integer, got {episode_steps!r}")
+    check_positive_int("n_transitions", n_transitions)
+    check_positive_int("episode_steps", episode_steps)
     if not (math.isfinite(action_noise) and action_noise >= 0.0):
         raise ValueError(f"action_noise must be ≥ 0, got {action_noise}")
     env = make_env(env_id, episode_steps)

@@ -67,6 +67,7 @@ from ..runs import (
     find_run,
     get_run,
 )
+from ..validate import check_choice, check_positive_ints, check_unit_interval
 from .datasets import load_dataset
 
 #: The agents by name, each with the config type it takes (:func:`build_agent` picks the agent
@@ -75,7 +76,6 @@ from .datasets import load_dataset
 #: cloning (a policy regressed onto the data's actions, no reward used).
 AGENTS = {"oddacvar": ODDACVaRConfig, "ddacvar-no-vae": DDACVaRConfig, "bc": BCConfig}
 RISKY_ENV = "thesis_rl/RiskyHalfCheetah-v0"
-CHECKPOINT = "checkpoint.pt"
 #: The agent of the best training evaluation (model selection), beside the final ``agent.pt``.
 SELECTED = "selected.pt"
 #: A critic whose estimate at the start states exceeds this many times the largest value any return
@@ -142,16 +142,19 @@ class OfflineRunConfig:
     }
 
     def __post_init__(self):
-        if self.agent not in AGENTS:
-            raise ValueError(f"agent must be one of {sorted(AGENTS)}, got {self.agent!r}")
-        if self.variant not in ("thesis", "oraac"):
-            raise ValueError(f"variant must be 'thesis' or 'oraac', got {self.variant!r}")
-        if not 0.0 <= self.penalty_prob <= 1.0:
-            raise ValueError(f"penalty_prob must lie in [0, 1], got {self.penalty_prob}")
-        for name in ("total_updates", "eval_every", "eval_episodes", "episode_steps",
-                     "final_eval_episodes"):  # fmt: skip
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        check_choice("agent", self.agent, sorted(AGENTS))
+        check_choice("variant", self.variant, ("thesis", "oraac"))
+        check_unit_interval("penalty_prob", self.penalty_prob)
+        check_positive_ints(
+            self,
+            (
+                "total_updates",
+                "eval_every",
+                "eval_episodes",
+                "episode_steps",
+                "final_eval_episodes",
+            ),
+        )
         if self.value_episodes < 0:
             raise ValueError(f"value_episodes must be ≥ 0, got {self.value_episodes}")
         object.__setattr__(self, "device", config_device(self.device))
@@ -502,19 +505,18 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after) -> R
         vae_frozen_at = 0
     sampler = DatasetSampler(data, c.seed + 2, device)
     run = get_run(c.kind, c, root)
-    if run.file(CHECKPOINT).exists():
-        state = run.load_torch(CHECKPOINT)
+
+    def restore(state) -> int:
+        nonlocal n_rows, vae_frozen_at, best
         agent.load_state_dict(state["agent"])
         sampler.load_state_dict(state["sampler"])
-        n_rows, vae_frozen_at = state["n_rows"], state["vae_frozen_at"]
-        best = state.get("best")
-        run.write_metrics(run.metrics()[:n_rows])  # drop rows logged after the checkpoint
-    else:
-        run.write_metrics([])
+        n_rows, vae_frozen_at, best = state["n_rows"], state["vae_frozen_at"], state.get("best")
+        return n_rows
+
+    run.resume(restore)
     start, done_here = time.perf_counter(), 0
     last: dict[str, float] = {}
-    with tqdm(total=c.total_updates, initial=agent.n_updates, disable=not progress,
-              desc=run.path.name, unit="update", mininterval=1.0) as bar:  # fmt: skip
+    with run.progress_bar(c.total_updates, agent.n_updates, progress, "update") as bar:
         while agent.n_updates < c.total_updates:
             losses = agent.update(sampler.sample(a.batch_size))
             _check_finite(losses, agent.n_updates)
@@ -538,8 +540,7 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after) -> R
                     speeding=f"{row['eval_speeding']:.1f}",
                 )  # fmt: skip
                 if n % checkpoint_every == 0 and n < c.total_updates:
-                    run.save_torch(
-                        CHECKPOINT,
+                    run.checkpoint(
                         {"agent": agent.state_dict(), "sampler": sampler.state_dict(),
                          "n_rows": n_rows, "vae_frozen_at": vae_frozen_at, "best": best},
                     )  # fmt: skip
@@ -564,7 +565,7 @@ def _train(config, base, root, progress, checkpoint_every, interrupt_after) -> R
                                "selection_score": best["score"]}  # fmt: skip
         run.save_torch(SELECTED, best["agent"])
     run.finish(summary, device=device)
-    run.file(CHECKPOINT).unlink(missing_ok=True)
+    run.drop_checkpoint()
     return run
 
 
@@ -600,15 +601,13 @@ def run_offline_grid(
     workers: int = 2,
     root: str | Path | None = None,
     progress: bool = False,
-    executor: str | None = None,
-    device=None,
-    **options,
+    **grid,
 ) -> list[Run]:
     """Train every config (finished runs are reused) as grids of
-    :func:`thesis_rl.executors.train_runs` (``executor`` and its ``options``: local processes by
-    default; ``device``: every run's and VAE's, default ``$THESIS_RL_DEVICE``, else the CPU) and
-    return the runs in the order given: first the distinct VAEs the O-DDACVaR runs share, then the
-    runs themselves.
+    :func:`thesis_rl.executors.train_runs` (``grid``: its ``executor``, local processes by
+    default, the executor's options and ``device``, every run's and VAE's, default
+    ``$THESIS_RL_DEVICE``, else the CPU) and return the runs in the order given: first the
+    distinct VAEs the O-DDACVaR runs share, then the runs themselves.
     The configs need their ``dataset_hash`` (:func:`with_fingerprint`)."""
     if any(not c.dataset_hash for c in configs):
         raise ValueError("run_offline_grid needs configs with dataset_hash set (with_fingerprint)")
@@ -616,6 +615,5 @@ def run_offline_grid(
         VAERunConfig.of(c) for c in configs
         if c.agent == "oddacvar" and c.agent_config.vae_pretrain_updates > 0
     ))  # fmt: skip
-    grid = dict(executor=executor, device=device, **options)
     train_runs(train_vae, vaes, root, workers, progress, "VAEs", kind="vae", **grid)
     return train_runs(train_offline, configs, root, workers, progress, **grid)
