@@ -149,11 +149,12 @@ def _to_torch(x, dtype, device) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x, dtype=np.float64), device=device).to(dtype)
 
 
-def _as_backend(x, is_torch: bool, dtype, device):
-    """``x`` in the samples' kind: a torch tensor of ``dtype`` on ``device`` (keeping autograd), or
-    a float64 numpy array (a tensor given with numpy samples is detached and copied)."""
-    if is_torch:
-        return _to_torch(x, dtype, device)
+def _as_backend(x, ref, dtype=None):
+    """``x`` in the kind of the prepared samples ``ref``: a torch tensor of ``dtype`` (default
+    ``ref``'s) on ``ref``'s device, keeping autograd; or a float64 numpy array (a tensor given with
+    numpy samples is detached and copied)."""
+    if isinstance(ref, torch.Tensor):
+        return _to_torch(x, ref.dtype if dtype is None else dtype, ref.device)
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
     return np.asarray(x, dtype=np.float64)
@@ -193,7 +194,7 @@ def _prepare(samples, weights, axis: int):
             p = np.full(z.shape, 1.0 / n)
         return z, p, is_torch
 
-    w = _as_backend(weights, is_torch, torch.float64, z.device if is_torch else None)
+    w = _as_backend(weights, z, torch.float64)
     wshape = tuple(w.shape)
     if wshape == shape:
         w = w.movedim(ax, -1) if is_torch else np.moveaxis(w, ax, -1)
@@ -316,7 +317,7 @@ def ru_objective(samples, nu, alpha, weights=None, axis: int = -1):
     alpha = check_alpha(alpha)
     z, p, is_torch = _prepare(samples, weights, axis)
     ops = _ops(is_torch)
-    nu = _as_backend(nu, is_torch, z.dtype, z.device if is_torch else None)
+    nu = _as_backend(nu, z)
     shortfall = ops.minimum(z - nu[..., None], ops.like(0.0, z))  # (..., N) after broadcasting
     return ops.finish(nu + ops.sum(ops.like(p, z) * shortfall) / alpha)
 
